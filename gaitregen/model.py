@@ -1,0 +1,203 @@
+"""The COMAN model: MuJoCo scene, Pinocchio model from the same MJCF, and name lookups.
+
+All ids and addresses are resolved by name once, here; the rest of the package never indexes
+``qpos`` or ``sensordata`` with bare numbers.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pinocchio as pin
+
+from gaitregen.errors import ModelError
+
+MODEL_DIR = Path(__file__).resolve().parent.parent / "models" / "coman_mjcf"
+ROBOT_XML = MODEL_DIR / "coman.xml"
+SCENE_XML = MODEL_DIR / "scene.xml"
+
+SIDES = ("left", "right")
+_PREFIX = {"left": "L", "right": "R"}
+LEG_JOINT_SUFFIXES = ("HipSag", "HipLat", "HipYaw", "KneeSag", "AnkLat", "AnkSag")
+
+# Ankle axis above the sole [m]: URDF l_sole / r_sole frame at z = -0.09 in the foot (FACTS.md sec. 3).
+ANKLE_HEIGHT = 0.09
+# Hip centre in the pelvis (Waist) frame [m]: HipSag origin (0, +-0.023, 0) + HipLat (0, +-0.0496, 0);
+# the three hip axes intersect there (FACTS.md sec. 3).
+HIP_OFFSET_Y = 0.0726
+THIGH_LENGTH = 0.2258   # hip centre to knee [m], 0.1024 + 0.1234 (FACTS.md sec. 3)
+SHANK_LENGTH = 0.201    # knee to ankle [m] (FACTS.md sec. 3)
+
+# Standing / walking posture of public ADVR/XBot test code (FACTS.md sec. 1) [rad].
+STANDING_POSTURE = {"HipSag": np.deg2rad(-25.0), "KneeSag": np.deg2rad(50.0),
+                    "AnkSag": np.deg2rad(-25.0)}
+
+
+def model_hash() -> str:
+    """SHA-256 of the robot and scene MJCF files, so a trace names the model it ran on."""
+    digest = hashlib.sha256()
+    for path in (ROBOT_XML, SCENE_XML):
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def leg_joint_names(side: str) -> tuple[str, ...]:
+    """The six joints of one leg, pelvis to foot: hip pitch, roll, yaw, knee, ankle roll, pitch."""
+    return tuple(_PREFIX[side] + s for s in LEG_JOINT_SUFFIXES)
+
+
+def _sensor_slice(m: mujoco.MjModel, name: str) -> slice:
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, name)
+    if sid < 0:
+        raise ModelError(f"sensor {name!r} not in the model")
+    adr = m.sensor_adr[sid]
+    return slice(adr, adr + m.sensor_dim[sid])
+
+
+def _id(m: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
+    i = mujoco.mj_name2id(m, kind, name)
+    if i < 0:
+        raise ModelError(f"{kind.name[6:].lower()} {name!r} not in the model")
+    return i
+
+
+@dataclass(frozen=True)
+class Robot:
+    """The MuJoCo scene and the Pinocchio robot model with every index the stack needs.
+
+    Index arrays are in actuator order (``actuator_names``): one SEA per actuated joint.
+    """
+
+    mj_model: mujoco.MjModel
+    pin_model: pin.Model
+
+    @classmethod
+    def load(cls, scene: Path = SCENE_XML, robot: Path = ROBOT_XML) -> "Robot":
+        return cls(mujoco.MjModel.from_xml_path(str(scene)),
+                   pin.buildModelFromMJCF(str(robot)))
+
+    # ---- MuJoCo lookups ----------------------------------------------------------------------
+    @cached_property
+    def actuator_names(self) -> tuple[str, ...]:
+        m = self.mj_model
+        return tuple(m.actuator(i).name for i in range(m.nu))
+
+    @cached_property
+    def actuator_qpos_adr(self) -> np.ndarray:
+        """qpos address of the joint each actuator drives."""
+        m = self.mj_model
+        return np.array([m.jnt_qposadr[m.actuator_trnid[i, 0]] for i in range(m.nu)])
+
+    @cached_property
+    def actuator_dof_adr(self) -> np.ndarray:
+        m = self.mj_model
+        return np.array([m.jnt_dofadr[m.actuator_trnid[i, 0]] for i in range(m.nu)])
+
+    def actuator_index(self, joint: str) -> int:
+        return self.actuator_names.index(joint)
+
+    @cached_property
+    def leg_actuator_index(self) -> dict[str, np.ndarray]:
+        """Actuator indices of each leg's six joints, pelvis to foot."""
+        return {s: np.array([self.actuator_index(j) for j in leg_joint_names(s)]) for s in SIDES}
+
+    @cached_property
+    def link_encoder_adr(self) -> np.ndarray:
+        """sensordata addresses of the link-side encoders, actuator order."""
+        return np.array([_sensor_slice(self.mj_model, f"{j}_link").start for j in self.actuator_names])
+
+    @cached_property
+    def spring_torque_adr(self) -> np.ndarray:
+        return np.array([_sensor_slice(self.mj_model, f"{j}_spring").start for j in self.actuator_names])
+
+    @cached_property
+    def imu_quat_slice(self) -> slice:
+        return _sensor_slice(self.mj_model, "imu_quat")
+
+    @cached_property
+    def imu_gyro_slice(self) -> slice:
+        return _sensor_slice(self.mj_model, "imu_gyro")
+
+    @cached_property
+    def foot_wrench_slice(self) -> dict[str, slice]:
+        """Contact sensor per foot: [found, force(3), torque(3), centre of pressure(3)], world frame."""
+        return {s: _sensor_slice(self.mj_model, f"{s[0]}_foot_wrench") for s in SIDES}
+
+    @cached_property
+    def pelvis_body_id(self) -> int:
+        return _id(self.mj_model, mujoco.mjtObj.mjOBJ_BODY, "Waist")
+
+    @cached_property
+    def torso_body_id(self) -> int:
+        return _id(self.mj_model, mujoco.mjtObj.mjOBJ_BODY, "DWYTorso")
+
+    @cached_property
+    def foot_body_id(self) -> dict[str, int]:
+        return {s: _id(self.mj_model, mujoco.mjtObj.mjOBJ_BODY, f"{_PREFIX[s]}Foot") for s in SIDES}
+
+    @cached_property
+    def sole_geom_id(self) -> dict[str, int]:
+        return {s: _id(self.mj_model, mujoco.mjtObj.mjOBJ_GEOM, f"{s[0]}_sole") for s in SIDES}
+
+    @cached_property
+    def floor_geom_id(self) -> int:
+        return _id(self.mj_model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+
+    @cached_property
+    def imu_site_id(self) -> int:
+        return _id(self.mj_model, mujoco.mjtObj.mjOBJ_SITE, "imu")
+
+    @cached_property
+    def imu_in_pelvis(self) -> np.ndarray:
+        """Rotation of the IMU site frame in the pelvis frame (fixed by the MJCF)."""
+        m = self.mj_model
+        quat = m.site_quat[self.imu_site_id]
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, quat)
+        return rot.reshape(3, 3)
+
+    @cached_property
+    def total_mass(self) -> float:
+        return float(self.mj_model.body_subtreemass[self.pelvis_body_id])
+
+    # ---- Pinocchio lookups -------------------------------------------------------------------
+    @cached_property
+    def pin_ankle_frame(self) -> dict[str, int]:
+        """Pinocchio frame of each foot body (origin on the ankle axes)."""
+        return {s: self.pin_model.getFrameId(f"{_PREFIX[s]}Foot") for s in SIDES}
+
+    @cached_property
+    def pin_joint_qidx(self) -> np.ndarray:
+        """Pinocchio q index of each actuated joint, actuator order."""
+        pm = self.pin_model
+        return np.array([pm.joints[pm.getJointId(j)].idx_q for j in self.actuator_names])
+
+    def mj_to_pin_q(self, qpos: np.ndarray) -> np.ndarray:
+        """MuJoCo qpos [x y z, qw qx qy qz, joints] -> Pinocchio q [x y z, qx qy qz qw, joints]."""
+        q = np.array(qpos, dtype=float)
+        q[3:7] = qpos[[4, 5, 6, 3]]
+        return q
+
+    # ---- configurations ----------------------------------------------------------------------
+    def standing_qpos(self, posture: dict[str, float] = STANDING_POSTURE) -> np.ndarray:
+        """qpos with the given leg posture (both legs), feet flat and soles touching z = 0.
+
+        The pelvis is placed above the midpoint of the ankles.
+        """
+        m = self.mj_model
+        d = mujoco.MjData(m)
+        qpos = m.qpos0.copy()
+        for side in SIDES:
+            for suffix, angle in posture.items():
+                qpos[self.actuator_qpos_adr[self.actuator_index(_PREFIX[side] + suffix)]] = angle
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(m, d)
+        soles = [d.site(f"{s[0]}_sole").xpos for s in SIDES]
+        qpos[0] -= np.mean([p[0] for p in soles])
+        qpos[2] -= min(p[2] for p in soles)
+        return qpos
