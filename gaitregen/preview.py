@@ -1,0 +1,223 @@
+"""ZMP preview control on the cart-table model (Kajita et al., ICRA 2003).
+
+The COM of each horizontal axis is a cart of state ``x = [c, c', c'']`` (position [m], velocity
+[m/s], acceleration [m/s^2]) driven by its jerk ``u`` [m/s^3], sampled at ``dt``:
+
+    x(k+1) = A x(k) + B u(k),    p(k) = C x(k) = c(k) - (com_height / g) c''(k)
+
+with ``p`` the cart-table ZMP [m]. The controller minimises
+``sum Qe e(i)^2 + R du(i)^2`` with ``e = p - p_ref``, in the integral-augmented (incremental)
+form of Katayama et al. 1985 that Kajita uses: augmented state ``[e(k), x(k) - x(k-1)]``,
+
+    A~ = [[1, C A], [0, A]],   B~ = [C B; B],   Q~ = diag(Qe, 0, 0, 0),
+
+``P`` from the discrete algebraic Riccati equation of ``(A~, B~, Q~, R)`` and, with
+``S = R + B~' P B~``,
+
+    K  = S^-1 B~' P A~ = [G_I, G_x]
+    G_p(j) = -S^-1 B~' ((A~ - B~ K)')^(j-1) P I~,   I~ = [1, 0, 0, 0]',   j = 1 .. N_L
+
+(``G_p(1) = -G_I``). Summed over time, the control law is
+
+    u(k) = -G_I sum_{i<=k} e(i) - G_x x(k) - sum_{j=1..N_L} G_p(j) p_ref(k+j).
+
+The gains depend only on ``dt``, ``com_height`` and the weights, so they are built once in the
+constructor; :meth:`PreviewController.track` only runs the recursion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from scipy.linalg import solve_discrete_are
+
+from gaitregen.errors import GaitregenError
+from gaitregen.lip import GRAVITY
+
+
+@dataclass(frozen=True, eq=False)
+class CartTableTrajectory:
+    """Output of :meth:`PreviewController.track`, one row per reference sample.
+
+    Every array has the shape of the ZMP reference ((N,) or (N, d) for d axes).
+
+    Attributes:
+        position: COM position [m].
+        velocity: COM velocity [m/s].
+        acceleration: COM acceleration [m/s^2].
+        zmp: cart-table ZMP ``position - (com_height / g) acceleration`` [m].
+    """
+
+    position: np.ndarray
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    zmp: np.ndarray
+
+
+class PreviewController:
+    """Kajita's ZMP preview controller for one COM height and sampling period.
+
+    Args:
+        dt: sampling period [s] (the pattern uses 0.01 s, the paper's 10 ms reference period).
+        com_height: cart height, the constant COM height [m].
+        preview_time: preview horizon [s]; 1.6 s as in Kajita et al. 2003 (their Fig. 7), which
+            is many LIP time constants for COMAN (k = sqrt(0.5/9.81) = 0.23 s).
+        q_error: ZMP error weight ``Qe`` [1/m^2]; 1.0 as in Kajita et al. 2003.
+        r_jerk: jerk increment weight ``R`` [s^6/m^2]; 1e-6 as in Kajita et al. 2003 (assumed to
+            carry over: their dt is 5 ms, ours 10 ms; the tests check the tracking it gives).
+    """
+
+    def __init__(self, dt: float, com_height: float, preview_time: float = 1.6,
+                 q_error: float = 1.0, r_jerk: float = 1e-6):
+        for name, value in (("dt", dt), ("com_height", com_height),
+                            ("preview_time", preview_time), ("q_error", q_error),
+                            ("r_jerk", r_jerk)):
+            if not (np.isfinite(value) and value > 0.0):
+                raise GaitregenError(f"PreviewController: {name} must be > 0, got {value!r}")
+        self._dt = float(dt)
+        self._com_height = float(com_height)
+        self._preview_steps = max(1, int(round(preview_time / dt)))
+        self._preview_time = self._preview_steps * self._dt
+        self._zmp_lever = self._com_height / GRAVITY  # [s^2] c - lever * c'' is the ZMP
+
+        a, b, c = self.cart_table_matrices()
+        a_aug = np.zeros((4, 4))
+        a_aug[0, 0] = 1.0
+        a_aug[0, 1:] = c @ a
+        a_aug[1:, 1:] = a
+        b_aug = np.concatenate([c @ b, b])  # (4, 1)
+        q_aug = np.zeros((4, 4))
+        q_aug[0, 0] = q_error
+        r = np.array([[r_jerk]])
+        p = solve_discrete_are(a_aug, b_aug, q_aug, r)
+        s_inv = 1.0 / (r_jerk + (b_aug.T @ p @ b_aug).item())
+        gain = s_inv * (b_aug.T @ p @ a_aug).ravel()  # [G_I, G_x]
+        a_closed_t = (a_aug - b_aug @ gain[None, :]).T
+        preview_gains = np.empty(self._preview_steps)
+        column = p[:, 0].copy()  # (A_c')^(j-1) P I~
+        for j in range(self._preview_steps):
+            preview_gains[j] = -s_inv * float(b_aug[:, 0] @ column)
+            column = a_closed_t @ column
+        self._integral_gain = float(gain[0])
+        self._state_gain = gain[1:].copy()
+        self._preview_gains = preview_gains
+        for array in (self._state_gain, self._preview_gains):
+            array.setflags(write=False)
+
+    @property
+    def dt(self) -> float:
+        """Sampling period [s]."""
+        return self._dt
+
+    @property
+    def com_height(self) -> float:
+        """Cart height [m]."""
+        return self._com_height
+
+    @property
+    def preview_steps(self) -> int:
+        """Number of preview samples ``N_L`` [-]."""
+        return self._preview_steps
+
+    @property
+    def preview_time(self) -> float:
+        """Preview horizon actually used, ``preview_steps * dt`` [s]."""
+        return self._preview_time
+
+    @property
+    def integral_gain(self) -> float:
+        """``G_I`` [1/(m s^3) per m of summed error], see the module docstring."""
+        return self._integral_gain
+
+    @property
+    def state_gain(self) -> np.ndarray:
+        """``G_x`` (3,), acting on ``[c, c', c'']``, read-only."""
+        return self._state_gain
+
+    @property
+    def preview_gains(self) -> np.ndarray:
+        """``G_p(1..N_L)`` (N_L,), read-only."""
+        return self._preview_gains
+
+    def cart_table_matrices(self):
+        """Discrete cart-table model ``(A (3,3), B (3,1), C (1,3))`` at ``dt``."""
+        dt = self._dt
+        a = np.array([[1.0, dt, dt * dt / 2.0], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+        b = np.array([[dt**3 / 6.0], [dt * dt / 2.0], [dt]])
+        c = np.array([[1.0, 0.0, -self._zmp_lever]])
+        return a, b, c
+
+    def track(self, zmp_reference, initial_position=0.0, initial_velocity=0.0,
+              initial_acceleration=0.0) -> CartTableTrajectory:
+        """Run the controller over a whole ZMP reference.
+
+        Args:
+            zmp_reference: ZMP reference [m] at spacing ``dt``, shape (N,) for one axis or (N, d)
+                for d independent axes. It is padded at the end with its last value for the
+                preview window.
+            initial_position: COM position at sample 0 [m], scalar or (d,).
+            initial_velocity: COM velocity at sample 0 [m/s], scalar or (d,).
+            initial_acceleration: COM acceleration at sample 0 [m/s^2], scalar or (d,).
+
+        Returns:
+            The COM trajectory and its cart-table ZMP, sample k at time ``k * dt`` from the
+            start (sample 0 is the initial state). The integral of the ZMP error starts at 0.
+
+        The controller knows no support polygon: an initial state far from what the reference
+        implies (e.g. a COM diverging from the reference ZMP) is pulled back by a ZMP transient
+        that can reach far outside the feet (with the default weights, 0.03 m and 0.2 m/s of
+        mismatch give about 1 m of ZMP for 30 ms). Start it from a state consistent with the
+        reference, as the regenerator's LIP step planning provides.
+        """
+        reference = np.asarray(zmp_reference, dtype=float)
+        if reference.ndim not in (1, 2) or reference.shape[0] == 0:
+            raise GaitregenError(
+                f"zmp_reference must have shape (N,) or (N, d) with N > 0, got {reference.shape}")
+        if not np.all(np.isfinite(reference)):
+            raise GaitregenError("zmp_reference contains non-finite values")
+        columns = reference.reshape(reference.shape[0], -1)
+        count, axes = columns.shape
+        initial = np.broadcast_to(
+            np.stack(np.broadcast_arrays(
+                *(np.asarray(value, dtype=float)
+                  for value in (initial_position, initial_velocity, initial_acceleration))),
+                axis=-1),
+            (axes, 3))
+
+        padded = np.concatenate([columns, np.repeat(columns[-1:], self._preview_steps, axis=0)])
+        # feedforward[k] = sum_j G_p(j) p_ref(k + j), all k at once
+        windows = sliding_window_view(padded[1:], self._preview_steps, axis=0)  # (N, d, N_L)
+        feedforward = windows @ self._preview_gains  # (N, d)
+
+        states = np.empty((axes, 3, count))
+        for axis in range(axes):
+            states[axis] = self._run_axis(columns[:, axis].tolist(),
+                                          feedforward[:, axis].tolist(), initial[axis])
+        position, velocity, acceleration = (states[:, i, :].T.reshape(reference.shape)
+                                            for i in range(3))
+        return CartTableTrajectory(position=position, velocity=velocity,
+                                   acceleration=acceleration,
+                                   zmp=position - self._zmp_lever * acceleration)
+
+    def _run_axis(self, reference: list, feedforward: list, initial: np.ndarray) -> np.ndarray:
+        """Closed-loop recursion of one axis in plain floats (fast for ~1e3..1e4 samples)."""
+        dt = self._dt
+        half_dt2, sixth_dt3 = dt * dt / 2.0, dt**3 / 6.0
+        lever = self._zmp_lever
+        g_i = self._integral_gain
+        g_c, g_v, g_a = (float(value) for value in self._state_gain)
+        c, v, a = (float(value) for value in initial)
+        error_sum = 0.0
+        out_c, out_v, out_a = [], [], []
+        for reference_k, feedforward_k in zip(reference, feedforward):
+            out_c.append(c)
+            out_v.append(v)
+            out_a.append(a)
+            error_sum += c - lever * a - reference_k
+            jerk = -g_i * error_sum - g_c * c - g_v * v - g_a * a - feedforward_k
+            c, v, a = (c + dt * v + half_dt2 * a + sixth_dt3 * jerk,
+                       v + dt * a + half_dt2 * jerk,
+                       a + dt * jerk)
+        return np.array([out_c, out_v, out_a])
