@@ -1,0 +1,612 @@
+"""Scenario files: the typed, validated configuration of one experiment.
+
+A scenario is a TOML file (SPEC.md, "Scenario files") merged over the defaults below: one frozen
+dataclass per component, every field with its unit and the source of its default ("paper" =
+Kryczka et al., IROS 2015; "SPEC" = the interface contract; "assumed" = our choice, not given by
+the paper). Loading rejects unknown keys, wrong types, non-finite numbers and out-of-range values
+with a ScenarioError whose one-line message names the file, the dotted key and the problem::
+
+    experiments/walk.toml: gait.step_time: must be >= 0.3 and <= 3.0 s, got 0.2
+
+Type rules: a bool must be a TOML bool; a float accepts an integer; an int rejects floats and
+bools; NaN and infinities are rejected everywhere; strings are checked against their choices.
+
+``--set KEY=VALUE`` overrides are applied to the parsed file *before* validation, so they are
+checked exactly like the file's own values. Keys are dotted (``gait.step_time=0.8``); pushes
+are addressed by their 0-based position in the file (``push.0.force=90``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import functools
+import math
+import os
+import re
+import tomllib
+import types
+import typing
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any, NoReturn
+
+import tomli_w
+
+from gaitregen.errors import ScenarioError
+
+REQUIRED: Any = dataclasses.MISSING
+"""Marks a field that the scenario file must set (no default in code)."""
+
+FOOT_CHOICES = ("left", "right")
+SOLVER_CHOICES = ("fast", "ipopt")
+PUSH_DIRECTIONS = ("stance", "swing", "forward", "backward")
+PUSH_BODIES = ("pelvis", "torso")
+
+_NAME_PATTERN = r"[A-Za-z0-9][A-Za-z0-9_.-]*"
+_PERIOD_TOLERANCE = 1e-9  # [s] allowed deviation of a period from a whole number of sub-periods
+_WEIGHT_SHIFT_ALLOWANCE = 1.0  # [s] see max_step_index
+
+
+def _param(
+    default: Any = REQUIRED,
+    unit: str = "",
+    doc: str = "",
+    *,
+    key: str | None = None,
+    **checks: Any,
+) -> Any:
+    """A dataclass field carrying its unit, documentation and validation rules.
+
+    ``checks``: ``gt``/``ge``/``lt``/``le`` bounds (applied to each element of an array),
+    ``choices`` for strings, ``pattern`` (regular expression a string must match fully),
+    ``length`` of an array, ``parse`` (a custom converter ``(value, key, ctx) -> value``).
+    ``key`` is the TOML key when it differs from the field name.
+    """
+    return field(default=default, metadata={"unit": unit, "doc": doc, "key": key, **checks})
+
+
+def _internal(default: Any, doc: str) -> Any:
+    """A field that is not read from the file (provenance kept alongside the configuration)."""
+    return field(default=default, metadata={"internal": True, "doc": doc}, compare=False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class GaitConfig:
+    """Nominal gait the pattern generator plans before any regeneration."""
+
+    velocity: float = _param(
+        0.0, "m/s", "average forward velocity; 0 = stepping in place (SPEC; paper IV-C: 0.04)",
+        ge=0.0, le=0.3,
+    )
+    step_time: float = _param(
+        1.0, "s", "reference step time T_ref (paper II-B: T_ref = 1 s)", ge=0.3, le=3.0
+    )
+    step_width: float = _param(
+        0.145, "m", "lateral distance between the feet (SPEC example)", ge=0.08, le=0.3
+    )
+    double_support_time: float = _param(
+        0.1, "s", "double-support part of each step, < step_time (assumed)", gt=0.0
+    )
+    swing_height: float = _param(
+        0.04, "m", "peak height of the swing ankle above the floor (assumed)", ge=0.005, le=0.15
+    )
+    standing_time: float = _param(
+        1.0, "s", "standing still before the first weight shift (assumed)", ge=0.2
+    )
+    first_swing_foot: str = _param(
+        "right", "", "foot lifted first (assumed)", choices=FOOT_CHOICES
+    )
+
+    def _problems(self) -> Iterator[tuple[str, str]]:
+        if self.double_support_time >= self.step_time:
+            yield "double_support_time", (
+                f"must be < gait.step_time ({self.step_time!r} s), "
+                f"got {self.double_support_time!r} s"
+            )
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerConfig:
+    """COM state feedback: COM error -> ZMP reference -> pelvis shift (paper Sec. III)."""
+
+    feedback: bool = _param(REQUIRED, "", "COM state feedback on/off (SPEC; paper III-B)")
+    regeneration: bool = _param(REQUIRED, "", "online gait regeneration on/off (SPEC; paper II-B)")
+    com_kp: float = _param(
+        3.0, "-", "COM position error -> ZMP reference gain K_p^COM (paper III-B)", ge=0.0
+    )
+    com_kd: float = _param(
+        0.4, "s", "COM velocity error -> ZMP reference gain K_d^COM (paper III-B)", ge=0.0
+    )
+    zmp_ki: float = _param(
+        0.003, "per tick",
+        "ZMP error integral gain K_i^ZMP, applied once per 1 kHz control tick (paper III-B)",
+        ge=0.0,
+    )
+    pelvis_shift_limit: float = _param(
+        0.05, "m", "saturation of the pelvis shift produced by the ZMP stage (assumed)", gt=0.0
+    )
+    velocity_window: int = _param(
+        30, "samples", "moving-average window of the COM velocity estimate (paper III-A)", ge=1
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class RegenerationConfig:
+    """Online regeneration of step timing and placement (paper Sec. II, eqs. 1-14)."""
+
+    com_error_threshold: float = _param(
+        0.01, "m", "COM error (estimate vs reference) that triggers a regeneration (paper II-A)",
+        gt=0.0,
+    )
+    min_period: float = _param(
+        0.04, "s", "shortest time between two regenerations (paper Fig. 2: every 40 ms)", gt=0.0
+    )
+    blend_time: float = _param(
+        0.15, "s", "interpolation from the old to the new pattern (paper II-B: 150 ms)", ge=0.0
+    )
+    latency: float = _param(
+        0.04, "s", "trigger to new pattern in effect (assumed: one regeneration period)", ge=0.0
+    )
+    t_ref: float = _param(1.0, "s", "step time T_ref in the cost, eq. 6 (paper II-B)", gt=0.0)
+    lower_bounds: tuple[float, ...] = _param(
+        (0.3, 0.6, 0.6, 0.0), "s, s, s, m",
+        "lower bounds v^L of v = [T0, T1, T2, x_SL] (paper eq. 4)", length=4,
+    )
+    upper_bounds: tuple[float, ...] = _param(
+        (1.5, 1.5, 1.5, 0.15), "s, s, s, m",
+        "upper bounds v^U of v = [T0, T1, T2, x_SL] (paper eq. 4)", length=4,
+    )
+    weights: tuple[float, ...] = _param(
+        (950.0, 5.0, 450.0, 0.1, 0.1, 4.4), "-", "cost weights w (paper eq. 14)",
+        length=6, ge=0.0,
+    )
+    solver: str = _param(
+        "fast", "", "'fast' (CasADi sqpmethod) or 'ipopt' (as in the paper, Sec. II-B)",
+        choices=SOLVER_CHOICES,
+    )
+
+    def _problems(self) -> Iterator[tuple[str, str]]:
+        for i, (name, lower) in enumerate(zip(("T0", "T1", "T2"), self.lower_bounds)):
+            if lower <= 0.0:
+                yield "lower_bounds", f"element {i} ({name}, a time) must be > 0 s, got {lower!r}"
+        for i, (lower, upper) in enumerate(zip(self.lower_bounds, self.upper_bounds)):
+            if lower > upper:
+                yield (
+                    "upper_bounds",
+                    f"element {i} must be >= lower_bounds[{i}] ({lower!r}), got {upper!r}",
+                )
+        if not any(self.weights):
+            yield "weights", "at least one weight must be > 0"
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimConfig:
+    """Time steps of the physics and of the control loop."""
+
+    timestep: float = _param(
+        0.001, "s", "physics step (notes/ecosystem.md: implicitfast at 1 ms)", gt=0.0
+    )
+    control_period: float = _param(
+        0.001, "s", "feedback-control tick, 1 kHz (paper Fig. 2)", gt=0.0
+    )
+    reference_period: float = _param(
+        0.01, "s", "pattern reference pulled every 10 ms (paper II-A)", gt=0.0
+    )
+
+    def _problems(self) -> Iterator[tuple[str, str]]:
+        for key, period, base, base_key in (
+            ("control_period", self.control_period, self.timestep, "sim.timestep"),
+            ("reference_period", self.reference_period, self.timestep, "sim.timestep"),
+            ("reference_period", self.reference_period, self.control_period,
+             "sim.control_period"),
+        ):
+            if not _is_whole_multiple(period, base):
+                yield key, (
+                    f"must be a whole multiple (>= 1) of {base_key} ({base!r} s), "
+                    f"got {period!r} s"
+                )
+
+
+@dataclass(frozen=True, kw_only=True)
+class FallConfig:
+    """When a run counts as a fall (the run then stops)."""
+
+    pelvis_min_height: float = _param(
+        0.3, "m", "fall when the pelvis drops below this height (SPEC example reason)", gt=0.0
+    )
+    max_tilt_deg: float = _param(
+        45.0, "deg", "fall when the torso tilts more than this (SPEC example reason)",
+        gt=0.0, le=180.0,
+    )
+
+
+def _parse_direction(value: Any, key: str, ctx: _Context) -> str | tuple[float, float]:
+    """A push direction: one of PUSH_DIRECTIONS or a world-frame [x, y] (not both zero)."""
+    if isinstance(value, str):
+        if value not in PUSH_DIRECTIONS:
+            ctx.fail(key, f"must be one of {_choices(PUSH_DIRECTIONS)} or [x, y], got {value!r}")
+        return value
+    if isinstance(value, list) and len(value) == 2 and all(_is_number(v) for v in value):
+        x, y = (float(v) for v in value)
+        if not (math.isfinite(x) and math.isfinite(y)):
+            ctx.fail(key, f"[x, y] must be finite numbers, got {value!r}")
+        if x == 0.0 and y == 0.0:
+            ctx.fail(key, "[x, y] must not be [0, 0]")
+        return (x, y)
+    ctx.fail(
+        key,
+        f"must be one of {_choices(PUSH_DIRECTIONS)} or [x, y] (two numbers), "
+        f"got {_describe(value)}",
+    )
+
+
+@dataclass(frozen=True, kw_only=True)
+class PushConfig:
+    """One external push; triggered either by step and phase or by time (exactly one way)."""
+
+    step: int | None = _param(
+        None, "", "1-based index of the step after walking starts (SPEC)", ge=1
+    )
+    phase: float | None = _param(
+        None, "-", "start at this fraction of that step's planned duration (SPEC)",
+        ge=0.0, lt=1.0,
+    )
+    time: float | None = _param(None, "s", "or: start at this simulated time (SPEC)", ge=0.0)
+    force: float = _param(REQUIRED, "N", "magnitude (SPEC)", gt=0.0)
+    duration: float = _param(REQUIRED, "s", "how long the force is applied (SPEC)", gt=0.0)
+    direction: str | tuple[float, float] = _param(
+        REQUIRED, "",
+        "'stance' (lateral, toward the current stance foot), 'swing', 'forward', 'backward', "
+        "or [x, y] in the world frame (SPEC)",
+        parse=_parse_direction,
+    )
+    body: str = _param("pelvis", "", "body the force acts on, at its COM (assumed)",
+                       choices=PUSH_BODIES)
+
+    def _problems(self) -> Iterator[tuple[str, str]]:
+        by_step = self.step is not None or self.phase is not None
+        if by_step and self.time is not None:
+            yield "", "give either step and phase or time, not both"
+        elif not by_step and self.time is None:
+            yield "", "give either step and phase or time"
+        elif by_step and self.step is None:
+            yield "step", "required with phase"
+        elif by_step and self.phase is None:
+            yield "phase", "required with step"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    """One experiment: the scenario file merged over the defaults, with its provenance."""
+
+    name: str = _param(REQUIRED, "", "used in output names (SPEC)", pattern=_NAME_PATTERN)
+    duration: float = _param(REQUIRED, "s", "simulated time (SPEC)", gt=0.0)
+    seed: int = _param(REQUIRED, "", "all randomness derives from it (SPEC)", ge=0)
+    gait: GaitConfig = field(default_factory=GaitConfig)
+    controller: ControllerConfig  # [controller] is required (SPEC)
+    regeneration: RegenerationConfig = field(default_factory=RegenerationConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    fall: FallConfig = field(default_factory=FallConfig)
+    pushes: tuple[PushConfig, ...] = _param((), doc="[[push]] tables, in file order", key="push")
+    source_path: str = _internal("", "the scenario file's path as the user gave it")
+    source_text: str = _internal("", "the scenario file's text, before overrides")
+
+    def to_toml(self) -> str:
+        """The effective scenario (defaults, file and overrides merged) as TOML text.
+
+        Loading this text gives back an equal Scenario; it is what traces store as
+        "the scenario as run".
+        """
+        return tomli_w.dumps(_to_table(self))
+
+    def _problems(self) -> Iterator[tuple[str, str]]:
+        last_step = max_step_index(self)
+        for i, push in enumerate(self.pushes):
+            if push.time is not None and push.time >= self.duration:
+                yield f"push.{i}.time", (
+                    f"push never happens: time {push.time!r} s is not before the end of the "
+                    f"run (duration {self.duration!r} s)"
+                )
+            if push.step is not None and push.step > last_step:
+                yield f"push.{i}.step", (
+                    f"push never happens: step {push.step} does not come within duration "
+                    f"{self.duration!r} s (about {max(last_step, 0)} steps fit; see "
+                    f"gaitregen.scenario.max_step_index)"
+                )
+
+
+def max_step_index(scenario: Scenario) -> int:
+    """Estimate of the highest 1-based step index that starts before the run ends.
+
+    Walking starts after ``gait.standing_time``; we allow 1.0 s (assumed) for the first weight
+    shift and for the step to make progress before the end, then count one step per
+    ``gait.step_time``::
+
+        floor((duration - standing_time - 1.0) / step_time)
+
+    This is an estimate from the nominal gait only (it ignores regenerated step times); the
+    control loop, which knows the planned pattern, may replace it with the real count.
+    """
+    walking_time = scenario.duration - scenario.gait.standing_time - _WEIGHT_SHIFT_ALLOWANCE
+    return math.floor(walking_time / scenario.gait.step_time + 1e-9)
+
+
+def load_scenario(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -> Scenario:
+    """Read, override and validate a scenario file.
+
+    Args:
+        path: the TOML file; messages name it as given.
+        overrides: ``KEY=VALUE`` strings (``--set``). VALUE is parsed as a TOML value
+            (``0.8``, ``false``, ``[1, 0]``, ``"text"``) and taken as a plain string when it does
+            not parse (``push.0.direction=stance``). Applied in order, before validation.
+
+    Raises:
+        ScenarioError: missing or unreadable file, invalid TOML (with TOML's line and column),
+            bad override syntax, unknown key, wrong type, value out of range.
+    """
+    file = os.fspath(path)
+    try:
+        with open(file, encoding="utf-8") as stream:
+            text = stream.read()
+    except FileNotFoundError:
+        raise ScenarioError(file, "", "no such file") from None
+    except UnicodeDecodeError as error:
+        raise ScenarioError(file, "", f"not UTF-8 text (byte {error.start})") from None
+    except OSError as error:
+        raise ScenarioError(file, "", f"cannot read: {error.strerror or error}") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ScenarioError(file, "", f"invalid TOML: {error}") from None
+    ctx = _Context(file)
+    for item in overrides:
+        ctx.overrides.append((_apply_override(raw, item, ctx), item))
+    scenario = _build(Scenario, raw, "", ctx)
+    return dataclasses.replace(scenario, source_path=file, source_text=text)
+
+
+# --- validation machinery ------------------------------------------------------------------
+
+
+@dataclass
+class _Context:
+    """Where values come from, for error messages."""
+
+    file: str
+    overrides: list[tuple[str, str]] = field(default_factory=list)  # (dotted key, KEY=VALUE)
+
+    def fail(self, key: str, problem: str) -> NoReturn:
+        for overridden, item in reversed(self.overrides):
+            if _related(key, overridden):
+                problem = f"{problem} (after --set {item})"
+                break
+        raise ScenarioError(self.file, key, problem)
+
+
+def _related(key: str, other: str) -> bool:
+    """True if one dotted key is the other or lies inside it."""
+    return key == other or key.startswith(other + ".") or other.startswith(key + ".")
+
+
+@functools.cache
+def _file_fields(cls: type) -> dict[str, tuple[dataclasses.Field[Any], Any]]:
+    """TOML key -> (field, resolved type) of the fields a file may set."""
+    hints = typing.get_type_hints(cls)
+    return {
+        f.metadata.get("key") or f.name: (f, hints[f.name])
+        for f in dataclasses.fields(cls)
+        if not f.metadata.get("internal")
+    }
+
+
+def _build(cls: type, table: Any, key: str, ctx: _Context) -> Any:
+    """Validate a TOML table against a config dataclass and construct it."""
+    if not isinstance(table, dict):
+        ctx.fail(key, f"must be a table, got {_describe(table)}")
+    fields = _file_fields(cls)
+    for name in table:
+        if name not in fields:
+            ctx.fail(_join(key, name), "unknown key" + _did_you_mean(name, fields))
+    values = {}
+    for name, (f, typ) in fields.items():
+        sub = _join(key, name)
+        if name in table:
+            values[f.name] = _convert(typ, table[name], sub, f.metadata, ctx)
+        elif f.default is REQUIRED and f.default_factory is REQUIRED:
+            ctx.fail(sub, "required key is missing")
+    config = cls(**values)
+    for sub, problem in config._problems() if hasattr(config, "_problems") else ():
+        ctx.fail(_join(key, sub), problem)
+    return config
+
+
+def _convert(typ: Any, value: Any, key: str, meta: Any, ctx: _Context) -> Any:
+    if "parse" in meta:
+        return meta["parse"](value, key, ctx)
+    if _optional_of(typ) is not None:
+        return _convert(_optional_of(typ), value, key, meta, ctx)
+    if dataclasses.is_dataclass(typ):
+        return _build(typ, value, key, ctx)
+    if typing.get_origin(typ) is tuple:
+        (item_type, _) = typing.get_args(typ)
+        if not isinstance(value, list):
+            ctx.fail(key, f"must be an array, got {_describe(value)}")
+        if dataclasses.is_dataclass(item_type):
+            return tuple(_build(item_type, v, f"{key}.{i}", ctx) for i, v in enumerate(value))
+        if meta.get("length") is not None and len(value) != meta["length"]:
+            ctx.fail(key, f"must have {meta['length']} elements, got {len(value)}")
+        return tuple(
+            _scalar(item_type, v, key, meta, ctx, f"element {i} ") for i, v in enumerate(value)
+        )
+    return _scalar(typ, value, key, meta, ctx)
+
+
+def _scalar(typ: type, value: Any, key: str, meta: Any, ctx: _Context, what: str = "") -> Any:
+    """Check one TOML value against a scalar type and the field's rules."""
+    if typ is bool:
+        if not isinstance(value, bool):
+            ctx.fail(key, f"{what}must be true or false, got {_describe(value)}")
+        return value
+    if typ is str:
+        if not isinstance(value, str):
+            ctx.fail(key, f"{what}must be a string, got {_describe(value)}")
+        if meta.get("choices") and value not in meta["choices"]:
+            ctx.fail(key, f"{what}must be one of {_choices(meta['choices'])}, got {value!r}")
+        if meta.get("pattern") and not re.fullmatch(meta["pattern"], value):
+            ctx.fail(key, f"{what}must match {meta['pattern']} (used in file names), "
+                          f"got {value!r}")
+        return value
+    if typ is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            ctx.fail(key, f"{what}must be an integer, got {_describe(value)}")
+    elif typ is float:
+        if not _is_number(value):
+            ctx.fail(key, f"{what}must be a number, got {_describe(value)}")
+        value = float(value)
+        if not math.isfinite(value):
+            ctx.fail(key, f"{what}must be a finite number, got {value!r}")
+    else:  # pragma: no cover - a field type this module does not handle
+        raise TypeError(f"unsupported scenario field type {typ!r} at {key}")
+    problem = _range_problem(value, meta)
+    if problem:
+        ctx.fail(key, what + problem)
+    return value
+
+
+_BOUNDS = (
+    ("gt", ">", lambda v, b: v > b),
+    ("ge", ">=", lambda v, b: v >= b),
+    ("lt", "<", lambda v, b: v < b),
+    ("le", "<=", lambda v, b: v <= b),
+)
+
+
+def _range_problem(value: float, meta: Any) -> str | None:
+    rules = [(symbol, meta[name], ok) for name, symbol, ok in _BOUNDS if meta.get(name) is not None]
+    if all(ok(value, bound) for _, bound, ok in rules):
+        return None
+    unit = f" {meta['unit']}" if meta.get("unit") not in (None, "", "-") else ""
+    allowed = " and ".join(f"{symbol} {bound!r}" for symbol, bound, _ in rules)
+    return f"must be {allowed}{unit}, got {value!r}{unit}"
+
+
+def _is_whole_multiple(period: float, base: float) -> bool:
+    count = round(period / base)
+    return count >= 1 and abs(period - count * base) <= _PERIOD_TOLERANCE
+
+
+def _optional_of(typ: Any) -> Any:
+    """X for ``X | None``, else None."""
+    if typing.get_origin(typ) in (types.UnionType, typing.Union):
+        args = [a for a in typing.get_args(typ) if a is not type(None)]
+        if len(args) == 1 and len(typing.get_args(typ)) == 2:
+            return args[0]
+    return None
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _join(prefix: str, key: str) -> str:
+    return f"{prefix}.{key}" if prefix and key else prefix or key
+
+
+def _choices(choices: Sequence[str]) -> str:
+    return ", ".join(repr(c) for c in choices)
+
+
+def _did_you_mean(name: str, known: typing.Iterable[str]) -> str:
+    close = difflib.get_close_matches(name, list(known), n=1)
+    return f" (did you mean {close[0]!r}?)" if close else f" (known: {', '.join(known)})"
+
+
+def _describe(value: Any) -> str:
+    """A TOML value's type and value, for messages."""
+    if isinstance(value, bool):
+        return f"boolean {str(value).lower()}"
+    if isinstance(value, int):
+        return f"integer {value}"
+    if isinstance(value, float):
+        return f"float {value!r}"
+    if isinstance(value, str):
+        return f"string {value!r}"
+    if isinstance(value, list):
+        text = repr(value)
+        return f"array {text if len(text) <= 40 else text[:37] + '...'}"
+    if isinstance(value, dict):
+        return "a table"
+    return f"{type(value).__name__} {value}"
+
+
+# --- overrides -----------------------------------------------------------------------------
+
+
+def _parse_override_value(text: str) -> Any:
+    """A --set value as TOML (``0.8``, ``false``, ``[1, 0]``), else the plain string."""
+    try:
+        document = tomllib.loads("v = " + text)
+    except tomllib.TOMLDecodeError:
+        return text
+    return document["v"] if document.keys() == {"v"} else text
+
+
+def _apply_override(raw: dict[str, Any], item: str, ctx: _Context) -> str:
+    """Set one ``KEY=VALUE`` in the parsed file; returns the dotted key."""
+    key, sep, text = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        ctx.fail("--set", f"expected KEY=VALUE, got {item!r}")
+    value = _parse_override_value(text.strip())
+    parts = key.split(".")
+    typ: Any = Scenario
+    container: Any = raw
+    for depth, part in enumerate(parts):
+        here = ".".join(parts[: depth + 1])
+        parent = ".".join(parts[:depth])
+        if typing.get_origin(typ) is tuple:  # an array of tables, e.g. [[push]]
+            count = len(container) if isinstance(container, list) else 0
+            if not part.isdigit() or int(part) >= count:
+                ctx.fail(here, f"no such entry (the file has {count} [[{parent}]] table(s), "
+                               f"indexed from 0) in --set {item}")
+            index = int(part)
+            if depth == len(parts) - 1:
+                container[index] = value
+                return key
+            typ, container = typing.get_args(typ)[0], container[index]
+            continue
+        if not dataclasses.is_dataclass(typ):
+            ctx.fail(parent, f"is a value, not a table, so --set {item} names no key")
+        fields = _file_fields(typ)
+        if part not in fields:
+            ctx.fail(here, f"unknown key{_did_you_mean(part, fields)} in --set {item}")
+        if not isinstance(container, dict):
+            ctx.fail(parent, f"must be a table, got {_describe(container)}")
+        if depth == len(parts) - 1:
+            container[part] = value
+            return key
+        typ = fields[part][1]
+        empty: Any = [] if typing.get_origin(typ) is tuple else {}
+        container = container.setdefault(part, empty)
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+# --- TOML output ---------------------------------------------------------------------------
+
+
+def _to_table(config: Any) -> dict[str, Any]:
+    table = {}
+    for name, (f, _) in _file_fields(type(config)).items():
+        value = getattr(config, f.name)
+        if value is not None:
+            table[name] = _to_toml_value(value)
+    return table
+
+
+def _to_toml_value(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return _to_table(value)
+    if isinstance(value, tuple):
+        return [_to_toml_value(v) for v in value]
+    return value
