@@ -99,13 +99,13 @@ TOPIC_SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
     "/zmp/measured": _ZMP,  # from the foot contact wrenches
     "/feet": _record(
         "gaitregen.Feet", "ankle positions (reference and measured) and support, world frame",
-        left_ankle_reference=_vector(3, "left ankle, pattern [m]"),
-        left_ankle_measured=_vector(3, "left ankle, simulator [m]"),
-        right_ankle_reference=_vector(3, "right ankle, pattern [m]"),
-        right_ankle_measured=_vector(3, "right ankle, simulator [m]"),
+        left_reference=_vector(3, "left ankle position, pattern [m]"),
+        left_measured=_vector(3, "left ankle position, simulator [m]"),
+        right_reference=_vector(3, "right ankle position, pattern [m]"),
+        right_measured=_vector(3, "right ankle position, simulator [m]"),
         support=_choice("left", "right", "double"),
-        left_force_z=_number("vertical contact force on the left foot [N]"),
-        right_force_z=_number("vertical contact force on the right foot [N]"),
+        left_force=_number("vertical contact force on the left foot [N]"),
+        right_force=_number("vertical contact force on the right foot [N]"),
     ),
     "/step": _record(
         "gaitregen.Step", "one foot exchange: the summary.json step record (SPEC)",
@@ -145,7 +145,7 @@ TOPIC_SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
     "/joints": _record(
         "gaitregen.Joints",
         "joint states; the joint order is the metadata record 'joints', key 'names' "
-        "(comma-separated)",
+        "(a JSON array of names)",
         link_position=_vector(None, "link-side joint positions [rad]"),
         motor_position=_vector(None, "motor-side joint positions [rad]"),
         spring_torque=_vector(None, "spring torques [N m]"),

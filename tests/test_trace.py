@@ -27,9 +27,9 @@ def com(x):
 
 
 def feet():
-    return {"left_ankle_reference": [0.0, 0.07, 0.1], "left_ankle_measured": [0.0, 0.07, 0.1],
-            "right_ankle_reference": [0.0, -0.07, 0.1], "right_ankle_measured": [0, -0.07, 0.1],
-            "support": "double", "left_force_z": 196.2, "right_force_z": 196.2}
+    return {"left_reference": [0.0, 0.07, 0.1], "left_measured": [0.0, 0.07, 0.1],
+            "right_reference": [0.0, -0.07, 0.1], "right_measured": [0, -0.07, 0.1],
+            "support": "double", "left_force": 196.2, "right_force": 196.2}
 
 
 def write_sample(path):
