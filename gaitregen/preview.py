@@ -78,7 +78,7 @@ class PreviewController:
                 raise GaitregenError(f"PreviewController: {name} must be > 0, got {value!r}")
         self._dt = float(dt)
         self._com_height = float(com_height)
-        self._preview_steps = max(1, int(round(preview_time / dt)))
+        self._preview_steps = max(1, round(preview_time / dt))
         self._preview_time = self._preview_steps * self._dt
         self._zmp_lever = self._com_height / GRAVITY  # [s^2] c - lever * c'' is the ZMP
 
