@@ -1,0 +1,528 @@
+"""Initial gait pattern (Kryczka et al., IROS 2015, Sec. II-A; their ref. [7]).
+
+From an average forward velocity the generator plans footsteps, a ZMP reference, the swing-foot
+trajectories, the COM (ZMP preview control on the cart-table model, Kajita et al. 2003) and the
+pelvis. With a multi-body model in the loop (Kajita's two-stage preview control) the pelvis is
+corrected so that the multi-body ZMP, not only the cart-table one, tracks the reference.
+
+Timeline (all times [s] from the pattern start, ``T = step_time``, ``T_ds = double_support_time``,
+``T_ss = T - T_ds``, ``T_w = T / 2`` the weight-shift time):
+
+* ``[0, standing_time)``: standing, ZMP at the midpoint of the feet (side by side, ``x = 0``,
+  ``y = +-step_width/2``).
+* ``[standing_time, standing_time + T_w)``: weight shift, ZMP linear from the midpoint to the first
+  stance ankle.
+* step ``i`` (1-based) lifts its swing foot at ``t_i = standing_time + T_w + (i - 1) T``; single
+  support ``[t_i, t_i + T_ss)`` with the ZMP at the stance ankle; the swing foot lands at
+  ``t_i + T_ss``; double support ``[t_i + T_ss, t_i + T)`` with the ZMP linear from the old to the
+  new stance ankle. A footstep's ``start_time`` is ``t_i`` and its planned ``duration`` is ``T``.
+  The LIP idealisation (instantaneous foot exchange, :mod:`gaitregen.lip`) puts the exchange at
+  the middle of the double support.
+* after the last touchdown: final shift, ZMP linear from the last stance ankle to the midpoint of
+  the feet over ``T_w``, then standing for at least ``settle_time`` until ``duration``.
+
+Start/stop rule (step length ``L = velocity * step_time`` between consecutive footprints): the
+first and the second-to-last footprints advance ``L/2``, the others ``L``, and the last step
+closes the feet side by side. The pattern is thus symmetric in time: the first and the last swing
+travel ``L/2``, the steady ones ``2L``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from gaitregen.errors import GaitregenError
+from gaitregen.lip import lateral_limit_cycle, propagate, sagittal_steady_state
+from gaitregen.preview import PreviewController
+
+SUPPORT_DOUBLE = 0  # both feet on the ground (standing, weight shift, double support)
+SUPPORT_LEFT = 1  # the left foot alone supports
+SUPPORT_RIGHT = 2  # the right foot alone supports
+
+_FEET = ("left", "right")
+
+
+@dataclass(frozen=True, kw_only=True)
+class GaitParameters:
+    """What the initial pattern is made from.
+
+    Attributes:
+        com_height: LIP / cart-table COM height above the ground [m], from the caller's model.
+        pelvis_height: pelvis origin height above the ground [m], kept constant, from the caller.
+        velocity: average forward velocity [m/s]; 0 = stepping in place (paper Sec. IV-B).
+        step_time: full step duration incl. double support [s]; paper T_ref = 1 s (Sec. II-B).
+        step_width: lateral distance between the feet [m]; 0.145 m as in the project scenarios
+            (../shared/SPEC.md).
+        double_support_time: double support per step [s]; assumed 0.1 s (the paper gives none).
+        swing_height: swing ankle apex above its ground height [m]; assumed 0.04 m.
+        standing_time: standing before the weight shift [s].
+        settle_time: minimum standing after the final shift [s]; assumed 1.0 s, about 4 LIP time
+            constants for COMAN (k = 0.23 s), enough for the COM to come to rest.
+        duration: total pattern length [s]; as many steps as fit, then standing.
+        ankle_height: ankle axis above the sole [m]; 0.09 m for COMAN
+            (../shared/reference/coman/FACTS.md, URDF ``l_sole`` at z = -0.09).
+        first_swing_foot: ``"right"`` (first stance foot left) or ``"left"``.
+    """
+
+    com_height: float
+    pelvis_height: float
+    velocity: float = 0.0
+    step_time: float = 1.0
+    step_width: float = 0.145
+    double_support_time: float = 0.1
+    swing_height: float = 0.04
+    standing_time: float = 1.0
+    settle_time: float = 1.0
+    duration: float = 20.0
+    ankle_height: float = 0.09
+    first_swing_foot: str = "right"
+
+    def __post_init__(self):
+        for name in ("com_height", "pelvis_height", "step_time", "step_width",
+                     "double_support_time", "duration"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0.0):
+                raise GaitregenError(f"GaitParameters.{name} must be > 0, got {value!r}")
+        for name in ("swing_height", "standing_time", "settle_time", "ankle_height"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0.0):
+                raise GaitregenError(f"GaitParameters.{name} must be >= 0, got {value!r}")
+        if not np.isfinite(self.velocity):
+            raise GaitregenError(f"GaitParameters.velocity must be finite, got {self.velocity!r}")
+        if not self.double_support_time < self.step_time:
+            raise GaitregenError(
+                f"GaitParameters.double_support_time must be < step_time = {self.step_time!r} s, "
+                f"got {self.double_support_time!r}")
+        if self.first_swing_foot not in _FEET:
+            raise GaitregenError(f"GaitParameters.first_swing_foot must be 'left' or 'right', "
+                                 f"got {self.first_swing_foot!r}")
+
+    @property
+    def step_length(self) -> float:
+        """Steady distance between consecutive footprints ``velocity * step_time`` [m]."""
+        return self.velocity * self.step_time
+
+    @property
+    def single_support_time(self) -> float:
+        """``step_time - double_support_time`` [s]."""
+        return self.step_time - self.double_support_time
+
+    @property
+    def weight_shift_time(self) -> float:
+        """Initial and final ZMP shift between the feet midpoint and a foot [s].
+
+        Assumed ``step_time / 2``: from standing at rest, a gentler shift than the in-gait double
+        support keeps the first lateral sway close to the limit cycle's.
+        """
+        return 0.5 * self.step_time
+
+
+@dataclass(frozen=True)
+class Footstep:
+    """One planned step.
+
+    Attributes:
+        index: 1-based; step 1 is the first swing.
+        foot: the swing foot that lands, ``"left"`` or ``"right"``.
+        start_time: lift-off of the swing foot [s].
+        duration: planned step duration, single support and the following double support [s].
+        single_support_time: swing duration [s]; touchdown at ``start_time + single_support_time``.
+        landing_in_world: ankle position ``(x, y)`` where the swing foot lands [m].
+    """
+
+    index: int
+    foot: str
+    start_time: float
+    duration: float
+    single_support_time: float
+    landing_in_world: tuple[float, float]
+
+    @property
+    def stance_foot(self) -> str:
+        """The foot that supports during this step's single support."""
+        return "left" if self.foot == "right" else "right"
+
+    @property
+    def touchdown_time(self) -> float:
+        """Touchdown of the swing foot [s]."""
+        return self.start_time + self.single_support_time
+
+
+class MultiBodyModel(Protocol):
+    """What the two-stage preview control needs from a robot model (feet flat, pelvis upright)."""
+
+    def com_in_world(self, pelvis_in_world: np.ndarray, l_ankle_in_world: np.ndarray,
+                     r_ankle_in_world: np.ndarray) -> np.ndarray:
+        """Whole-body COM (N, 3) [m] for pelvis and ankle positions (N, 3) each [m]."""
+        ...
+
+    def zmp_in_world(self, dt: float, pelvis_in_world: np.ndarray,
+                     l_ankle_in_world: np.ndarray, r_ankle_in_world: np.ndarray) -> np.ndarray:
+        """Multi-body ZMP on the ground (N, 2) [m] of trajectories (N, 3) sampled at ``dt`` [s]."""
+        ...
+
+
+@dataclass(frozen=True, eq=False)
+class PatternSample:
+    """Every pattern quantity at one time, linearly interpolated (see :class:`GaitPattern`)."""
+
+    time: float
+    com_in_world: np.ndarray
+    com_velocity_in_world: np.ndarray
+    zmp_reference_in_world: np.ndarray
+    pelvis_in_world: np.ndarray
+    l_ankle_in_world: np.ndarray
+    r_ankle_in_world: np.ndarray
+    support: int
+
+
+# name and width of the interpolated columns of GaitPattern, in PatternSample order
+_SAMPLED = (("com_in_world", 3), ("com_velocity_in_world", 3), ("zmp_reference_in_world", 2),
+            ("pelvis_in_world", 3), ("l_ankle_in_world", 3), ("r_ankle_in_world", 3))
+
+
+@dataclass(frozen=True, eq=False)
+class GaitPattern:
+    """A gait pattern on a uniform time grid; the arrays are copied and made read-only.
+
+    Attributes:
+        time: sample times (N,) [s], uniform spacing ``dt``.
+        com_in_world: COM reference (N, 3) [m]: the preview-control COM, z = com_height.
+        com_velocity_in_world: its velocity (N, 3) [m/s].
+        zmp_reference_in_world: ZMP reference on the ground (N, 2) [m].
+        pelvis_in_world: pelvis origin (N, 3) [m], orientation upright.
+        l_ankle_in_world, r_ankle_in_world: ankle positions (N, 3) [m], feet flat.
+        support: (N,) int8, ``SUPPORT_DOUBLE`` (0), ``SUPPORT_LEFT`` (1), ``SUPPORT_RIGHT`` (2).
+        footsteps: the planned steps.
+        multibody_zmp_in_world: ZMP (N, 2) [m] of the final motion on the multi-body model (the
+            cart-table ZMP of the COM when planned without one), for checking.
+        multibody_com_in_world: COM (N, 3) [m] of the final motion on the multi-body model (equal
+            to ``com_in_world`` without one); it differs from ``com_in_world`` by the second-stage
+            corrections.
+        steady_lip_com_in_world: closed-form LIP COM (N, 2) [m] with the steady limit cycle
+            (:mod:`gaitregen.lip`) during the steady steps, NaN elsewhere.
+        parameters: what the pattern was made from, or None.
+    """
+
+    time: np.ndarray
+    com_in_world: np.ndarray
+    com_velocity_in_world: np.ndarray
+    zmp_reference_in_world: np.ndarray
+    pelvis_in_world: np.ndarray
+    l_ankle_in_world: np.ndarray
+    r_ankle_in_world: np.ndarray
+    support: np.ndarray
+    footsteps: tuple[Footstep, ...]
+    multibody_zmp_in_world: np.ndarray
+    multibody_com_in_world: np.ndarray
+    steady_lip_com_in_world: np.ndarray
+    parameters: GaitParameters | None = None
+    _columns: np.ndarray = field(init=False, repr=False)
+    _start_time: float = field(init=False, repr=False)
+    _samples_per_second: float = field(init=False, repr=False)
+
+    def __post_init__(self):
+        time = _frozen_copy(self.time, float)
+        count = time.shape[0]
+        if time.ndim != 1 or count < 2:
+            raise GaitregenError(f"GaitPattern.time must have shape (N,), N >= 2, got {time.shape}")
+        dt = (time[-1] - time[0]) / (count - 1)
+        if not dt > 0.0 or not np.allclose(np.diff(time), dt, rtol=0.0, atol=1e-9):
+            raise GaitregenError("GaitPattern.time must be uniformly spaced and increasing")
+        object.__setattr__(self, "time", time)
+        widths = dict(_SAMPLED, multibody_zmp_in_world=2, multibody_com_in_world=3,
+                      steady_lip_com_in_world=2)
+        for name, width in widths.items():
+            array = _frozen_copy(getattr(self, name), float)
+            if array.shape != (count, width):
+                raise GaitregenError(
+                    f"GaitPattern.{name} must have shape ({count}, {width}), got {array.shape}")
+            object.__setattr__(self, name, array)
+        support = _frozen_copy(self.support, np.int8)
+        if support.shape != (count,):
+            raise GaitregenError(f"GaitPattern.support must have shape ({count},), "
+                                 f"got {support.shape}")
+        object.__setattr__(self, "support", support)
+        object.__setattr__(self, "footsteps", tuple(self.footsteps))
+        columns = np.ascontiguousarray(np.hstack([getattr(self, name) for name, _ in _SAMPLED]))
+        columns.setflags(write=False)
+        object.__setattr__(self, "_columns", columns)
+        object.__setattr__(self, "_start_time", float(time[0]))
+        object.__setattr__(self, "_samples_per_second", float(1.0 / dt))
+
+    @property
+    def dt(self) -> float:
+        """Sample spacing [s]."""
+        return 1.0 / self._samples_per_second
+
+    @property
+    def duration(self) -> float:
+        """Time from the first to the last sample [s]."""
+        return float(self.time[-1] - self.time[0])
+
+    def sample(self, time: float) -> PatternSample:
+        """All interpolated quantities at ``time`` [s], held constant outside the grid.
+
+        Linear interpolation between the two neighbouring samples; ``support`` is the earlier
+        sample's. Cheap enough for every tick of a 1 kHz loop (index arithmetic, one small row).
+        """
+        last = self._columns.shape[0] - 1
+        position = (time - self._start_time) * self._samples_per_second
+        # the 1e-9 sample makes a time on a grid point (up to rounding) select that point
+        index = min(int(position + 1e-9), last) if position > 0.0 else 0
+        support = int(self.support[index])
+        if index == last:
+            index -= 1
+        weight = min(max(position - index, 0.0), 1.0)
+        below = self._columns[index]
+        row = below + weight * (self._columns[index + 1] - below)
+        return PatternSample(time=float(time), com_in_world=row[0:3],
+                             com_velocity_in_world=row[3:6], zmp_reference_in_world=row[6:8],
+                             pelvis_in_world=row[8:11], l_ankle_in_world=row[11:14],
+                             r_ankle_in_world=row[14:17], support=support)
+
+
+def plan_footsteps(params: GaitParameters) -> tuple[Footstep, ...]:
+    """Footsteps filling ``params.duration`` by the module's timeline and start/stop rule."""
+    step_time = params.step_time
+    first_lift_off = params.standing_time + params.weight_shift_time
+    # the last touchdown, the final shift and the settling must fit in the duration
+    room = (params.duration - first_lift_off - params.single_support_time
+            - params.weight_shift_time - params.settle_time)
+    count = int(np.floor(room / step_time + 1e-9)) + 1 if room >= -1e-9 else 0
+    if count == 0:
+        logging.getLogger("gaitregen").info(
+            "pattern of %.3f s has no room for a step: standing only", params.duration)
+    swing_foot = params.first_swing_foot
+    feet_x = {"left": 0.0, "right": 0.0}
+    half_width = 0.5 * params.step_width
+    footsteps = []
+    for index in range(1, count + 1):
+        if index == count:
+            advance = 0.0  # close the feet side by side
+        elif index == 1 or index == count - 1:
+            advance = 0.5 * params.step_length
+        else:
+            advance = params.step_length
+        stance_foot = "left" if swing_foot == "right" else "right"
+        feet_x[swing_foot] = feet_x[stance_foot] + advance
+        footsteps.append(Footstep(
+            index=index, foot=swing_foot, start_time=first_lift_off + (index - 1) * step_time,
+            duration=step_time, single_support_time=params.single_support_time,
+            landing_in_world=(feet_x[swing_foot],
+                              half_width if swing_foot == "left" else -half_width)))
+        swing_foot = stance_foot
+    return tuple(footsteps)
+
+
+def generate_pattern(params: GaitParameters, dt: float = 0.01,
+                     multibody: MultiBodyModel | None = None,
+                     preview: PreviewController | None = None,
+                     multibody_passes: int = 2) -> GaitPattern:
+    """The initial gait pattern (paper Sec. II-A).
+
+    Args:
+        params: gait parameters.
+        dt: sample spacing [s]; 0.01 s, the paper's 10 ms reference period (Sec. II-A).
+        multibody: robot model for the two-stage preview control; None plans for a single mass
+            (pelvis horizontal position = COM's).
+        preview: a prebuilt controller with the same ``dt`` and ``com_height``, or None to build
+            one with the default weights.
+        multibody_passes: ZMP corrections of the second stage (ignored without ``multibody``).
+
+    Returns:
+        The pattern, sampled from 0 to ``params.duration``.
+    """
+    if not (np.isfinite(dt) and dt > 0.0):
+        raise GaitregenError(f"dt must be > 0 s, got {dt!r}")
+    if multibody_passes < 0:
+        raise GaitregenError(f"multibody_passes must be >= 0, got {multibody_passes!r}")
+    if preview is None:
+        preview = PreviewController(dt, params.com_height)
+    elif abs(preview.dt - dt) > 1e-12 or abs(preview.com_height - params.com_height) > 1e-9:
+        raise GaitregenError(
+            f"preview controller built for dt = {preview.dt} s, com_height = "
+            f"{preview.com_height} m; the pattern needs {dt} s, {params.com_height} m")
+
+    time = np.arange(round(params.duration / dt) + 1) * dt
+    footsteps = plan_footsteps(params)
+    zmp_reference = _zmp_reference(params, footsteps, time)
+    support = _support(footsteps, time)
+    l_ankle, r_ankle = _ankle_trajectories(params, footsteps, time)
+
+    cart = preview.track(zmp_reference, initial_position=zmp_reference[0])
+    count = time.shape[0]
+    com = np.empty((count, 3))
+    com[:, :2] = cart.position
+    com[:, 2] = params.com_height
+    com_velocity = np.zeros((count, 3))
+    com_velocity[:, :2] = cart.velocity
+
+    pelvis = np.empty((count, 3))
+    pelvis[:, :2] = cart.position
+    pelvis[:, 2] = params.pelvis_height
+    if multibody is None:
+        multibody_zmp = cart.zmp
+        multibody_com = com
+    else:
+        pelvis, sensitivity = _match_multibody_com(multibody, cart.position, pelvis,
+                                                   l_ankle, r_ankle)
+        pelvis, multibody_com, multibody_zmp = _correct_multibody_zmp(
+            multibody, preview, zmp_reference, pelvis, l_ankle, r_ankle, sensitivity,
+            multibody_passes)
+
+    return GaitPattern(
+        time=time, com_in_world=com, com_velocity_in_world=com_velocity,
+        zmp_reference_in_world=zmp_reference, pelvis_in_world=pelvis,
+        l_ankle_in_world=l_ankle, r_ankle_in_world=r_ankle, support=support,
+        footsteps=footsteps, multibody_zmp_in_world=multibody_zmp,
+        multibody_com_in_world=multibody_com,
+        steady_lip_com_in_world=_steady_lip_com(params, footsteps, time), parameters=params)
+
+
+def _zmp_reference(params: GaitParameters, footsteps, time: np.ndarray) -> np.ndarray:
+    """Piecewise-linear ZMP reference (N, 2) [m] through the timeline's breakpoints."""
+    feet = {"left": np.array([0.0, 0.5 * params.step_width]),
+            "right": np.array([0.0, -0.5 * params.step_width])}
+    midpoint = 0.5 * (feet["left"] + feet["right"])
+    knots = [(0.0, midpoint), (params.standing_time, midpoint)]
+    for step in footsteps:
+        stance = feet[step.stance_foot]
+        knots += [(step.start_time, stance), (step.touchdown_time, stance)]
+        feet[step.foot] = np.array(step.landing_in_world)
+    if footsteps:
+        midpoint = 0.5 * (feet["left"] + feet["right"])
+        knots.append((footsteps[-1].touchdown_time + params.weight_shift_time, midpoint))
+    knot_time = np.array([t for t, _ in knots])
+    knot_zmp = np.array([zmp for _, zmp in knots])
+    return np.stack([np.interp(time, knot_time, knot_zmp[:, axis]) for axis in range(2)], axis=1)
+
+
+def _support(footsteps, time: np.ndarray) -> np.ndarray:
+    """Support phase per sample (N,) int8."""
+    support = np.full(time.shape, SUPPORT_DOUBLE, dtype=np.int8)
+    for step in footsteps:
+        single = (time >= step.start_time - 1e-9) & (time < step.touchdown_time - 1e-9)
+        support[single] = SUPPORT_LEFT if step.stance_foot == "left" else SUPPORT_RIGHT
+    return support
+
+
+def _ankle_trajectories(params: GaitParameters, footsteps, time: np.ndarray):
+    """Left and right ankle positions (N, 3) [m].
+
+    The swing ankle moves during single support with the quintic ``s = 10 u^3 - 15 u^4 + 6 u^5``
+    in x and y (zero velocity and acceleration at lift-off and touchdown) and rises by
+    ``swing_height * 64 u^3 (1 - u)^3`` in z (apex at mid swing, zero velocity and acceleration
+    at both ends), with ``u`` the swing phase in [0, 1].
+    """
+    half_width = 0.5 * params.step_width
+    ankles = {"left": np.tile([0.0, half_width, params.ankle_height], (time.shape[0], 1)),
+              "right": np.tile([0.0, -half_width, params.ankle_height], (time.shape[0], 1))}
+    for step in footsteps:
+        ankle = ankles[step.foot]
+        first, landed = np.searchsorted(time, [step.start_time - 1e-9,
+                                               step.touchdown_time - 1e-9])
+        lift_off = ankle[first, :2].copy()
+        landing = np.array(step.landing_in_world)
+        phase = (time[first:landed] - step.start_time) / step.single_support_time
+        blend = phase**3 * (10.0 - 15.0 * phase + 6.0 * phase**2)
+        ankle[first:landed, :2] = lift_off + blend[:, None] * (landing - lift_off)
+        ankle[first:landed, 2] = (params.ankle_height
+                                  + params.swing_height * 64.0 * (phase * (1.0 - phase))**3)
+        ankle[landed:, :2] = landing
+    return ankles["left"], ankles["right"]
+
+
+def _steady_lip_com(params: GaitParameters, footsteps, time: np.ndarray) -> np.ndarray:
+    """LIP COM (N, 2) [m] on the limit cycle during the steady steps (3 .. n-2), NaN elsewhere.
+
+    A steady step has full-length footprints on both sides of its stance foot; its LIP phase
+    runs from the foot exchange at the middle of the preceding double support for ``step_time``.
+    """
+    lip_com = np.full((time.shape[0], 2), np.nan)
+    x_exchange, x_velocity = sagittal_steady_state(params.step_time, params.step_length,
+                                                   params.com_height)
+    landings = {"left": (0.0, 0.5 * params.step_width), "right": (0.0, -0.5 * params.step_width)}
+    for step in footsteps:
+        stance = landings[step.stance_foot]
+        if 3 <= step.index <= len(footsteps) - 2:
+            exchange_time = step.start_time - 0.5 * params.double_support_time
+            inside = (time >= exchange_time) & (time < exchange_time + params.step_time)
+            elapsed = time[inside] - exchange_time
+            y_exchange, y_velocity = lateral_limit_cycle(params.step_time, params.step_width,
+                                                         params.com_height, step.stance_foot)
+            lip_com[inside, 0] = stance[0] + propagate(x_exchange, x_velocity, elapsed,
+                                                       params.com_height)[0]
+            lip_com[inside, 1] = stance[1] + propagate(y_exchange, y_velocity, elapsed,
+                                                       params.com_height)[0]
+        landings[step.foot] = step.landing_in_world
+    return lip_com
+
+
+def _match_multibody_com(model: MultiBodyModel, com_target_xy: np.ndarray, pelvis: np.ndarray,
+                         l_ankle: np.ndarray, r_ankle: np.ndarray, tolerance: float = 1e-6,
+                         max_iterations: int = 10):
+    """Stage 2: pelvis horizontal trajectory whose multi-body COM equals the target (N, 2) [m].
+
+    Chord iteration ``pelvis += (target - com) / s`` for all samples at once, with the per-axis
+    sensitivity ``s = d com / d pelvis`` estimated once by a 1 cm finite difference (about the
+    fraction of the mass carried by the pelvis; ``s = 1`` is the plain fixed-point iteration).
+    ``tolerance`` [m] on the largest COM error.
+
+    Returns:
+        ``(pelvis (N, 3), sensitivity (2,))``.
+    """
+    pelvis = pelvis.copy()
+    com = np.asarray(model.com_in_world(pelvis, l_ankle, r_ankle), dtype=float)
+    probe = 0.01  # [m] finite-difference step, assumed: well inside the leg's reach
+    shifted = pelvis.copy()
+    shifted[:, :2] += probe
+    com_shifted = np.asarray(model.com_in_world(shifted, l_ankle, r_ankle), dtype=float)
+    sensitivity = np.mean(com_shifted[:, :2] - com[:, :2], axis=0) / probe
+    if not np.all(sensitivity > 0.05):
+        raise GaitregenError(f"multi-body COM barely follows the pelvis (d com / d pelvis = "
+                             f"{sensitivity}); is com_in_world using the pelvis?")
+    for _ in range(max_iterations):
+        error = com_target_xy - com[:, :2]
+        if np.max(np.abs(error)) < tolerance:
+            break
+        pelvis[:, :2] += error / sensitivity
+        com = np.asarray(model.com_in_world(pelvis, l_ankle, r_ankle), dtype=float)
+    else:
+        logging.getLogger("gaitregen").warning(
+            "multi-body COM matched to %.2e m only after %d iterations",
+            np.max(np.abs(com_target_xy - com[:, :2])), max_iterations)
+    return pelvis, sensitivity
+
+
+def _correct_multibody_zmp(model: MultiBodyModel, preview: PreviewController,
+                           zmp_reference: np.ndarray, pelvis: np.ndarray, l_ankle: np.ndarray,
+                           r_ankle: np.ndarray, sensitivity: np.ndarray, passes: int):
+    """Stage 3 (Kajita's second preview stage), ``passes`` times.
+
+    The ZMP error ``zmp_reference - zmp_multibody`` is fed to the preview controller (from rest);
+    the COM correction it returns, divided by the pelvis-to-COM ``sensitivity`` (2,) of stage 2,
+    is added to the pelvis.
+
+    Returns:
+        ``(pelvis (N, 3), multibody COM (N, 3), multibody ZMP (N, 2))`` of the final motion.
+    """
+    pelvis = pelvis.copy()
+    dt = preview.dt
+    zmp = np.asarray(model.zmp_in_world(dt, pelvis, l_ankle, r_ankle), dtype=float)
+    for _ in range(passes):
+        correction = preview.track(zmp_reference - zmp).position
+        pelvis[:, :2] += correction / sensitivity
+        zmp = np.asarray(model.zmp_in_world(dt, pelvis, l_ankle, r_ankle), dtype=float)
+    com = np.asarray(model.com_in_world(pelvis, l_ankle, r_ankle), dtype=float)
+    return pelvis, com, zmp
+
+
+def _frozen_copy(value, dtype) -> np.ndarray:
+    array = np.array(value, dtype=dtype, copy=True)
+    array.setflags(write=False)
+    return array
