@@ -1,0 +1,242 @@
+"""The ``gaitregen`` command line (SPEC.md, "Command line").
+
+Exit status: 0 the run completed (fallen or not); 1 internal error; 2 bad input (one line on
+stderr naming the file, the key and the problem; nothing written); 130 interrupted by Ctrl-C.
+
+``run --out DIR`` refuses a DIR that exists and is not empty (exit 2) rather than mixing two
+runs' files or picking another directory behind a script's back; an existing empty DIR is used.
+The default DIR, ``runs/<name>-<UTC time>``, gets a ``-2``, ``-3``, ... suffix if two runs start
+in the same second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import importlib
+import logging
+import sys
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NoReturn
+
+from gaitregen import __version__
+from gaitregen.errors import ScenarioError
+from gaitregen.scenario import Scenario, load_scenario
+
+EXIT_OK = 0
+EXIT_INTERNAL_ERROR = 1
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, the shell convention
+
+RUNS_DIR = Path("runs")
+"""Parent of the default output directories, relative to the working directory."""
+
+logger = logging.getLogger("gaitregen")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status (the console script exits with it)."""
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exit_:  # --help, --version (0) or a usage error (2), already printed
+        return exit_.code if isinstance(exit_.code, int) else EXIT_BAD_INPUT
+    _configure_logging(args.debug)
+    return args.handler(args)
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors in one line, like every other bad input."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true",
+                        help="show the traceback of internal errors and debug logs")
+    parser = _Parser(prog="gaitregen", description="Humanoid push recovery by online gait "
+                     "regeneration (Kryczka et al., IROS 2015) on MuJoCo.")
+    parser.add_argument("--version", action="version", version=f"gaitregen {__version__}")
+    commands = parser.add_subparsers(metavar="COMMAND", required=True)
+
+    run = commands.add_parser("run", parents=[common], help="run one experiment headless",
+                              description="Run one experiment; writes DIR/trace.mcap and "
+                              "DIR/summary.json.")
+    run.add_argument("scenario", metavar="SCENARIO.toml", help="scenario file")
+    run.add_argument("--set", dest="overrides", action="append", default=[],
+                     metavar="KEY=VALUE",
+                     help="override a scenario key, e.g. gait.step_time=0.8 or push.0.force=90 "
+                     "(repeatable)")
+    run.add_argument("--out", type=Path, metavar="DIR",
+                     help="output directory, new or empty (default: runs/<name>-<UTC time>)")
+    run.add_argument("--seed", type=_seed, metavar="N", help="override the scenario's seed")
+    run.set_defaults(handler=_run)
+
+    view = commands.add_parser("view", parents=[common], help="show a trace in Rerun")
+    view.add_argument("trace", metavar="TRACE.mcap")
+    view.add_argument("--save", metavar="FILE.rrd", help="write the .rrd without a viewer")
+    view.set_defaults(handler=_not_implemented("view"))
+
+    plot = commands.add_parser("plot", parents=[common], help="write PNG figures of a trace")
+    plot.add_argument("trace", metavar="TRACE.mcap")
+    plot.add_argument("--out", type=Path, metavar="DIR")
+    plot.set_defaults(handler=_not_implemented("plot"))
+
+    bench = commands.add_parser("bench", parents=[common], help="solver and loop benchmarks")
+    bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    bench.set_defaults(handler=_not_implemented("bench"))
+    return parser
+
+
+def _seed(text: str) -> int:
+    try:
+        seed = int(text)
+    except ValueError:
+        seed = -1
+    if seed < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return seed
+
+
+def _not_implemented(command: str) -> Callable[[argparse.Namespace], int]:
+    def handler(args: argparse.Namespace) -> int:
+        print(f"gaitregen {command}: not implemented yet", file=sys.stderr)
+        return EXIT_INTERNAL_ERROR
+
+    return handler
+
+
+def _run(args: argparse.Namespace) -> int:
+    overrides = [*args.overrides, *([f"seed={args.seed}"] if args.seed is not None else [])]
+    try:
+        scenario = load_scenario(args.scenario, overrides)
+    except ScenarioError as error:
+        return _bad_input(str(error))
+    out_dir = args.out if args.out is not None else _default_out_dir(scenario.name)
+    if args.out is not None and out_dir.exists():
+        if not out_dir.is_dir():
+            return _bad_input(f"--out {out_dir}: exists and is not a directory")
+        if any(out_dir.iterdir()):
+            return _bad_input(f"--out {out_dir}: directory is not empty; remove it or choose "
+                              "another (runs are never overwritten)")
+
+    progress = _Progress(enabled=sys.stderr.isatty())
+    wall_start = time.monotonic()
+    try:
+        try:
+            run_experiment = importlib.import_module("gaitregen.experiment").run_experiment
+            out_dir.mkdir(parents=True, exist_ok=True)
+            summary = run_experiment(scenario, out_dir, progress=progress)
+        finally:
+            progress.finish()
+    except KeyboardInterrupt:
+        trace = out_dir / "trace.mcap"
+        kept = f"the trace of what was simulated is in {trace}" if trace.exists() else \
+            "nothing was simulated"
+        print(f"gaitregen: interrupted; {kept}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except ScenarioError as error:  # bad input only the experiment can see (the real plan)
+        return _bad_input(str(error))
+    except Exception as error:  # noqa: BLE001 - the CLI's last resort: report, exit 1
+        if args.debug:
+            traceback.print_exc()
+        first_line = (str(error).splitlines() or [""])[0]
+        hint = "" if args.debug else " (run with --debug for the traceback)"
+        print(f"gaitregen: internal error: {type(error).__name__}: {first_line}{hint}",
+              file=sys.stderr)
+        return EXIT_INTERNAL_ERROR
+    print(_summary_text(scenario, summary, out_dir, time.monotonic() - wall_start))
+    return EXIT_OK
+
+
+def _bad_input(message: str) -> int:
+    print(f"gaitregen: error: {message}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def _default_out_dir(name: str) -> Path:
+    stamp = datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
+    out_dir = RUNS_DIR / f"{name}-{stamp}"
+    suffix = 2
+    while out_dir.exists():
+        out_dir = RUNS_DIR / f"{name}-{stamp}-{suffix}"
+        suffix += 1
+    return out_dir
+
+
+def _summary_text(scenario: Scenario, summary: dict[str, Any], out_dir: Path,
+                  wall_s: float) -> str:
+    """A few lines for a human: outcome, steps, COM error, speed, where the files are."""
+    if summary.get("fell"):
+        outcome = f"FELL at {_number(summary.get('fall_time'))} s ({summary.get('fall_reason')})"
+    else:
+        outcome = "did not fall"
+    sim_s = summary.get("sim_time", scenario.duration)
+    wall_s = summary.get("wall_time") or wall_s
+    speed = f" ({sim_s / wall_s:.1f}x real time)" if sim_s and wall_s else ""
+    steps = len(summary.get("steps", []))
+    com_error = _number(summary.get("max_com_error"))
+    return "\n".join([
+        f"{scenario.name} (seed {scenario.seed}): {outcome}",
+        f"  steps: {steps}, max COM error: {com_error} m",
+        f"  simulated {_number(sim_s)} s in {_number(wall_s)} s{speed}",
+        f"  output: {out_dir}",
+    ])
+
+
+def _number(value: Any) -> str:
+    return f"{value:.3g}" if isinstance(value, (int, float)) else "?"
+
+
+class _Progress:
+    """``progress(sim_time_s, total_s)`` callback: one updating line on a terminal."""
+
+    def __init__(self, *, enabled: bool):
+        self._enabled = enabled
+        self._origin: tuple[float, float] | None = None  # (wall [s], sim [s]) at the first call
+        self._shown = False
+
+    def __call__(self, sim_time_s: float, total_s: float) -> None:
+        if not self._enabled:
+            return
+        now = time.monotonic()
+        if self._origin is None:
+            self._origin = (now, sim_time_s)
+        wall_s, sim_s = now - self._origin[0], sim_time_s - self._origin[1]
+        speed = f"  {sim_s / wall_s:5.1f}x real time" if wall_s > 0.0 else ""
+        sys.stderr.write(f"\r  sim {sim_time_s:7.2f} / {total_s:.2f} s{speed}\033[K")
+        sys.stderr.flush()
+        self._shown = True
+
+    def finish(self) -> None:
+        """End the progress line so the next output starts on a fresh line."""
+        if self._shown:
+            sys.stderr.write("\n")
+            sys.stderr.flush()
+            self._shown = False
+
+
+class _StderrHandler(logging.StreamHandler):  # type: ignore[type-arg]
+    """Logs to whatever ``sys.stderr`` is at the time (tests swap it)."""
+
+    @property  # type: ignore[override]
+    def stream(self) -> Any:
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value: Any) -> None:
+        pass
+
+
+_LOG_HANDLER = _StderrHandler()
+_LOG_HANDLER.setFormatter(logging.Formatter("gaitregen: %(levelname)s: %(message)s"))
+
+
+def _configure_logging(debug: bool) -> None:
+    if _LOG_HANDLER not in logger.handlers:
+        logger.addHandler(_LOG_HANDLER)
+    logger.setLevel(logging.DEBUG if debug else logging.WARNING)
