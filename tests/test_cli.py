@@ -188,7 +188,7 @@ def test_non_empty_out_dir_is_refused(workdir, experiment, capsys):
     previous.mkdir()
     (previous / "summary.json").write_text("{}")
     code, out, err = run_main(capsys, "run", "scenario.toml", "--out", "old")
-    assert code == 2
+    assert code == 2 and out == ""
     assert err.count("\n") == 1 and "--out old: directory is not empty" in err
     assert (previous / "summary.json").read_text() == "{}"
     assert experiment.calls == []
@@ -202,7 +202,7 @@ def test_out_pointing_to_a_file_is_refused(workdir, experiment, capsys):
 def test_ctrl_c_exits_130_with_a_finished_trace(workdir, experiment, capsys):
     experiment.behaviour = "interrupt"
     code, out, err = run_main(capsys, "run", "scenario.toml", "--out", "out")
-    assert code == 130
+    assert code == 130 and out == ""
     assert "interrupted" in err and "out/trace.mcap" in err
     assert len(read_trace(workdir / "out" / "trace.mcap")["/fault"]) == 1
 
@@ -210,7 +210,7 @@ def test_ctrl_c_exits_130_with_a_finished_trace(workdir, experiment, capsys):
 def test_internal_error_is_one_line_without_debug(workdir, experiment, capsys):
     experiment.behaviour = "error"
     code, out, err = run_main(capsys, "run", "scenario.toml")
-    assert code == 1
+    assert code == 1 and out == ""
     assert err == ("gaitregen: internal error: RuntimeError: solver exploded "
                    "(run with --debug for the traceback)\n")
 
