@@ -57,6 +57,24 @@ def leg_ik(side: str, pelvis_position: np.ndarray, pelvis_rotation: np.ndarray,
     pelvis_position = np.asarray(pelvis_position, dtype=float)
     pelvis_rotation = np.asarray(pelvis_rotation, dtype=float)
     hip = pelvis_position + pelvis_rotation @ np.array([0.0, sign * HIP_OFFSET_Y, 0.0])
+    return _solve(hip, pelvis_rotation, ankle_position, foot_rotation)
+
+
+_HIP_OFFSETS = np.array([[0.0, HIP_OFFSET_Y, 0.0], [0.0, -HIP_OFFSET_Y, 0.0]])   # left, right
+
+
+def legs_ik(pelvis_position: np.ndarray, pelvis_rotation: np.ndarray, ankle_positions: np.ndarray,
+            foot_rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both legs in one call: ankle_positions (2, 3) and foot_rotations (2, 3, 3) as (left, right).
+
+    Returns angles (2, 6) [rad] and reachable (2,), same conventions as leg_ik.
+    """
+    pelvis_rotation = np.asarray(pelvis_rotation, dtype=float)
+    hips = np.asarray(pelvis_position, dtype=float) + _HIP_OFFSETS @ pelvis_rotation.T
+    return _solve(hips, pelvis_rotation, ankle_positions, foot_rotations)
+
+
+def _solve(hip, pelvis_rotation, ankle_position, foot_rotation):
     foot_rotation = np.asarray(foot_rotation, dtype=float)
     r_foot = (_t(foot_rotation) @ (hip - np.asarray(ankle_position, dtype=float))[..., None])[..., 0]
     a, b = THIGH_LENGTH, SHANK_LENGTH

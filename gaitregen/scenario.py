@@ -95,7 +95,8 @@ class GaitConfig:
         1.0, "s", "standing still before the first weight shift (assumed)", ge=0.2
     )
     first_swing_foot: str = _param(
-        "right", "", "foot lifted first (assumed)", choices=FOOT_CHOICES
+        "left", "", "foot lifted first (assumed; SPEC.md's example has step 1 landing left)",
+        choices=FOOT_CHOICES
     )
 
     def _problems(self) -> Iterator[tuple[str, str]]:

@@ -246,20 +246,23 @@ def write_mjcf(urdf: Path, out: Path) -> None:
            position-loop bandwidth), kp = spring stiffness [N m/rad], kv = spring damping [N m s/rad],
            forcerange = torque limit [N m] (assumed, FACTS.md sec. 5). -->
       <position timeconst="0.005" inheritrange="1"/>
+      <!-- Link-side viscous damping 3.0 N m s/rad: URDF <dynamics damping="3.0"> of every leg, torso
+           and arm joint (FACTS.md sec. 1); gearbox and bearing losses seen at the link. -->
+      <joint damping="3.0"/>
       <default class="sea_compliant">
         <!-- HipSag, KneeSag, AnkSag, WaistSag, WaistYaw: K = 395.46 N m/rad, D = 0.198 N m s/rad -->
-        <joint damping="0" armature="0"/>
+        <joint armature="0"/>
         <position kp="395.46" kv="0.198" forcerange="-50 50"/>
       </default>
       <default class="sea_stiff">
         <!-- HipLat, HipYaw, AnkLat, WaistLat, ShYaw: K = 8400 N m/rad ("rigid"), D = 4.2 N m s/rad.
              Rigidly coupled, so the reflected rotor inertia J_m = 0.1387 kg m^2 is link armature. -->
-        <joint damping="0" armature="0.1387"/>
+        <joint armature="0.1387"/>
         <position kp="8400" kv="4.2" forcerange="-50 50"/>
       </default>
       <default class="sea_arm">
         <!-- ShSag, ShLat, Elbj: K = 120 N m/rad, D = 0.198 N m s/rad; 25 N m limit (assumed). -->
-        <joint damping="0" armature="0"/>
+        <joint armature="0"/>
         <position kp="120" kv="0.198" forcerange="-25 25"/>
       </default>
       <default class="sole">

@@ -1,0 +1,113 @@
+"""Regression on the paper's experiment IV-A and on forward walking: full closed-loop runs.
+
+Each scenario runs once per session (module fixtures); together about 30 s of wall time.
+Outcomes that the issue asks for but this model does not reproduce yet are strict xfails: they
+run, their assertion is the issue's, and they turn into failures the day they start passing.
+"""
+
+import json
+
+import pytest
+
+from gaitregen.experiment import run_experiment
+from gaitregen.scenario import load_scenario
+from gaitregen.trace import read_metadata, read_trace
+
+pytestmark = pytest.mark.slow
+
+
+def _run(tmp_path_factory, name, overrides=()):
+    scenario = load_scenario(f"experiments/{name}.toml", list(overrides))
+    out = tmp_path_factory.mktemp(name)
+    summary = run_experiment(scenario, out)
+    return summary, out
+
+
+@pytest.fixture(scope="module")
+def feedback_on(tmp_path_factory):
+    return _run(tmp_path_factory, "com_feedback")
+
+
+@pytest.fixture(scope="module")
+def feedback_off(tmp_path_factory):
+    return _run(tmp_path_factory, "com_feedback", ["controller.feedback=false"])
+
+
+@pytest.fixture(scope="module")
+def walk_slow(tmp_path_factory):
+    return _run(tmp_path_factory, "walk")
+
+
+def _walking_start(summary):
+    return summary["steps"][0]["start"] if summary["steps"] else 0.0
+
+
+def test_without_feedback_the_compliant_robot_falls(feedback_off):
+    summary, _ = feedback_off
+    assert summary["fell"]
+    assert summary["fall_reason"]
+    # It stands the first second; it falls once it steps, and well within 15 s.
+    assert 1.5 < summary["fall_time"] < 15.0
+
+
+def test_feedback_keeps_the_com_on_its_reference(feedback_on, feedback_off):
+    on, out = feedback_on
+    off, _ = feedback_off
+    trace = read_trace(out / "trace.mcap")
+    reference = {round(t, 3): m["position"] for t, m in trace["/com/reference"]}
+    errors = [abs(m["position"][i] - reference[round(t, 3)][i]) for t, m in trace["/com/estimate"]
+              if t < 12.0 for i in (0, 1)]
+    # Regression guard: measured 0.022 m over the first 12 s (11 steps); the issue's 0.02 m over
+    # the whole run is the xfail below. Without feedback the error passes 0.1 m before the fall.
+    assert max(errors) < 0.025
+    assert off["max_com_error"] > 0.1
+    survived = on["fall_time"] if on["fell"] else on["sim_time"]
+    assert survived > off["fall_time"] + 10.0
+
+
+@pytest.mark.xfail(strict=True, reason="feet drift ~1.7 cm/step and the robot falls at ~26 s (README)")
+def test_feedback_completes_every_step_of_30_s(feedback_on):
+    summary, _ = feedback_on
+    assert not summary["fell"]
+    assert len(summary["steps"]) == summary["planned_steps"]
+    assert summary["max_com_error"] < 0.02
+
+
+def test_walking_at_paper_speed_completes_every_step(walk_slow):
+    summary, _ = walk_slow
+    assert not summary["fell"], summary["fall_reason"]
+    assert summary["sim_time"] == pytest.approx(30.0)
+    assert len(summary["steps"]) == summary["planned_steps"]
+    durations = [s["duration"] for s in summary["steps"]]
+    assert all(0.8 < d < 1.2 for d in durations), durations
+
+
+@pytest.mark.xfail(strict=True, reason="at 0.1 m/s the robot falls at ~14 s (README)")
+def test_walking_at_0_1_m_s(tmp_path_factory):
+    summary, _ = _run(tmp_path_factory, "walk", ["gait.velocity=0.1"])
+    assert not summary["fell"]
+
+
+def test_trace_has_the_spec_topics_and_metadata(feedback_off):
+    summary, out = feedback_off
+    trace = read_trace(out / "trace.mcap")
+    for topic in ("/com/reference", "/com/estimate", "/com/true", "/zmp/reference", "/zmp/measured",
+                  "/feet", "/step", "/regeneration", "/push", "/controller", "/joints"):
+        assert topic in trace
+    n = len(trace["/com/reference"])
+    assert n == pytest.approx(summary["sim_time"] / 0.01, abs=2)     # 100 Hz state topics
+    assert len(trace["/step"]) == len(summary["steps"])
+    assert any(m["kind"] == "fall" for _, m in trace["/fault"])
+    meta = read_metadata(out / "trace.mcap")
+    assert "com_feedback" in meta["scenario"]["toml"]
+    assert len(meta["gaitregen"]["model_sha256"]) == 64
+    assert json.loads((out / "summary.json").read_text()) == summary
+
+
+def test_same_scenario_same_trace(tmp_path):
+    scenario = load_scenario("experiments/com_feedback.toml", ["duration=2.5"])
+    a, b = tmp_path / "a", tmp_path / "b"
+    sa, sb = run_experiment(scenario, a), run_experiment(scenario, b)
+    sa.pop("wall_time"), sb.pop("wall_time")
+    assert sa == sb
+    assert (a / "trace.mcap").read_bytes() == (b / "trace.mcap").read_bytes()

@@ -1,0 +1,56 @@
+"""Two-stage COM feedback on a closed-form plant: the LIP whose COM follows the pelvis shift."""
+
+import numpy as np
+import pytest
+
+from gaitregen.feedback import ComFeedback, FeedbackGains
+
+OMEGA_SQ = 9.81 / 0.524     # LIP 1/k^2 [1/s^2] for COMAN's COM height
+
+
+def simulate(gains: FeedbackGains, sign: float = 1.0, seconds: float = 6.0, dt: float = 0.001):
+    """A compliant robot in one axis: the COM follows the commanded pelvis shift through a 2 Hz,
+    damping-ratio 0.3 spring (the lateral mode measured on the MuJoCo model); its ZMP is the LIP's
+    c - c''/w^2. Returns the COM error history (reference 0)."""
+    fb = ComFeedback(gains)
+    wn, zeta = 2 * np.pi * 2.0, 0.3
+    offset = 0.02               # [m] the COM starts 2 cm off its reference
+    c, v = offset, 0.0
+    errors = []
+    shift = 0.0
+    for _ in range(round(seconds / dt)):
+        acc = wn**2 * (offset + shift - c) - 2 * zeta * wn * v
+        zmp = c - acc / OMEGA_SQ
+        out = fb.update(np.zeros(3), np.zeros(3), np.array([c, 0, 0]), np.array([v, 0, 0]),
+                        np.zeros(2), np.array([zmp, 0.0]))
+        shift = sign * out.pelvis_shift[0]
+        v += acc * dt
+        c += v * dt
+        errors.append(c)
+    return np.array(errors)
+
+
+def test_paper_gains_bring_the_com_back():
+    errors = simulate(FeedbackGains())
+    assert abs(errors[-1]) < 1e-3
+    assert np.abs(errors).max() < 0.05
+
+
+def test_opposite_integrator_sign_diverges():
+    """The sign that moves the pelvis toward the desired ZMP is unstable: the test can fail."""
+    errors = simulate(FeedbackGains(pelvis_shift_limit=10.0), sign=-1.0)
+    assert np.abs(errors).max() > 0.5
+
+
+def test_shift_is_clamped():
+    fb = ComFeedback(FeedbackGains(pelvis_shift_limit=0.01))
+    for _ in range(10000):
+        out = fb.update(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(2), np.array([1.0, -1.0]))
+    np.testing.assert_allclose(out.pelvis_shift, [0.01, -0.01])
+
+
+def test_no_measured_zmp_freezes_the_integrator():
+    fb = ComFeedback(FeedbackGains())
+    out = fb.update(np.zeros(3), np.zeros(3), np.array([0.1, 0, 0]), np.zeros(3), np.zeros(2), None)
+    assert out.pelvis_shift == pytest.approx([0.0, 0.0])
+    assert out.zmp_modified_in_world[0] == pytest.approx(0.3)
