@@ -139,7 +139,7 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None) -> dict:
             ankles_true = {s: d.xpos[foot_ids[s]] for s in SIDES}
             index = steps.count + 1
             record = steps.update(d.time, forces, ankles_true, planned.get(index))
-            if record is not None:
+            if record is not None and not summary["fell"]:
                 summary["steps"].append(record.as_dict())
                 trace.write("/step", d.time, record.as_dict())
 

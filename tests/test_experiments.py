@@ -111,3 +111,28 @@ def test_same_scenario_same_trace(tmp_path):
     sa.pop("wall_time"), sb.pop("wall_time")
     assert sa == sb
     assert (a / "trace.mcap").read_bytes() == (b / "trace.mcap").read_bytes()
+
+
+def test_the_no_feedback_fall_comes_from_the_compliance():
+    """Counterfactual: the same pattern, no feedback, every spring at the 'rigid' 8400 N m/rad."""
+    from gaitregen.contacts import FallDetector
+    from gaitregen.experiment import build_pattern
+    from gaitregen.feedback import FeedbackGains
+    from gaitregen.model import Robot
+    from gaitregen.simulation import ClosedLoop, LoopTiming
+
+    scenario = load_scenario("experiments/com_feedback.toml", ["duration=8"])
+    robot = Robot.load()
+    m = robot.mj_model
+    for i in range(m.nu):
+        m.actuator_gainprm[i, 0] = 8400.0
+        m.actuator_biasprm[i, 1] = -8400.0
+    loop = ClosedLoop(robot, build_pattern(robot, scenario), LoopTiming(), False, FeedbackGains())
+    loop.settle()
+    falls = FallDetector(robot, 0.3, 45.0)
+    worst = 0.0
+    for k in range(8000):
+        state = loop.tick()
+        worst = max(worst, abs(state.estimate.position_in_world[1] - state.reference.com_in_world[1]))
+        assert k % 10 or falls.check(loop.d) is None
+    assert worst < 0.01
