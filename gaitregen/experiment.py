@@ -19,9 +19,15 @@ import numpy as np
 import gaitregen
 from gaitregen.contacts import FallDetector, StepDetector
 from gaitregen.feedback import FeedbackGains
-from gaitregen.model import SIDES, Robot, model_hash
+from gaitregen.model import ANKLE_HEIGHT, SIDES, Robot, model_hash
 from gaitregen.multibody import PinocchioMultiBody
-from gaitregen.pattern import GaitParameters, generate_pattern
+from gaitregen.pattern import (
+    SUPPORT_DOUBLE,
+    SUPPORT_LEFT,
+    SUPPORT_RIGHT,
+    GaitParameters,
+    generate_pattern,
+)
 from gaitregen.pushes import body_name, resolve_direction, schedule_pushes
 from gaitregen.scenario import Scenario
 from gaitregen.simulation import ClosedLoop, LoopTiming
@@ -31,7 +37,7 @@ log = logging.getLogger("gaitregen")
 
 FALL_GRACE = 0.5          # [s] simulated after a detected fall, so the trace shows it
 PROGRESS_INTERVAL = 0.5   # [s] of simulated time between progress callbacks
-_SUPPORT = {0: "double", 1: "left", 2: "right"}
+_SUPPORT = {SUPPORT_DOUBLE: "double", SUPPORT_LEFT: "left", SUPPORT_RIGHT: "right"}
 
 
 def build_pattern(robot: Robot, scenario: Scenario, pelvis_height: float | None = None):
@@ -40,7 +46,7 @@ def build_pattern(robot: Robot, scenario: Scenario, pelvis_height: float | None 
     multibody = PinocchioMultiBody(robot)
     standing = robot.standing_qpos()
     pelvis_z = float(standing[2]) if pelvis_height is None else pelvis_height
-    ankle_z = 0.09
+    ankle_z = ANKLE_HEIGHT
     # COM height of the LIP: the multi-body COM at the standing posture [m].
     half = g.step_width / 2.0
     com = multibody.com_in_world(np.array([[0.0, 0.0, pelvis_z]]),

@@ -77,7 +77,7 @@ class Robot:
     pin_model: pin.Model
 
     @classmethod
-    def load(cls, scene: Path = SCENE_XML, robot: Path = ROBOT_XML) -> "Robot":
+    def load(cls, scene: Path = SCENE_XML, robot: Path = ROBOT_XML) -> Robot:
         return cls(mujoco.MjModel.from_xml_path(str(scene)),
                    pin.buildModelFromMJCF(str(robot)))
 
