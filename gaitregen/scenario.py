@@ -14,21 +14,32 @@ bools; NaN and infinities are rejected everywhere; strings are checked against t
 ``--set KEY=VALUE`` overrides are applied to the parsed file *before* validation, so they are
 checked exactly like the file's own values. Keys are dotted (``gait.step_time=0.8``); pushes
 are addressed by their 0-based position in the file (``push.0.force=90``).
+
+Every message is one line: control characters in keys, values or file names are escaped, and
+keys that are not bare TOML keys are shown quoted (``"gait.step_time"``, a top-level key with a
+dot in its name, is not ``gait.step_time``).
+
+The key reference in ``experiments/README.md`` is generated from the field metadata here::
+
+    python -m gaitregen.scenario --update-readme experiments/README.md
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import difflib
 import functools
+import json
 import math
 import os
 import re
 import tomllib
 import types
 import typing
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, NoReturn
 
 import tomli_w
@@ -44,6 +55,14 @@ PUSH_DIRECTIONS = ("stance", "swing", "forward", "backward")
 PUSH_BODIES = ("pelvis", "torso")
 
 _NAME_PATTERN = r"[A-Za-z0-9][A-Za-z0-9_.-]*"
+_NAME_MAX_LENGTH = 64  # [characters] assumed: the name plus a timestamp makes a directory name
+_BARE_KEY = r"[A-Za-z0-9_-]+"  # TOML bare key
+_MAX_FILE_BYTES = 1 << 20  # assumed: scenario files are < 1 kB; this stops /dev/zero and the like
+_MAX_SEED = 2**63 - 1  # assumed: a signed 64-bit integer, so trace and JSON readers keep it exact
+SOLE_WIDTH = 0.10
+"""[m] lateral width of the COMAN sole, the URDF collision box 0.20 x 0.10 m, ±0.05 m about the
+ankle (reference/coman/FACTS.md §3; models/coman_mjcf/coman.xml geoms l_sole, r_sole). Ankles
+closer than this put the soles on top of each other."""
 _PERIOD_TOLERANCE = 1e-9  # [s] allowed deviation of a period from a whole number of sub-periods
 _WEIGHT_SHIFT_ALLOWANCE = 1.0  # [s] see max_step_index
 
@@ -60,7 +79,9 @@ def _param(
 
     ``checks``: ``gt``/``ge``/``lt``/``le`` bounds (applied to each element of an array),
     ``choices`` for strings, ``pattern`` (regular expression a string must match fully),
-    ``length`` of an array, ``parse`` (a custom converter ``(value, key, ctx) -> value``).
+    ``max_length`` of a string, ``length`` of an array, ``parse`` (a custom converter
+    ``(value, key, ctx) -> value``) with ``kind`` and ``allowed`` describing it for the key
+    reference, ``constraint`` (text of a rule involving other keys, checked in ``_problems``).
     ``key`` is the TOML key when it differs from the field name.
     """
     return field(default=default, metadata={"unit": unit, "doc": doc, "key": key, **checks})
@@ -76,17 +97,25 @@ class GaitConfig:
     """Nominal gait the pattern generator plans before any regeneration."""
 
     velocity: float = _param(
-        0.0, "m/s", "average forward velocity; 0 = stepping in place (SPEC; paper IV-C: 0.04)",
+        REQUIRED, "m/s",
+        "average forward velocity; 0 = stepping in place (SPEC; paper IV-C: 0.04)",
         ge=0.0, le=0.3,
     )
     step_time: float = _param(
-        1.0, "s", "reference step time T_ref (paper II-B: T_ref = 1 s)", ge=0.3, le=3.0
+        REQUIRED, "s",
+        "reference step time T_ref of the nominal pattern (SPEC; paper II-B and IV-A: 1 s)",
+        ge=0.3, le=3.0,
     )
     step_width: float = _param(
-        0.145, "m", "lateral distance between the feet (SPEC example)", ge=0.08, le=0.3
+        REQUIRED, "m",
+        "lateral distance between the ankles (SPEC; paper IV-A: 0.145); the lower bound is the "
+        "sole width (FACTS.md §3)",
+        ge=SOLE_WIDTH, le=0.3,
+        constraint="within regeneration.min_step_width .. max_step_width",
     )
     double_support_time: float = _param(
-        0.1, "s", "double-support part of each step, < step_time (assumed)", gt=0.0
+        0.1, "s", "double-support part of each step (assumed)", gt=0.0,
+        constraint="< gait.step_time",
     )
     swing_height: float = _param(
         0.04, "m", "peak height of the swing ankle above the floor (assumed)", ge=0.005, le=0.15
@@ -153,21 +182,68 @@ class RegenerationConfig:
     lower_bounds: tuple[float, ...] = _param(
         (0.3, 0.6, 0.6, 0.0), "s, s, s, m",
         "lower bounds v^L of v = [T0, T1, T2, x_SL] (paper eq. 4)", length=4,
+        constraint="the three times > 0",
     )
     upper_bounds: tuple[float, ...] = _param(
         (1.5, 1.5, 1.5, 0.15), "s, s, s, m",
         "upper bounds v^U of v = [T0, T1, T2, x_SL] (paper eq. 4)", length=4,
+        constraint="each >= its lower bound",
     )
     weights: tuple[float, ...] = _param(
         (950.0, 5.0, 450.0, 0.1, 0.1, 4.4), "-", "cost weights w (paper eq. 14)",
-        length=6, ge=0.0,
+        length=6, ge=0.0, constraint="at least one > 0",
     )
     solver: str = _param(
         "fast", "", "'fast' (CasADi sqpmethod) or 'ipopt' (as in the paper, Sec. II-B)",
         choices=SOLVER_CHOICES,
     )
+    min_step_width: float = _param(
+        0.12, "m",
+        "smallest lateral distance between the ankles the regenerator may plan, so the feet "
+        "never cross or collide (assumed: sole width 0.10 m, FACTS.md §3, plus 0.02 m for foot "
+        "yaw: a toe corner 0.13 m ahead of the ankle moves 0.011 m sideways per 5 deg)",
+        ge=SOLE_WIDTH,
+    )
+    max_step_width: float = _param(
+        0.35, "m",
+        "largest lateral distance between the ankles the regenerator may plan (assumed: leg "
+        "reach, 0.1 m outward of the nominal 0.145 m per leg; geometric ceiling 0.5 m = hips "
+        "0.145 m apart + 2 x 0.18 m, a straight 0.427 m leg at the hip's 0.387 m walking height "
+        "above the ankle, FACTS.md)",
+        le=0.5, constraint="> regeneration.min_step_width",
+    )
+    freeze_time: float = _param(
+        0.1, "s",
+        "no regeneration changes the swing foot's target or the current step's timing this "
+        "shortly before the planned touchdown (assumed; cf. IHMC freezes the step 0.02 s before "
+        "landing, jrl-walkgen stops adapting near landing, notes/peers.md)",
+        ge=0.0, constraint="< gait.step_time - gait.double_support_time (the swing time)",
+    )
+    max_iterations: int = _param(
+        100, "iterations",
+        "solver iteration limit; a solve that hits it counts as failed, a deterministic "
+        "stand-in for 'too slow' (assumed; IHMC's step-adjustment QP stops at 100, "
+        "notes/peers.md)",
+        ge=1,
+    )
+    sagittal: bool = _param(
+        True, "",
+        "re-plan the sagittal step too; false keeps every sagittal reference at its initial value "
+        "and triggers on the lateral COM error only (paper IV-B: 'all references in sagittal "
+        "direction are kept equal to initial value', stepping in place)",
+    )
+    fallback_to_ipopt: bool = _param(
+        True, "",
+        "when the fast solver fails, try IPOPT (the paper's solver, Sec. II-B) before giving "
+        "up; no effect with solver = 'ipopt' (assumed)",
+    )
 
     def _problems(self) -> Iterator[tuple[str, str]]:
+        if self.max_step_width <= self.min_step_width:
+            yield "max_step_width", (
+                f"must be > regeneration.min_step_width ({self.min_step_width!r} m), "
+                f"got {self.max_step_width!r} m"
+            )
         for i, (name, lower) in enumerate(zip(("T0", "T1", "T2"), self.lower_bounds)):
             if lower <= 0.0:
                 yield "lower_bounds", f"element {i} ({name}, a time) must be > 0 s, got {lower!r}"
@@ -186,13 +262,18 @@ class SimConfig:
     """Time steps of the physics and of the control loop."""
 
     timestep: float = _param(
-        0.001, "s", "physics step (notes/ecosystem.md: implicitfast at 1 ms)", gt=0.0
+        0.001, "s",
+        "physics step (notes/ecosystem.md: implicitfast at 1 ms; bounds assumed: below 10 us a "
+        "run takes hours, above 10 ms the stiff contacts and springs are not resolved)",
+        ge=1e-5, le=0.01,
     )
     control_period: float = _param(
-        0.001, "s", "feedback-control tick, 1 kHz (paper Fig. 2)", gt=0.0
+        0.001, "s", "feedback-control tick, 1 kHz (paper Fig. 2; at most 1 s, assumed)",
+        gt=0.0, le=1.0, constraint="a whole multiple of sim.timestep",
     )
     reference_period: float = _param(
-        0.01, "s", "pattern reference pulled every 10 ms (paper II-A)", gt=0.0
+        0.01, "s", "pattern reference pulled every 10 ms (paper II-A; at most 1 s, assumed)",
+        gt=0.0, le=1.0, constraint="a whole multiple of sim.control_period",
     )
 
     def _problems(self) -> Iterator[tuple[str, str]]:
@@ -229,9 +310,9 @@ def _parse_direction(value: Any, key: str, ctx: _Context) -> str | tuple[float, 
             ctx.fail(key, f"must be one of {_choices(PUSH_DIRECTIONS)} or [x, y], got {value!r}")
         return value
     if isinstance(value, list) and len(value) == 2 and all(_is_number(v) for v in value):
-        x, y = (float(v) for v in value)
-        if not (math.isfinite(x) and math.isfinite(y)):
-            ctx.fail(key, f"[x, y] must be finite numbers, got {value!r}")
+        x, y = (_to_float(v) for v in value)
+        if x is None or y is None or not (math.isfinite(x) and math.isfinite(y)):
+            ctx.fail(key, f"[x, y] must be finite numbers, got {_describe(value)}")
         if x == 0.0 and y == 0.0:
             ctx.fail(key, "[x, y] must not be [0, 0]")
         return (x, y)
@@ -247,20 +328,26 @@ class PushConfig:
     """One external push; triggered either by step and phase or by time (exactly one way)."""
 
     step: int | None = _param(
-        None, "", "1-based index of the step after walking starts (SPEC)", ge=1
+        None, "", "1-based index of the step after walking starts (SPEC)", ge=1,
+        constraint="with phase, instead of time; the step must come within duration",
     )
     phase: float | None = _param(
         None, "-", "start at this fraction of that step's planned duration (SPEC)",
-        ge=0.0, lt=1.0,
+        ge=0.0, lt=1.0, constraint="with step",
     )
-    time: float | None = _param(None, "s", "or: start at this simulated time (SPEC)", ge=0.0)
+    time: float | None = _param(
+        None, "s", "or: start at this simulated time (SPEC)", ge=0.0,
+        constraint="< duration; instead of step and phase",
+    )
     force: float = _param(REQUIRED, "N", "magnitude (SPEC)", gt=0.0)
     duration: float = _param(REQUIRED, "s", "how long the force is applied (SPEC)", gt=0.0)
     direction: str | tuple[float, float] = _param(
         REQUIRED, "",
         "'stance' (lateral, toward the current stance foot), 'swing', 'forward', 'backward', "
         "or [x, y] in the world frame (SPEC)",
-        parse=_parse_direction,
+        parse=_parse_direction, kind="string or [x, y]",
+        allowed=f"one of {', '.join(json.dumps(d) for d in PUSH_DIRECTIONS)}, "
+                "or two finite numbers, not both 0",
     )
     body: str = _param("pelvis", "", "body the force acts on, at its COM (assumed)",
                        choices=PUSH_BODIES)
@@ -281,10 +368,21 @@ class PushConfig:
 class Scenario:
     """One experiment: the scenario file merged over the defaults, with its provenance."""
 
-    name: str = _param(REQUIRED, "", "used in output names (SPEC)", pattern=_NAME_PATTERN)
-    duration: float = _param(REQUIRED, "s", "simulated time (SPEC)", gt=0.0)
-    seed: int = _param(REQUIRED, "", "all randomness derives from it (SPEC)", ge=0)
-    gait: GaitConfig = field(default_factory=GaitConfig)
+    name: str = _param(
+        REQUIRED, "", "used in output names (SPEC)", pattern=_NAME_PATTERN,
+        max_length=_NAME_MAX_LENGTH,
+    )
+    duration: float = _param(
+        REQUIRED, "s",
+        "simulated time (SPEC; at most an hour, assumed: the paper's runs are 30 s, and a "
+        "value in ms by mistake is caught)",
+        gt=0.0, le=3600.0, constraint=">= sim.reference_period",
+    )
+    seed: int = _param(
+        REQUIRED, "", "all randomness derives from it (SPEC; at most 2^63 - 1, assumed: "
+        "int64 in traces)", ge=0, le=_MAX_SEED,
+    )
+    gait: GaitConfig  # [gait] is required (SPEC: velocity, step_time, step_width)
     controller: ControllerConfig  # [controller] is required (SPEC)
     regeneration: RegenerationConfig = field(default_factory=RegenerationConfig)
     sim: SimConfig = field(default_factory=SimConfig)
@@ -302,6 +400,24 @@ class Scenario:
         return tomli_w.dumps(_to_table(self))
 
     def _problems(self) -> Iterator[tuple[str, str]]:
+        gait, regeneration = self.gait, self.regeneration
+        if self.duration < self.sim.reference_period:
+            yield "duration", (
+                f"must be at least one sim.reference_period ({self.sim.reference_period!r} s), "
+                f"got {self.duration!r} s"
+            )
+        if not regeneration.min_step_width <= gait.step_width <= regeneration.max_step_width:
+            yield "gait.step_width", (
+                f"must be within regeneration.min_step_width .. max_step_width "
+                f"({regeneration.min_step_width!r} .. {regeneration.max_step_width!r} m), "
+                f"got {gait.step_width!r} m"
+            )
+        swing_time = gait.step_time - gait.double_support_time
+        if regeneration.freeze_time >= swing_time:
+            yield "regeneration.freeze_time", (
+                f"must be < the swing time gait.step_time - gait.double_support_time "
+                f"({swing_time:.6g} s), got {regeneration.freeze_time!r} s"
+            )
         last_step = max_step_index(self)
         for i, push in enumerate(self.pushes):
             if push.time is not None and push.time >= self.duration:
@@ -343,23 +459,16 @@ def load_scenario(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -
             not parse (``push.0.direction=stance``). Applied in order, before validation.
 
     Raises:
-        ScenarioError: missing or unreadable file, invalid TOML (with TOML's line and column),
-            bad override syntax, unknown key, wrong type, value out of range.
+        ScenarioError: missing, unreadable, over-large, non-UTF-8 or empty file, invalid TOML
+            (with TOML's line and column), bad override syntax, unknown key, wrong type, value
+            out of range.
     """
     file = os.fspath(path)
-    try:
-        with open(file, encoding="utf-8") as stream:
-            text = stream.read()
-    except FileNotFoundError:
-        raise ScenarioError(file, "", "no such file") from None
-    except UnicodeDecodeError as error:
-        raise ScenarioError(file, "", f"not UTF-8 text (byte {error.start})") from None
-    except OSError as error:
-        raise ScenarioError(file, "", f"cannot read: {error.strerror or error}") from None
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise ScenarioError(file, "", f"invalid TOML: {error}") from None
+    text = _read_text(file)
+    raw = _parse_toml(text, file)
+    if not raw:
+        raise _error(file, "", "no keys (empty file?); a scenario needs name, duration, seed, "
+                               "[gait] and [controller] (see experiments/README.md)")
     ctx = _Context(file)
     for item in overrides:
         ctx.overrides.append((_apply_override(raw, item, ctx), item))
@@ -367,7 +476,55 @@ def load_scenario(path: str | os.PathLike[str], overrides: Sequence[str] = ()) -
     return dataclasses.replace(scenario, source_path=file, source_text=text)
 
 
+def _read_text(file: str) -> str:
+    """The file's text: UTF-8 (a leading byte-order mark is dropped), at most 1 MiB."""
+    try:
+        with open(file, "rb") as stream:
+            data = stream.read(_MAX_FILE_BYTES + 1)
+    except FileNotFoundError:
+        raise _error(file, "", "no such file") from None
+    except IsADirectoryError:
+        raise _error(file, "", "is a directory, not a scenario file") from None
+    except (OSError, ValueError) as error:  # ValueError: a NUL in the path
+        problem = getattr(error, "strerror", None) or str(error)
+        raise _error(file, "", f"cannot read: {problem}") from None
+    if len(data) > _MAX_FILE_BYTES:
+        raise _error(file, "", f"larger than {_MAX_FILE_BYTES} bytes; not a scenario file")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        line = data.count(b"\n", 0, error.start) + 1
+        column = error.start - (data.rfind(b"\n", 0, error.start) + 1) + 1
+        raise _error(file, "", f"not UTF-8 text: byte 0x{data[error.start]:02x} at line {line}, "
+                               f"column {column}") from None
+    return text.removeprefix("\ufeff")
+
+
+def _parse_toml(text: str, file: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:  # carries "(at line L, column C)"
+        raise _error(file, "", f"invalid TOML: {error}") from None
+    except ValueError as error:  # an integer too long to convert
+        raise _error(file, "", f"invalid TOML: {str(error).split(';')[0]}") from None
+    except RecursionError:
+        raise _error(file, "", "invalid TOML: arrays or tables nested too deeply") from None
+
+
 # --- validation machinery ------------------------------------------------------------------
+
+# Characters that end a line for str.splitlines() or a terminal, plus other control characters.
+_CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029]")
+
+
+def _one_line(text: str) -> str:
+    """``text`` with control characters and line breaks escaped (``\\n``, ``\\x1b``)."""
+    return _CONTROL.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), text)
+
+
+def _error(file: str, key: str, problem: str) -> ScenarioError:
+    """A ScenarioError whose message is guaranteed to be one line."""
+    return ScenarioError(_one_line(file) if file else "''", _one_line(key), _one_line(problem))
 
 
 @dataclass
@@ -382,7 +539,7 @@ class _Context:
             if _related(key, overridden):
                 problem = f"{problem} (after --set {item})"
                 break
-        raise ScenarioError(self.file, key, problem)
+        raise _error(self.file, key, problem)
 
 
 def _related(key: str, other: str) -> bool:
@@ -408,7 +565,7 @@ def _build(cls: type, table: Any, key: str, ctx: _Context) -> Any:
     fields = _file_fields(cls)
     for name in table:
         if name not in fields:
-            ctx.fail(_join(key, name), "unknown key" + _did_you_mean(name, fields))
+            ctx.fail(_join(key, _toml_key(name)), "unknown key" + _did_you_mean(name, fields))
     values = {}
     for name, (f, typ) in fields.items():
         sub = _join(key, name)
@@ -453,10 +610,14 @@ def _scalar(typ: type, value: Any, key: str, meta: Any, ctx: _Context, what: str
         if not isinstance(value, str):
             ctx.fail(key, f"{what}must be a string, got {_describe(value)}")
         if meta.get("choices") and value not in meta["choices"]:
-            ctx.fail(key, f"{what}must be one of {_choices(meta['choices'])}, got {value!r}")
+            ctx.fail(key, f"{what}must be one of {_choices(meta['choices'])}, "
+                          f"got {_shorten(repr(value))}")
         if meta.get("pattern") and not re.fullmatch(meta["pattern"], value):
             ctx.fail(key, f"{what}must match {meta['pattern']} (used in file names), "
-                          f"got {value!r}")
+                          f"got {_shorten(repr(value))}")
+        if meta.get("max_length") is not None and len(value) > meta["max_length"]:
+            ctx.fail(key, f"{what}must be at most {meta['max_length']} characters (used in file "
+                          f"names), got {len(value)}")
         return value
     if typ is int:
         if isinstance(value, bool) or not isinstance(value, int):
@@ -464,9 +625,10 @@ def _scalar(typ: type, value: Any, key: str, meta: Any, ctx: _Context, what: str
     elif typ is float:
         if not _is_number(value):
             ctx.fail(key, f"{what}must be a number, got {_describe(value)}")
-        value = float(value)
-        if not math.isfinite(value):
-            ctx.fail(key, f"{what}must be a finite number, got {value!r}")
+        number = _to_float(value)
+        if number is None or not math.isfinite(number):
+            ctx.fail(key, f"{what}must be a finite number, got {_describe(value)}")
+        value = number
     else:  # pragma: no cover - a field type this module does not handle
         raise TypeError(f"unsupported scenario field type {typ!r} at {key}")
     problem = _range_problem(value, meta)
@@ -489,12 +651,23 @@ def _range_problem(value: float, meta: Any) -> str | None:
         return None
     unit = f" {meta['unit']}" if meta.get("unit") not in (None, "", "-") else ""
     allowed = " and ".join(f"{symbol} {bound!r}" for symbol, bound, _ in rules)
-    return f"must be {allowed}{unit}, got {value!r}{unit}"
+    return f"must be {allowed}{unit}, got {_shorten(repr(value))}{unit}"
 
 
 def _is_whole_multiple(period: float, base: float) -> bool:
-    count = round(period / base)
+    ratio = period / base
+    if not math.isfinite(ratio):
+        return False
+    count = round(ratio)
     return count >= 1 and abs(period - count * base) <= _PERIOD_TOLERANCE
+
+
+def _to_float(value: float) -> float | None:
+    """``float(value)``, or None for an integer beyond the float range."""
+    try:
+        return float(value)
+    except OverflowError:
+        return None
 
 
 def _optional_of(typ: Any) -> Any:
@@ -514,12 +687,23 @@ def _join(prefix: str, key: str) -> str:
     return f"{prefix}.{key}" if prefix and key else prefix or key
 
 
+def _toml_key(name: str) -> str:
+    """A key from the file as TOML would write it: bare, or quoted (and shortened)."""
+    if re.fullmatch(_BARE_KEY, name):
+        return _shorten(name)
+    return _shorten(json.dumps(name, ensure_ascii=False))
+
+
+def _shorten(text: str, limit: int = 40) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _choices(choices: Sequence[str]) -> str:
     return ", ".join(repr(c) for c in choices)
 
 
-def _did_you_mean(name: str, known: typing.Iterable[str]) -> str:
-    close = difflib.get_close_matches(name, list(known), n=1)
+def _did_you_mean(name: str, known: Iterable[str]) -> str:
+    close = difflib.get_close_matches(name[:100], list(known), n=1)
     return f" (did you mean {close[0]!r}?)" if close else f" (known: {', '.join(known)})"
 
 
@@ -528,17 +712,17 @@ def _describe(value: Any) -> str:
     if isinstance(value, bool):
         return f"boolean {str(value).lower()}"
     if isinstance(value, int):
-        return f"integer {value}"
+        digits = len(str(abs(value)))  # TOML integers have at most 4300 digits (Python's limit)
+        return f"integer {value}" if digits <= 40 else f"integer of {digits} digits"
     if isinstance(value, float):
         return f"float {value!r}"
     if isinstance(value, str):
-        return f"string {value!r}"
+        return f"string {_shorten(repr(value))}"
     if isinstance(value, list):
-        text = repr(value)
-        return f"array {text if len(text) <= 40 else text[:37] + '...'}"
+        return f"array {_shorten(repr(value))}"
     if isinstance(value, dict):
         return "a table"
-    return f"{type(value).__name__} {value}"
+    return f"{type(value).__name__} {_shorten(str(value))}"  # date, time, datetime
 
 
 # --- overrides -----------------------------------------------------------------------------
@@ -548,7 +732,7 @@ def _parse_override_value(text: str) -> Any:
     """A --set value as TOML (``0.8``, ``false``, ``[1, 0]``), else the plain string."""
     try:
         document = tomllib.loads("v = " + text)
-    except tomllib.TOMLDecodeError:
+    except (ValueError, RecursionError):  # TOMLDecodeError is a ValueError
         return text
     return document["v"] if document.keys() == {"v"} else text
 
@@ -559,16 +743,22 @@ def _apply_override(raw: dict[str, Any], item: str, ctx: _Context) -> str:
     key = key.strip()
     if not sep or not key:
         ctx.fail("--set", f"expected KEY=VALUE, got {item!r}")
+    parts = [part.strip() for part in key.split(".")]
+    if not all(parts):
+        ctx.fail("--set", f"malformed dotted key {key!r} in --set {item}")
+    key = ".".join(parts)
     value = _parse_override_value(text.strip())
-    parts = key.split(".")
     typ: Any = Scenario
     container: Any = raw
     for depth, part in enumerate(parts):
         here = ".".join(parts[: depth + 1])
         parent = ".".join(parts[:depth])
         if typing.get_origin(typ) is tuple:  # an array of tables, e.g. [[push]]
+            if not dataclasses.is_dataclass(typing.get_args(typ)[0]):
+                ctx.fail(parent, f"is an array: set it whole (--set {parent}=[...]), not one "
+                                 f"element as in --set {item}")
             count = len(container) if isinstance(container, list) else 0
-            if not part.isdigit() or int(part) >= count:
+            if not (part.isascii() and part.isdigit()) or int(part) >= count:
                 ctx.fail(here, f"no such entry (the file has {count} [[{parent}]] table(s), "
                                f"indexed from 0) in --set {item}")
             index = int(part)
@@ -611,3 +801,164 @@ def _to_toml_value(value: Any) -> Any:
     if isinstance(value, tuple):
         return [_to_toml_value(v) for v in value]
     return value
+
+
+# --- key reference -------------------------------------------------------------------------
+
+README_BEGIN = "<!-- scenario-keys:begin -->"
+README_END = "<!-- scenario-keys:end -->"
+REGENERATE_COMMAND = "python -m gaitregen.scenario --update-readme experiments/README.md"
+
+
+def keys_markdown() -> str:
+    """The key reference of ``experiments/README.md``: a Markdown table of every scenario key.
+
+    Rendered from the dataclass metadata (type, default, unit, bounds, doc and source), between
+    the ``README_BEGIN`` and ``README_END`` markers, ending with a newline.
+    """
+    required_tables = [
+        f"`[{name}]`" for name, (f, typ) in _file_fields(Scenario).items()
+        if dataclasses.is_dataclass(typ) and f.default_factory is REQUIRED
+    ]
+    rows = [
+        "| key | type | default | unit | allowed | meaning (source) |",
+        "|---|---|---|---|---|---|",
+        *(_markdown_row(*row) for row in _key_rows(Scenario, "")),
+    ]
+    return "\n".join([
+        README_BEGIN,
+        "## Key reference",
+        "",
+        "Every key a scenario file may set, generated from `gaitregen/scenario.py`; do not edit",
+        f"by hand, regenerate with `{REGENERATE_COMMAND}`.",
+        f"Keys marked **required** have no default, so the {' and '.join(required_tables)}",
+        "tables are required too. `push.N.*` are the keys of each `[[push]]` table; `--set`",
+        "addresses the N-th one, counted from 0 in file order (`--set push.0.force=90`).",
+        "Units are SI; a number also takes an integer; NaN and infinities are refused.",
+        "",
+        *rows,
+        README_END,
+        "",
+    ])
+
+
+def update_readme(path: str | os.PathLike[str]) -> bool:
+    """Write ``keys_markdown()`` between the markers of ``path`` (appended if absent).
+
+    Returns True if the file changed.
+    """
+    readme = Path(path)
+    text = readme.read_text(encoding="utf-8")
+    section = keys_markdown()
+    begin, end = text.find(README_BEGIN), text.find(README_END)
+    if begin < 0 and end < 0:
+        new_text = text.rstrip("\n") + "\n\n" + section
+    elif 0 <= begin < end:
+        tail = text[end + len(README_END):].removeprefix("\n")
+        new_text = text[:begin] + section + tail
+    else:
+        raise ValueError(f"{readme}: expected {README_BEGIN} before {README_END}, once each")
+    if new_text == text:
+        return False
+    readme.write_text(new_text, encoding="utf-8")
+    return True
+
+
+def readme_section(text: str) -> str | None:
+    """The key-reference section of a README's text, markers included, or None."""
+    begin, end = text.find(README_BEGIN), text.find(README_END)
+    if not 0 <= begin < end:
+        return None
+    return text[begin:end + len(README_END)] + "\n"
+
+
+def _key_rows(cls: type, prefix: str) -> Iterator[tuple[str, str, str, str, str, str]]:
+    """(dotted key, type, default, unit, allowed, doc) of every file key, in file order."""
+    for name, (f, typ) in _file_fields(cls).items():
+        key = _join(prefix, name)
+        if dataclasses.is_dataclass(typ):
+            yield from _key_rows(typ, key)
+        elif typing.get_origin(typ) is tuple and dataclasses.is_dataclass(typing.get_args(typ)[0]):
+            yield from _key_rows(typing.get_args(typ)[0], f"{key}.N")
+        else:
+            meta = f.metadata
+            yield (key, _type_name(typ, meta), _default_text(f), meta.get("unit", ""),
+                   _allowed_text(meta), meta.get("doc", ""))
+
+
+def _type_name(typ: Any, meta: Any) -> str:
+    if meta.get("kind"):
+        return meta["kind"]
+    if _optional_of(typ) is not None:
+        return f"{_type_name(_optional_of(typ), {})}, optional"
+    if typing.get_origin(typ) is tuple:
+        count = meta.get("length")
+        items = _type_name(typing.get_args(typ)[0], {})
+        return f"array of {count} {items}s" if count else f"array of {items}s"
+    return {bool: "boolean", int: "integer", float: "number", str: "string"}[typ]
+
+
+def _default_text(f: dataclasses.Field[Any]) -> str:
+    if f.default is REQUIRED:
+        return "**required**"
+    if f.default is None:
+        return "unset"
+    return f"`{_toml_literal(f.default)}`"
+
+
+def _toml_literal(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_toml_literal(v) for v in value) + "]"
+    return repr(value)
+
+
+def _allowed_text(meta: Any) -> str:
+    parts = []
+    bounds = [f"{symbol} {meta[name]!r}" for name, symbol, _ in _BOUNDS
+              if meta.get(name) is not None]
+    if bounds:
+        parts.append(("each " if meta.get("length") else "") + ", ".join(bounds))
+    if meta.get("choices"):
+        parts.append("one of " + ", ".join(f"`{json.dumps(c)}`" for c in meta["choices"]))
+    if meta.get("pattern"):
+        parts.append(f"matches `{meta['pattern']}`")
+    if meta.get("max_length") is not None:
+        parts.append(f"at most {meta['max_length']} characters")
+    if meta.get("allowed"):
+        parts.append(meta["allowed"])
+    if meta.get("constraint"):
+        parts.append(meta["constraint"])
+    return "; ".join(parts)
+
+
+def _markdown_row(*cells: str) -> str:
+    escaped = [c.replace("|", "\\|") for c in cells]
+    escaped[0] = f"`{escaped[0]}`"
+    return "| " + " | ".join(escaped) + " |"
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m gaitregen.scenario",
+        description="Scenario key reference, generated from the field metadata.",
+    )
+    action = parser.add_mutually_exclusive_group(required=True)
+    action.add_argument("--keys-markdown", action="store_true",
+                        help="print the key-reference section (Markdown) on stdout")
+    action.add_argument("--update-readme", metavar="README.md",
+                        help="write the section between its markers in README.md")
+    args = parser.parse_args(argv)
+    if args.keys_markdown:
+        print(keys_markdown(), end="")
+    else:
+        changed = update_readme(args.update_readme)
+        print(f"{args.update_readme}: key reference {'updated' if changed else 'up to date'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())

@@ -20,7 +20,9 @@ duration = 10.0
 seed = 3
 
 [gait]
+velocity = 0.0
 step_time = 1.0
+step_width = 0.145
 
 [controller]
 feedback = true
@@ -245,8 +247,7 @@ def test_library_warnings_reach_stderr(workdir, experiment, capsys):
     assert "gaitregen: WARNING: something odd" in err
 
 
-@pytest.mark.parametrize("argv", [["view", "t.mcap"], ["view", "t.mcap", "--save", "t.rrd"],
-                                  ["plot", "t.mcap", "--out", "figs"], ["bench", "--json"]])
+@pytest.mark.parametrize("argv", [["bench", "--json"]])  # view/plot: tests/test_view.py, test_plot.py
 def test_later_commands_are_stubs(workdir, capsys, argv):
     code, _, err = run_main(capsys, *argv)
     assert code == 1

@@ -1,30 +1,65 @@
 """Scenario loading: defaults, overrides, and one clear error per kind of bad input."""
 
 import dataclasses
+import subprocess
+import sys
 import textwrap
+import typing
+from pathlib import Path
 
 import pytest
 
 from gaitregen.errors import ScenarioError
 from gaitregen.scenario import (
+    REGENERATE_COMMAND,
+    SOLE_WIDTH,
     ControllerConfig,
     GaitConfig,
     PushConfig,
     RegenerationConfig,
     Scenario,
+    keys_markdown,
     load_scenario,
     max_step_index,
+    readme_section,
+    update_readme,
 )
 
+ROOT = Path(__file__).resolve().parent.parent
+EXPERIMENTS = sorted((ROOT / "experiments").glob("*.toml"))
+
+# Every key SPEC.md lists as required, and nothing else; [controller] comes last so that cases
+# can append controller keys.
 MINIMAL = """\
 name = "demo"
 duration = 20.0
 seed = 0
 
+[gait]
+velocity = 0.0
+step_time = 1.0
+step_width = 0.145
+
 [controller]
 feedback = true
 regeneration = true
 """
+
+GAIT_TABLE = "[gait]\nvelocity = 0.0\nstep_time = 1.0\nstep_width = 0.145\n\n"
+NO_GAIT = MINIMAL.replace(GAIT_TABLE, "")
+assert NO_GAIT != MINIMAL
+
+NOMINAL_GAIT = GaitConfig(velocity=0.0, step_time=1.0, step_width=0.145)
+
+
+def with_gait(*lines):
+    """MINIMAL with lines added to its [gait] table."""
+    return MINIMAL.replace("[gait]\n", "[gait]\n" + "".join(f"{line}\n" for line in lines))
+
+
+def without(text, line):
+    assert line + "\n" in text
+    return text.replace(line + "\n", "")
 
 WITH_PUSH = MINIMAL + """
 [[push]]
@@ -55,7 +90,8 @@ def load_error(tmp_path, text, overrides=()):
 def test_minimal_file_takes_code_defaults(tmp_path):
     scenario = load_scenario(write(tmp_path, MINIMAL))
     assert (scenario.name, scenario.duration, scenario.seed) == ("demo", 20.0, 0)
-    assert scenario.gait == GaitConfig()
+    assert scenario.gait == NOMINAL_GAIT
+    assert scenario.gait.double_support_time == 0.1  # a code default
     assert scenario.regeneration == RegenerationConfig()
     assert scenario.controller == ControllerConfig(feedback=True, regeneration=True)
     assert scenario.controller.com_kp == 3.0 and scenario.controller.zmp_ki == 0.003
@@ -124,7 +160,8 @@ def test_to_toml_round_trips_with_overrides(tmp_path):
 def test_max_step_index_estimate(tmp_path):
     scenario = load_scenario(write(tmp_path, MINIMAL))
     assert max_step_index(scenario) == 18  # floor((20 - 1 - 1) / 1)
-    shorter = dataclasses.replace(scenario, gait=GaitConfig(step_time=0.8, standing_time=2.0))
+    shorter = dataclasses.replace(
+        scenario, gait=dataclasses.replace(scenario.gait, step_time=0.8, standing_time=2.0))
     assert max_step_index(shorter) == 21  # floor(17 / 0.8)
 
 
@@ -134,14 +171,14 @@ def test_step_at_the_estimate_is_accepted(tmp_path):
 
 def test_scenario_classes_are_frozen():
     with pytest.raises(dataclasses.FrozenInstanceError):
-        GaitConfig().step_time = 2.0  # type: ignore[misc]
+        NOMINAL_GAIT.step_time = 2.0  # type: ignore[misc]
     assert Scenario.__dataclass_params__.frozen
 
 
 # Every bad input: (file text, overrides, key the message must name, words it must contain).
 BAD_INPUTS = {
     "unknown top-level key": ("durration = 3\n" + MINIMAL, [], "durration", "unknown key"),
-    "unknown nested key": (MINIMAL + "[gait]\nstep_tme = 1.0\n", [], "gait.step_tme",
+    "unknown nested key": (with_gait("step_tme = 1.0"), [], "gait.step_tme",
                            "did you mean 'step_time'"),
     "unknown push key": (WITH_PUSH + "forse = 3\n", [], "push.0.forse", "unknown key"),
     "missing name": (MINIMAL.replace('name = "demo"\n', ""), [], "name", "required"),
@@ -155,22 +192,26 @@ BAD_INPUTS = {
     "bool for float": (MINIMAL.replace("20.0", "true"), [], "duration", "must be a number"),
     "float for int": (MINIMAL.replace("seed = 0", "seed = 1.5"), [], "seed", "integer"),
     "bool for int": (MINIMAL.replace("seed = 0", "seed = true"), [], "seed", "integer"),
-    "table for value": (MINIMAL + "[gait]\nstep_time = {a = 1}\n", [], "gait.step_time",
-                        "must be a number"),
-    "value for table": (MINIMAL.replace("seed = 0", "seed = 0\ngait = 1"), [], "gait",
+    "table for value": (MINIMAL.replace("step_time = 1.0", "step_time = {a = 1}"), [],
+                        "gait.step_time", "must be a number"),
+    "value for table": (NO_GAIT.replace("seed = 0", "seed = 0\ngait = 1"), [], "gait",
                         "must be a table"),
     "nan": (MINIMAL.replace("20.0", "nan"), [], "duration", "finite"),
     "inf in array": (MINIMAL + "[regeneration]\nweights = [950, 5, inf, 0.1, 0.1, 4.4]\n", [],
                      "regeneration.weights", "finite"),
-    "negative duration": (MINIMAL.replace("20.0", "-1.0"), [], "duration", "> 0.0 s"),
+    "negative duration": (MINIMAL.replace("20.0", "-1.0"), [], "duration",
+                          "> 0.0 and <= 3600.0 s, got -1.0 s"),
     "negative seed": (MINIMAL.replace("seed = 0", "seed = -1"), [], "seed", ">= 0"),
     "bad name": (MINIMAL.replace('"demo"', '"../x"'), [], "name", "must match"),
-    "velocity too high": (MINIMAL + "[gait]\nvelocity = 0.5\n", [], "gait.velocity", "<= 0.3"),
-    "step time too short": (MINIMAL + "[gait]\nstep_time = 0.2\n", [], "gait.step_time",
-                            ">= 0.3"),
-    "double support too long": (MINIMAL + "[gait]\ndouble_support_time = 1.0\n", [],
+    "velocity too high": (MINIMAL.replace("velocity = 0.0", "velocity = 0.5"), [],
+                          "gait.velocity", "<= 0.3"),
+    "step time too short": (MINIMAL.replace("step_time = 1.0", "step_time = 0.2"), [],
+                            "gait.step_time", ">= 0.3"),
+    "step width below the sole width": (MINIMAL.replace("0.145", "0.09"), [], "gait.step_width",
+                                        ">= 0.1 and <= 0.3 m"),
+    "double support too long": (with_gait("double_support_time = 1.0"), [],
                                 "gait.double_support_time", "< gait.step_time"),
-    "bad foot": (MINIMAL + '[gait]\nfirst_swing_foot = "up"\n', [], "gait.first_swing_foot",
+    "bad foot": (with_gait('first_swing_foot = "up"'), [], "gait.first_swing_foot",
                  "one of 'left', 'right'"),
     "zero window": (MINIMAL + "velocity_window = 0\n", [], "controller.velocity_window", ">= 1"),
     "bounds wrong length": (MINIMAL + "[regeneration]\nlower_bounds = [0.3, 0.6]\n", [],
@@ -229,6 +270,60 @@ BAD_INPUTS = {
     "--set bad value": (MINIMAL, ["gait.step_time=fast"], "gait.step_time",
                         "after --set gait.step_time=fast"),
     "--set nan": (MINIMAL, ["duration=nan"], "duration", "finite"),
+    # SPEC's required keys
+    "missing gait table": (NO_GAIT, [], "gait", "required key is missing"),
+    "missing gait.velocity": (without(MINIMAL, "velocity = 0.0"), [], "gait.velocity",
+                              "required key is missing"),
+    "missing gait.step_time": (without(MINIMAL, "step_time = 1.0"), [], "gait.step_time",
+                               "required key is missing"),
+    "missing gait.step_width": (without(MINIMAL, "step_width = 0.145"), [], "gait.step_width",
+                                "required key is missing"),
+    # [regeneration] step width, freeze time, iteration limit, IPOPT fallback
+    "min step width below the sole": (MINIMAL + "[regeneration]\nmin_step_width = 0.05\n", [],
+                                      "regeneration.min_step_width", ">= 0.1 m"),
+    "max step width beyond reach": (MINIMAL + "[regeneration]\nmax_step_width = 0.6\n", [],
+                                    "regeneration.max_step_width", "<= 0.5 m"),
+    "step widths crossed": (MINIMAL + "[regeneration]\nmin_step_width = 0.3\n"
+                            "max_step_width = 0.3\n", [], "regeneration.max_step_width",
+                            "must be > regeneration.min_step_width (0.3 m)"),
+    "gait step width below the planner's": (MINIMAL.replace("0.145", "0.11"), [],
+                                            "gait.step_width", "0.12 .. 0.35 m), got 0.11 m"),
+    "gait step width above the planner's": (
+        MINIMAL + "[regeneration]\nmax_step_width = 0.2\n", ["gait.step_width=0.25"],
+        "gait.step_width", "got 0.25 m (after --set gait.step_width=0.25)"),
+    "negative freeze time": (MINIMAL + "[regeneration]\nfreeze_time = -0.1\n", [],
+                             "regeneration.freeze_time", ">= 0.0 s"),
+    "freeze time covers the swing": (MINIMAL + "[regeneration]\nfreeze_time = 0.9\n", [],
+                                     "regeneration.freeze_time", "swing time"),
+    "zero iterations": (MINIMAL + "[regeneration]\nmax_iterations = 0\n", [],
+                        "regeneration.max_iterations", ">= 1"),
+    "float iterations": (MINIMAL + "[regeneration]\nmax_iterations = 100.0\n", [],
+                         "regeneration.max_iterations", "must be an integer, got float 100.0"),
+    "fallback not a bool": (MINIMAL + '[regeneration]\nfallback_to_ipopt = "yes"\n', [],
+                            "regeneration.fallback_to_ipopt", "true or false"),
+    # values the loader used to crash on, or to print on two lines
+    "duration shorter than a reference period": (MINIMAL.replace("20.0", "0.005"), [],
+                                                 "duration", "sim.reference_period"),
+    "duration in ms by mistake": (MINIMAL.replace("20.0", "20000"), [], "duration", "<= 3600"),
+    "integer beyond float range": (MINIMAL.replace("20.0", "1" + "0" * 400), [], "duration",
+                                   "finite number, got integer of 401 digits"),
+    "direction beyond float range": (WITH_PUSH.replace('"stance"', "[1" + "0" * 400 + ", 0]"),
+                                     [], "push.0.direction", "finite"),
+    "seed beyond int64": (MINIMAL.replace("seed = 0", f"seed = {2**63}"), [], "seed",
+                          "<= 9223372036854775807"),
+    "name too long": (MINIMAL.replace('"demo"', '"' + "a" * 65 + '"'), [], "name",
+                      "at most 64 characters"),
+    "timestep tiny": (MINIMAL + "[sim]\ntimestep = 1e-300\nreference_period = 1.0\n", [],
+                      "sim.timestep", ">= 1e-05"),
+    "quoted key with a newline": ('"a\\nb" = 1\n' + MINIMAL, [], '"a\\nb"', "unknown key"),
+    "quoted key with a dot": ('"gait.step_time" = 1\n' + MINIMAL, [], '"gait.step_time"',
+                              "unknown key"),
+    "--set value with a newline": (MINIMAL, ["gait.step_time=1\n2"], "gait.step_time",
+                                   "'1\\n2' (after --set gait.step_time=1\\n2)"),
+    "--set element of a plain array": (MINIMAL, ["regeneration.weights.0=5"],
+                                       "regeneration.weights", "set it whole"),
+    "--set empty key part": (MINIMAL, ["gait..step_time=1"], "--set", "malformed dotted key"),
+    "--set huge integer": (MINIMAL, ["seed=1" + "0" * 5000], "seed", "got string '100"),
 }
 
 
@@ -238,6 +333,125 @@ def test_bad_input_names_key_and_problem(tmp_path, case):
     error = load_error(tmp_path, text, overrides)
     assert error.key == key, str(error)
     assert words in error.problem, str(error)
+
+
+def test_regeneration_defaults():
+    config = RegenerationConfig()
+    assert (config.min_step_width, config.max_step_width) == (0.12, 0.35)
+    assert config.min_step_width >= SOLE_WIDTH == 0.10  # FACTS.md §3: sole 0.10 m wide
+    assert (config.freeze_time, config.max_iterations, config.fallback_to_ipopt) == (
+        0.1, 100, True)
+
+
+def test_regeneration_keys_from_file_and_set(tmp_path):
+    text = MINIMAL + ("[regeneration]\nmin_step_width = 0.11\nmax_step_width = 0.3\n"
+                      "freeze_time = 0\nmax_iterations = 20\nfallback_to_ipopt = false\n")
+    config = load_scenario(write(tmp_path, text), ["regeneration.max_iterations=7"]).regeneration
+    assert (config.min_step_width, config.max_step_width, config.freeze_time) == (0.11, 0.3, 0.0)
+    assert config.max_iterations == 7 and config.fallback_to_ipopt is False
+
+
+def test_byte_order_mark_is_dropped(tmp_path):
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + MINIMAL.encode())
+    scenario = load_scenario(path)
+    assert scenario.name == "demo" and scenario.source_text == MINIMAL
+
+
+@pytest.mark.parametrize("text", ["", "\n\n", "# only a comment\n"])
+def test_empty_file(tmp_path, text):
+    error = load_error(tmp_path, text)
+    assert error.key == "" and "no keys (empty file?)" in error.problem
+
+
+def test_oversized_file(tmp_path):
+    error = load_error(tmp_path, MINIMAL + "#" * (1 << 20) + "\n")
+    assert "larger than 1048576 bytes" in str(error)
+
+
+def test_integer_too_long_for_python(tmp_path):
+    error = load_error(tmp_path, MINIMAL.replace("seed = 0", "seed = 1" + "0" * 5000))
+    assert "invalid TOML: Exceeds the limit (4300 digits)" in str(error)
+
+
+def test_nesting_too_deep(tmp_path):
+    error = load_error(tmp_path, MINIMAL.replace("seed = 0", "seed = " + "[" * 600 + "]" * 600))
+    assert "invalid TOML: arrays or tables nested too deeply" in str(error)
+
+
+@pytest.mark.parametrize("path", EXPERIMENTS, ids=lambda p: p.name)
+def test_shipped_experiments_load(path):
+    scenario = load_scenario(path)
+    assert scenario.name == path.stem
+    assert "step_width" in path.read_text()  # SPEC's required gait keys are written out
+
+
+def test_experiments_exist():
+    assert {"com_feedback.toml", "walk.toml"} <= {p.name for p in EXPERIMENTS}
+
+
+def test_key_reference_lists_every_key():
+    table = keys_markdown()
+    rows = [line for line in table.splitlines() if line.startswith("| `")]
+    keys = [row.split("`")[1] for row in rows]
+    assert len(keys) == len(set(keys))
+    expected = {"name", "gait.step_width", "regeneration.freeze_time",
+                "regeneration.fallback_to_ipopt", "sim.timestep", "push.N.direction"}
+    assert expected <= set(keys)
+    assert keys == list(_leaf_keys(Scenario))
+    row = {k: r for k, r in zip(keys, rows)}
+    assert row["gait.step_time"] == (
+        "| `gait.step_time` | number | **required** | s | >= 0.3, <= 3.0 | reference step time "
+        "T_ref of the nominal pattern (SPEC; paper II-B and IV-A: 1 s) |")
+    assert "| `regeneration.max_iterations` | integer | `100` | iterations | >= 1 |" in \
+        row["regeneration.max_iterations"]
+    assert "| `regeneration.weights` | array of 6 numbers | `[950.0, 5.0, 450.0, 0.1, 0.1, 4.4]`" \
+        in row["regeneration.weights"]
+    assert "| `push.N.time` | number, optional | unset | s |" in row["push.N.time"]
+    assert "`[gait]` and `[controller]`" in table
+
+
+def _leaf_keys(cls, prefix=""):
+    """Dotted keys of every file field, walked independently of keys_markdown."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if f.metadata.get("internal"):
+            continue
+        name, typ = prefix + (f.metadata.get("key") or f.name), hints[f.name]
+        if dataclasses.is_dataclass(typ):
+            yield from _leaf_keys(typ, name + ".")
+        elif typing.get_args(typ) and dataclasses.is_dataclass(typing.get_args(typ)[0]):
+            yield from _leaf_keys(typing.get_args(typ)[0], name + ".N.")
+        else:
+            yield name
+
+
+def test_readme_key_reference_is_up_to_date():
+    readme = ROOT / "experiments" / "README.md"
+    section = readme_section(readme.read_text(encoding="utf-8"))
+    assert section is not None, f"{readme}: no key reference; run: {REGENERATE_COMMAND}"
+    assert section == keys_markdown(), (
+        f"{readme}: the key reference is out of date; run: {REGENERATE_COMMAND}")
+
+
+def test_update_readme_appends_then_replaces(tmp_path):
+    readme = tmp_path / "README.md"
+    readme.write_text("# Experiments\n\ntext\n")
+    assert update_readme(readme) is True
+    first = readme.read_text()
+    assert first.startswith("# Experiments\n\ntext\n\n<!-- scenario-keys:begin -->")
+    assert readme_section(first) == keys_markdown()
+    assert update_readme(readme) is False and readme.read_text() == first
+    readme.write_text(first.replace("| `seed` |", "| `seeds` |") + "after\n")
+    assert update_readme(readme) is True
+    assert readme.read_text() == first + "after\n"
+
+
+def test_keys_markdown_command():
+    result = subprocess.run([sys.executable, "-m", "gaitregen.scenario", "--keys-markdown"],
+                            capture_output=True, text=True, cwd=ROOT, check=False)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout == keys_markdown()
 
 
 def test_missing_file(tmp_path):
@@ -255,17 +469,18 @@ def test_file_name_as_given(tmp_path, monkeypatch):
 
 
 def test_toml_syntax_error_gives_line(tmp_path):
-    error = load_error(tmp_path, MINIMAL + "[gait\nvelocity = 0.1\n")
-    assert "invalid TOML" in str(error) and "line 8" in str(error)
+    error = load_error(tmp_path, MINIMAL + "[fall\npelvis_min_height = 0.2\n")
+    line = MINIMAL.count("\n") + 1  # the "[fall" line
+    assert "invalid TOML" in str(error) and f"(at line {line}, column 6)" in str(error)
 
 
 def test_not_utf8(tmp_path):
     path = tmp_path / "binary.toml"
-    path.write_bytes(b'name = "\xff"\n')
-    with pytest.raises(ScenarioError, match="not UTF-8"):
+    path.write_bytes(b'name = "demo"\nseed = 0\n# caf\xe9\n')
+    with pytest.raises(ScenarioError, match="not UTF-8 text: byte 0xe9 at line 3, column 6$"):
         load_scenario(path)
 
 
 def test_directory_is_unreadable(tmp_path):
-    with pytest.raises(ScenarioError, match="cannot read"):
+    with pytest.raises(ScenarioError, match="is a directory"):
         load_scenario(tmp_path)
