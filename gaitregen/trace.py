@@ -1,44 +1,109 @@
-"""Trace files: one MCAP file per run, JSON messages typed by a JSON Schema per topic.
+"""Trace files: one MCAP file per run, protobuf messages that Foxglove and Rerun both read.
 
-Layout (SPEC.md, "Trace files"):
+Layout (SPEC.md, "Trace files"; notes/ecosystem.md sections 4 and 5):
 
-- log time = publish time = simulated time [ns]; every message also carries ``t``, the
-  simulated time [s], so Foxglove can plot against it instead of a 1970 wall-clock timeline;
-- one channel per topic in ``TOPIC_SCHEMAS`` (schema encoding ``jsonschema``, message encoding
-  ``json``), all registered when the file is opened, so an empty topic is still listed;
+- log time = publish time = simulated time [ns]; every state and event message also carries
+  ``t``, the simulated time [s], so Foxglove can plot against it instead of a 1970 timeline;
+- one channel per topic in ``TOPIC_SCHEMAS`` plus ``/tf`` (``TF_TOPIC``), all registered when
+  the file is opened, so an empty topic is still listed;
 - metadata records written first: whatever the caller passes (the scenario text as run, the
-  package version and the model hash);
-- ZSTD chunks of at most ``CHUNK_SIZE`` bytes, so a run killed before ``close()`` loses little
-  (notes/ecosystem.md section 4: a linear scan recovers every complete chunk).
+  package version, the model hash, the joint names);
+- ZSTD chunks, each closed before it would pass ``CHUNK_SIZE`` bytes or as soon as its latest
+  message is ``max_chunk_interval`` of log time past the latest one already on disk, and then
+  handed to the operating system at once. So after every write, the messages not yet on disk
+  span less than ``max_chunk_interval``: that is all a SIGKILL loses, and ``gaitregen recover``
+  (``gaitregen.recover``) rebuilds a finished file from the complete chunks. SIGINT and SIGTERM
+  are held back while a chunk or the summary is being written, so an interrupt (whose
+  KeyboardInterrupt closes the file normally) never tears a record.
 
-Messages are flat numbers or fixed-length arrays of numbers, positions and forces in the world
-frame, so that Foxglove's Plot panel can plot any field (``/com/true.position[1]``). A
-non-finite float (NaN, inf) is not valid JSON: it is written as ``null`` (the schemas allow
-null for every number) and logged once per topic, so a diverging simulation does not crash the
-run that is recording it.
+Encodings. Rerun imports JSON channels only as raw blobs, Foxglove's well-known protobuf schemas
+natively and any other protobuf message as reflected, typed fields; Foxglove plots and shows all
+of them. So every topic is protobuf:
+
+- ``/tf``: ``foxglove.FrameTransform`` (``write_body_poses``), parent frame ``"world"``, child
+  frame = body name, one message per body per call, all on one topic. Rerun 0.41 turns each
+  into a ``Transform3D`` with ``parent_frame``/``child_frame`` (verified): a relation between
+  named frames, like a ROS TF buffer, not the transform of the entity path it is logged on. One
+  topic per body would give the same frame graph spread over 24 entities; one ``/tf`` is the
+  usual ROS/Foxglove layout.
+- the state and event topics: messages ``gaitregen.<Name>`` generated at import from the JSON
+  Schemas in ``TOPIC_SCHEMAS`` (proto3, built with ``google.protobuf.descriptor_pb2``, no
+  protoc): number -> ``optional double``, integer -> ``optional int64``, string ->
+  ``optional string``, array -> ``repeated double``; field numbers in declaration order, ``t``
+  first (``PROTOBUF_NAME`` renames the one property that cannot be a protobuf field:
+  /regeneration's ``T`` is ``step_times`` in the file). The schema descriptions (units, frames)
+  become comments of the ``.proto`` file stored in the trace. Rerun shows the fields as typed
+  numeric columns (verified); Foxglove plots them by message path, ``/com/true.position[1]``.
+- the event topics (/step, /regeneration, /push, /fault) are protobuf too, not JSON: they are
+  rare, so the encoding costs nothing, and as protobuf their numbers (step durations, solver
+  times, push forces) are typed columns in Rerun instead of opaque blobs. The two open-ended
+  records (/step and /regeneration mirror summary.json, where keys may be added) carry the
+  fields their schema does not list in a string field ``extra``, a JSON object, so a new key
+  needs no schema change; ``read_trace`` merges it back.
+
+None and non-finite floats: a number may be None (the field is left unset; inside an array it is
+written as NaN); NaN and infinities are written as they are (protobuf doubles carry them), so a
+diverging simulation neither crashes the writer nor loses what it diverged to. ``read_trace``
+returns None for all of these, as for the JSON traces written before.
 
 The file holds no wall-clock time: the same messages give a byte-identical file.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
-import logging
 import math
+import operator
 import os
-from collections.abc import Mapping
+import signal
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Self
 
+import numpy as np
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.descriptor import FieldDescriptor
+from google.protobuf.message import DecodeError
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import build_file_descriptor_set
 
 from gaitregen import __version__
-
-logger = logging.getLogger("gaitregen")
+from gaitregen.errors import GaitregenError
 
 CHUNK_SIZE = 64 * 1024
 """[bytes] uncompressed size after which a chunk is written out (small: little lost on a kill)."""
+
+MAX_CHUNK_INTERVAL = 0.08
+"""[s] of log (simulated) time a killed writer may lose at most (see the module docstring).
+Issue 5 item 5 allows a killed run to lose 0.1 s of what it simulated. Besides the messages not
+yet on disk, the run has simulated up to 11 ms it has not written at all (the 10 ms reference
+period between two state frames, plus the 1 ms control tick by which a frame's time label lags
+``d.time``): 0.08 + 0.011 < 0.1 s."""
+
+TF_TOPIC = "/tf"
+"""Topic of the body poses (``foxglove.FrameTransform``)."""
+
+WORLD_FRAME = "world"
+"""Parent frame of every body pose."""
+
+EXTRA_FIELD = "extra"
+"""String field of open-ended records: a JSON object of the fields their schema does not list."""
+
+PROTOBUF_NAME = "x-protobuf-name"
+"""JSON Schema keyword: the protobuf field name of a property whose own name cannot be one
+(protobuf rejects two fields whose names differ only in case, like ``t`` and ``T``; Rerun then
+refuses the whole file)."""
+
+_MESSAGE_RECORD_OVERHEAD = 31
+"""[bytes] of an MCAP Message record besides its data (opcode, length, channel, sequence, times)."""
+
+
+class TraceError(GaitregenError):
+    """A trace file cannot be read (not MCAP, not finished, or an encoding it does not know)."""
 
 
 def _number(description: str) -> dict[str, Any]:
@@ -123,7 +188,8 @@ TOPIC_SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
         time=_number("when the regeneration was triggered [s]"),
         com_position=_vector(2, "estimated COM [x, y] it started from, world [m]"),
         com_velocity=_vector(2, "estimated COM velocity [x, y] it started from, world [m/s]"),
-        T=_vector(3, "solution: remaining step time T0 and the next step times T1, T2 [s]"),
+        T=_vector(3, "solution: remaining step time T0 and the next step times T1, T2 [s]")
+        | {"x-protobuf-name": "step_times"},  # 'T' clashes with 't' in protobuf (JSON names)
         step_length=_number("solution: present step length x_SL [m]"),
         status=_text("solver status, 'ok' when solved"),
         iterations={"type": ["integer", "null"], "description": "solver iterations"},
@@ -156,16 +222,101 @@ TOPIC_SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
         message=_text("human-readable description"),
     ),
 }
-"""topic -> (schema name, JSON Schema). Topics sharing a schema name share one schema record."""
+"""topic -> (schema name, JSON Schema): the fields, their units and which may be null. The
+protobuf message of each schema name is generated from it; topics sharing a schema name share
+one schema record."""
 
+
+# --- protobuf messages generated from TOPIC_SCHEMAS ----------------------------------------------
+
+_Field = descriptor_pb2.FieldDescriptorProto
+
+
+def _protobuf_type(prop: Mapping[str, Any]) -> int:
+    kinds = prop.get("type")
+    kinds = {kinds} if isinstance(kinds, str) else set(kinds or ()) - {"null"}
+    if kinds == {"array"}:
+        return _Field.TYPE_DOUBLE  # repeated; the items are numbers (or null: NaN)
+    for kind, protobuf_type in (("number", _Field.TYPE_DOUBLE), ("integer", _Field.TYPE_INT64),
+                                ("string", _Field.TYPE_STRING)):
+        if kinds == {kind}:
+            return protobuf_type
+    raise TypeError(f"trace schema: no protobuf type for JSON Schema type {prop.get('type')!r}")
+
+
+def _file_descriptor(
+    schema_name: str, schema: Mapping[str, Any]
+) -> descriptor_pb2.FileDescriptorProto:
+    """The proto3 file declaring message ``schema_name`` with the fields of ``schema``."""
+    package, _, message_name = schema_name.rpartition(".")
+    file = descriptor_pb2.FileDescriptorProto(
+        name=f"{package.replace('.', '/')}/{message_name}.proto", package=package, syntax="proto3"
+    )
+    message = file.message_type.add(name=message_name)
+    comments = [([4, 0], schema.get("description", ""))]
+    fields = dict(schema["properties"])
+    if schema["additionalProperties"]:
+        fields[EXTRA_FIELD] = _text("the fields the schema does not list, as a JSON object")
+    for index, (name, prop) in enumerate(fields.items()):
+        field = message.field.add(name=prop.get(PROTOBUF_NAME, name), number=index + 1,
+                                  type=_protobuf_type(prop))
+        if prop.get("type") == "array":
+            field.label = _Field.LABEL_REPEATED
+        else:  # proto3 optional: an unset field is null, distinct from 0
+            field.label = _Field.LABEL_OPTIONAL
+            field.proto3_optional = True
+            field.oneof_index = len(message.oneof_decl)
+            message.oneof_decl.add(name=f"_{name}")
+        comments.append(([4, 0, 2, index], prop.get("description", "")))
+    for path, text in comments:
+        if text:
+            file.source_code_info.location.add(
+                path=path, span=[0, 0, 0], leading_comments=f" {text}\n"
+            )
+    return file
+
+
+def _build_messages() -> dict[str, tuple[type, bytes]]:
+    """schema name -> (message class, serialized FileDescriptorSet) of each TOPIC_SCHEMAS entry."""
+    pool = descriptor_pool.DescriptorPool()
+    messages = {}
+    for schema_name, schema in TOPIC_SCHEMAS.values():
+        if schema_name in messages:
+            continue
+        file = _file_descriptor(schema_name, schema)
+        pool.Add(file)
+        message_class = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+        descriptor_set = descriptor_pb2.FileDescriptorSet(file=[file])
+        messages[schema_name] = (
+            message_class, descriptor_set.SerializeToString(deterministic=True)
+        )
+    return messages
+
+
+_MESSAGES = _build_messages()
+_RENAMED: dict[str, dict[str, str]] = {
+    schema_name: {key: prop[PROTOBUF_NAME] for key, prop in schema["properties"].items()
+                  if PROTOBUF_NAME in prop}
+    for schema_name, schema in TOPIC_SCHEMAS.values()
+}
+"""schema name -> {message key: protobuf field name} where they differ."""
+_FRAME_TRANSFORM_SCHEMA = build_file_descriptor_set(FrameTransform).SerializeToString(
+    deterministic=True
+)
+
+
+# --- writing -------------------------------------------------------------------------------------
 
 @dataclass
 class _Channel:
+    topic: str
     id: int
+    message_class: type
     required: frozenset[str]
-    allowed: frozenset[str] | None  # None: open-ended
+    known: frozenset[str]
+    open_ended: bool
+    renamed: dict[str, str]
     sequence: int = 0
-    warned_non_finite: bool = False
 
 
 class TraceWriter:
@@ -176,16 +327,35 @@ class TraceWriter:
         metadata: MCAP metadata records, name -> {key: value} (strings only), written first;
             e.g. ``{"scenario": {"toml": ...},
             "gaitregen": {"version": ..., "model_sha256": ...}}``.
+        max_chunk_interval: [s] of simulated (log) time after which the open chunk is written
+            out even if it is smaller than ``CHUNK_SIZE``; a killed writer loses the messages of
+            less than this. ``math.inf``: chunks closed by size only.
     """
 
-    def __init__(self, path: str | os.PathLike[str], metadata: Mapping[str, Mapping[str, str]]):
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        metadata: Mapping[str, Mapping[str, str]],
+        *,
+        max_chunk_interval: float = MAX_CHUNK_INTERVAL,
+    ):
         for name, record in metadata.items():
             if not isinstance(name, str) or not all(
                 isinstance(k, str) and isinstance(v, str) for k, v in record.items()
             ):
                 raise TypeError(f"trace metadata {name!r}: names, keys and values must be str")
+        if not max_chunk_interval > 0.0:
+            raise ValueError(f"max_chunk_interval must be > 0 s, got {max_chunk_interval!r}")
+        self._interval_ns = (
+            math.inf if math.isinf(max_chunk_interval) else round(max_chunk_interval * 1e9)
+        )
         self._stream = open(path, "wb")  # noqa: SIM115 - owned until close()
         self._closed = False
+        self._chunk_bytes = 0  # message records in the open chunk [bytes]
+        self._latest_ns: int | None = None  # latest log time written
+        self._on_disk_ns: int | None = None  # latest log time handed to the OS (or the first)
+        self._body_names: tuple[str, ...] = ()
+        self._body_poses: list[FrameTransform] = []  # one per body, reused (names pre-set)
         try:
             self._writer = Writer(
                 self._stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD
@@ -194,6 +364,14 @@ class TraceWriter:
             for name, record in metadata.items():
                 self._writer.add_metadata(name, dict(record))
             self._channels = self._register_channels()
+            self._tf_channel = self._writer.register_channel(
+                TF_TOPIC, "protobuf",
+                self._writer.register_schema(
+                    FrameTransform.DESCRIPTOR.full_name, "protobuf", _FRAME_TRANSFORM_SCHEMA
+                ),
+            )
+            self._tf_sequence = 0
+            self._stream.flush()  # header and metadata on disk before the first chunk
         except BaseException:
             self._stream.close()
             raise
@@ -202,15 +380,19 @@ class TraceWriter:
         schema_ids: dict[str, int] = {}
         channels = {}
         for topic, (schema_name, schema) in TOPIC_SCHEMAS.items():
+            message_class, descriptor_set = _MESSAGES[schema_name]
             if schema_name not in schema_ids:
                 schema_ids[schema_name] = self._writer.register_schema(
-                    schema_name, "jsonschema", json.dumps(schema).encode()
+                    schema_name, "protobuf", descriptor_set
                 )
-            fields = frozenset(schema["properties"]) - {"t"}
             channels[topic] = _Channel(
-                id=self._writer.register_channel(topic, "json", schema_ids[schema_name]),
+                topic=topic,
+                id=self._writer.register_channel(topic, "protobuf", schema_ids[schema_name]),
+                message_class=message_class,
                 required=frozenset(schema["required"]) - {"t"},
-                allowed=None if schema["additionalProperties"] else fields,
+                known=frozenset(schema["properties"]) - {"t"},
+                open_ended=schema["additionalProperties"],
+                renamed=_RENAMED[schema_name],
             )
         return channels
 
@@ -218,50 +400,108 @@ class TraceWriter:
         """Write one message at simulated time ``time_s`` [s].
 
         ``message`` holds the schema's fields except ``t``, which is added here. Numpy arrays
-        and scalars are accepted. Non-finite floats are written as null (see module docstring).
+        and scalars are accepted; None and non-finite floats as described in the module
+        docstring.
 
         Raises:
             KeyError: unknown topic. ValueError: fields missing or not in the schema, time
-            negative or not finite, or the writer is closed. (All programming errors.)
+            negative or not finite, or the writer is closed. TypeError: a value of the wrong
+            type (e.g. text for a number). (All programming errors.)
         """
         channel = self._channels.get(topic)
         if channel is None:
             raise KeyError(f"unknown trace topic {topic!r}; known: {', '.join(TOPIC_SCHEMAS)}")
-        if self._closed:
-            raise ValueError(f"trace is closed; cannot write {topic}")
-        if not (math.isfinite(time_s) and time_s >= 0.0):
-            raise ValueError(f"{topic}: time must be finite and >= 0 s, got {time_s!r}")
+        log_time_ns = self._check_time(topic, time_s)
         keys = message.keys()
         missing = channel.required - keys
-        unexpected = keys - channel.allowed if channel.allowed is not None else keys & {"t"}
+        unexpected = keys & {"t", EXTRA_FIELD} if channel.open_ended else keys - channel.known
         if missing or unexpected:
             raise ValueError(
                 f"{topic}: message does not match the schema: missing {sorted(missing)}, "
                 f"unexpected {sorted(unexpected)} ('t' is added by the writer)"
             )
-        log_time_ns = round(time_s * 1e9)
-        self._writer.add_message(
-            channel.id,
-            log_time=log_time_ns,
-            publish_time=log_time_ns,
-            sequence=channel.sequence,
-            data=self._encode(topic, channel, {"t": float(time_s), **message}),
-        )
+        self._add(channel.id, channel.sequence, log_time_ns, _encode(channel, time_s, message))
         channel.sequence += 1
 
-    @staticmethod
-    def _encode(topic: str, channel: _Channel, record: dict[str, Any]) -> bytes:
-        try:
-            text = json.dumps(record, allow_nan=False, default=_to_builtin)
-        except ValueError:  # NaN or infinity somewhere (a circular reference fails again below)
-            if not channel.warned_non_finite:
-                channel.warned_non_finite = True
-                logger.warning(
-                    "%s at t=%.3f s: non-finite value written as null (reported once per topic)",
-                    topic, record["t"],
-                )
-            text = json.dumps(_finite_or_none(record), allow_nan=False, default=_to_builtin)
-        return text.encode()
+    def write_body_poses(
+        self,
+        time_s: float,
+        names: Sequence[str],
+        positions: Any,
+        quaternions_wxyz: Any,
+    ) -> None:
+        """Write the pose of each body in the world frame at simulated time ``time_s`` [s].
+
+        One ``foxglove.FrameTransform`` per body on ``/tf``: parent frame ``"world"``, child
+        frame = the body's name.
+
+        Args:
+            names: body names, one per row of ``positions``; the messages for a list of names are
+                built once and reused while the same names come back.
+            positions: (n, 3) body origins in world [m] (e.g. MuJoCo ``d.xpos[1:]``).
+            quaternions_wxyz: (n, 4) body orientations in world, unit quaternions in MuJoCo's
+                (w, x, y, z) order (``d.xquat[1:]``); written in Foxglove's (x, y, z, w) order.
+
+        Raises:
+            ValueError: shapes do not match the names, bad time, or the writer is closed.
+        """
+        log_time_ns = self._check_time(TF_TOPIC, time_s)
+        if tuple(names) != self._body_names:
+            self._body_names = tuple(names)
+            self._body_poses = [
+                FrameTransform(parent_frame_id=WORLD_FRAME, child_frame_id=name)
+                for name in self._body_names
+            ]
+        positions = np.asarray(positions, dtype=float)
+        quaternions = np.asarray(quaternions_wxyz, dtype=float)
+        count = len(self._body_names)
+        if positions.shape != (count, 3) or quaternions.shape != (count, 4):
+            raise ValueError(
+                f"{TF_TOPIC}: {count} names need positions of shape ({count}, 3) and "
+                f"quaternions of shape ({count}, 4), got {positions.shape} and {quaternions.shape}"
+            )
+        seconds, nanos = divmod(log_time_ns, 1_000_000_000)
+        for pose, (x, y, z), (qw, qx, qy, qz) in zip(
+            self._body_poses, positions.tolist(), quaternions.tolist(), strict=True
+        ):
+            pose.timestamp.seconds = seconds
+            pose.timestamp.nanos = nanos
+            translation = pose.translation
+            translation.x, translation.y, translation.z = x, y, z
+            rotation = pose.rotation
+            rotation.x, rotation.y, rotation.z, rotation.w = qx, qy, qz, qw
+            self._add(self._tf_channel, self._tf_sequence, log_time_ns, pose.SerializeToString())
+            self._tf_sequence += 1
+
+    def _check_time(self, topic: str, time_s: float) -> int:
+        """``time_s`` [s] as log time [ns], after checking the writer is open and the time valid."""
+        if self._closed:
+            raise ValueError(f"trace is closed; cannot write {topic}")
+        if not (math.isfinite(time_s) and time_s >= 0.0):
+            raise ValueError(f"{topic}: time must be finite and >= 0 s, got {time_s!r}")
+        return round(time_s * 1e9)
+
+    def _add(self, channel_id: int, sequence: int, log_time_ns: int, data: bytes) -> None:
+        size = _MESSAGE_RECORD_OVERHEAD + len(data)
+        if self._chunk_bytes and self._chunk_bytes + size > CHUNK_SIZE:
+            self._write_out_chunk()
+        self._writer.add_message(
+            channel_id, log_time=log_time_ns, publish_time=log_time_ns, sequence=sequence, data=data
+        )
+        self._chunk_bytes += size
+        if self._latest_ns is None or log_time_ns > self._latest_ns:
+            self._latest_ns = log_time_ns
+        if self._on_disk_ns is None:
+            self._on_disk_ns = log_time_ns
+        elif self._latest_ns - self._on_disk_ns >= self._interval_ns:
+            self._write_out_chunk()
+
+    def _write_out_chunk(self) -> None:
+        """Close the open chunk and hand it (and everything before it) to the OS."""
+        with _signals_held():
+            self._writer.flush()
+            self._chunk_bytes = 0
+            self._on_disk_ns = self._latest_ns
 
     def close(self) -> None:
         """Finish the file (summary and indexes) and close it. Safe to call more than once."""
@@ -269,7 +509,8 @@ class TraceWriter:
             return
         self._closed = True
         try:
-            self._writer.finish()
+            with _signals_held():
+                self._writer.finish()
         finally:
             self._stream.close()
 
@@ -278,6 +519,45 @@ class TraceWriter:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+
+def _encode(channel: _Channel, time_s: float, message: Mapping[str, Any]) -> bytes:
+    """The protobuf bytes of ``message`` (keys already checked) at ``time_s`` [s]."""
+    fields = message
+    extra = None
+    if channel.open_ended and not message.keys() <= channel.known:
+        fields = {k: v for k, v in message.items() if k in channel.known}
+        extra = _json_object({k: v for k, v in message.items() if k not in channel.known})
+    if channel.renamed:
+        fields = {channel.renamed.get(k, k): v for k, v in fields.items()}
+    try:
+        encoded = channel.message_class(t=time_s, **fields)
+    except (TypeError, ValueError):  # None inside an array; anything else fails again below
+        encoded = None
+    if encoded is None:
+        try:
+            encoded = channel.message_class(
+                t=time_s, **{k: _none_as_nan(v) for k, v in fields.items()}
+            )
+        except (TypeError, ValueError) as error:
+            raise TypeError(f"{channel.topic}: {error}") from None
+    if extra is not None:
+        setattr(encoded, EXTRA_FIELD, extra)
+    return encoded.SerializeToString()
+
+
+def _none_as_nan(value: Any) -> Any:
+    """An array with None items as NaN; anything else unchanged (a None scalar stays unset)."""
+    if isinstance(value, (list, tuple)):
+        return [math.nan if v is None else v for v in value]
+    return value
+
+
+def _json_object(fields: Mapping[str, Any]) -> str:
+    try:
+        return json.dumps(fields, allow_nan=False, default=_to_builtin)
+    except ValueError:  # NaN or infinity: null, as JSON has no other way (a cycle fails again)
+        return json.dumps(_finite_or_none(fields), allow_nan=False, default=_to_builtin)
 
 
 def _to_builtin(value: Any) -> Any:
@@ -300,24 +580,128 @@ def _finite_or_none(value: Any) -> Any:
     return value
 
 
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM back (delivered on exit) so a record is never half written."""
+    if not hasattr(signal, "pthread_sigmask"):  # Windows: nothing to hold back with
+        yield
+        return
+    held = {signal.SIGINT, signal.SIGTERM}
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+# --- reading -------------------------------------------------------------------------------------
+
+def _decoder(path: Any, topic: str, schema: Any, message_encoding: str) -> Callable[[bytes], Any]:
+    """bytes -> dict for one channel of a trace."""
+    if message_encoding == "json":  # traces written before protobuf
+        return json.loads
+    if message_encoding != "protobuf" or schema is None or schema.encoding != "protobuf":
+        encoding = schema.encoding if schema is not None else "none"
+        raise TraceError(f"{path}: {topic}: cannot decode message encoding "
+                         f"{message_encoding!r} with schema encoding {encoding!r}")
+    pool = descriptor_pool.DescriptorPool()
+    for file in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+        pool.Add(file)
+    message_class = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
+    if schema.name == FrameTransform.DESCRIPTOR.full_name:
+        return lambda data: _frame_transform_dict(message_class.FromString(data))
+    keys = {field: key for key, field in _RENAMED.get(schema.name, {}).items()}
+    fields = [(f.name, keys.get(f.name, f.name), _is_repeated(f), f.has_presence,
+               f.type == FieldDescriptor.TYPE_DOUBLE) for f in message_class.DESCRIPTOR.fields]
+
+    def decode(data: bytes) -> dict[str, Any]:
+        message = message_class.FromString(data)
+        record: dict[str, Any] = {}
+        extra = None
+        for name, key, repeated, has_presence, is_double in fields:
+            if repeated:
+                values = getattr(message, name)
+                record[key] = [v if math.isfinite(v) else None for v in values] if is_double \
+                    else list(values)
+            elif has_presence and not message.HasField(name):
+                if name != EXTRA_FIELD:
+                    record[key] = None
+            elif name == EXTRA_FIELD:
+                extra = json.loads(getattr(message, name))
+            else:
+                value = getattr(message, name)
+                record[key] = None if is_double and not math.isfinite(value) else value
+        if extra:
+            record.update(extra)
+        return record
+
+    return decode
+
+
+def _is_repeated(field: FieldDescriptor) -> bool:
+    if hasattr(field, "is_repeated"):  # protobuf >= 6.31; `label` is gone in 7
+        return field.is_repeated
+    return field.label == FieldDescriptor.LABEL_REPEATED
+
+
+def _frame_transform_dict(message: Any) -> dict[str, Any]:
+    t, r = message.translation, message.rotation
+    return {"parent_frame_id": message.parent_frame_id, "child_frame_id": message.child_frame_id,
+            "translation": [t.x, t.y, t.z], "rotation": [r.x, r.y, r.z, r.w]}
+
+
+@contextlib.contextmanager
+def _reader_errors(path: Any) -> Iterator[None]:
+    """Turns a file that is not a finished MCAP into one TraceError naming it."""
+    try:
+        yield
+    except (McapError, DecodeError, EOFError, OSError, ValueError) as error:  # OSError: seek
+        raise TraceError(
+            f"{path}: not a finished MCAP trace ({type(error).__name__}: {error}); if the run "
+            f"was killed, rebuild it with: gaitregen recover {path}"
+        ) from error
+
+
 def read_trace(path: str | os.PathLike[str]) -> dict[str, list[tuple[float, dict[str, Any]]]]:
     """All messages of a finished trace: topic -> [(log time [s], decoded message)], in time
-    order. Every channel of the file is present, empty if it has no messages."""
-    with open(path, "rb") as stream:
+    order. Every channel of the file is present, empty if it has no messages.
+
+    State and event messages decode to their schema's fields (lists of floats, floats, ints,
+    strings; None where a number was None or not finite) plus ``t``; ``/tf`` messages to
+    ``{"parent_frame_id": "world", "child_frame_id": <body>, "translation": [x, y, z],
+    "rotation": [x, y, z, w]}`` (world frame [m], unit quaternion in Foxglove's x, y, z, w order).
+
+    Raises:
+        TraceError: not a finished MCAP file (a killed run: see ``gaitregen recover``), or a
+            channel this function cannot decode.
+    """
+    with open(path, "rb") as stream, _reader_errors(path):
         reader = make_reader(stream)
         summary = reader.get_summary()
         topics: dict[str, list[tuple[float, dict[str, Any]]]] = {
             channel.topic: [] for channel in (summary.channels.values() if summary else ())
         }
-        for _, channel, message in reader.iter_messages(log_time_order=True):
+        decoders: dict[int, Callable[[bytes], Any]] = {}
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            decode = decoders.get(channel.id)
+            if decode is None:
+                decode = decoders[channel.id] = _decoder(
+                    path, channel.topic, schema, channel.message_encoding
+                )
             topics.setdefault(channel.topic, []).append(
-                (message.log_time / 1e9, json.loads(message.data))
+                (message.log_time / 1e9, decode(message.data))
             )
+    for messages in topics.values():  # file order is nearly time order: a cheap, stable sort
+        messages.sort(key=operator.itemgetter(0))  # that keeps the bodies of a frame in order
     return topics
 
 
 def read_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, str]]:
-    """The metadata records of a finished trace: name -> {key: value}."""
-    with open(path, "rb") as stream:
+    """The metadata records of a finished trace: name -> {key: value}.
+
+    Raises:
+        TraceError: not a finished MCAP file.
+    """
+    with open(path, "rb") as stream, _reader_errors(path):
         records = make_reader(stream).iter_metadata()
         return {record.name: dict(record.metadata) for record in records}

@@ -1,15 +1,20 @@
-"""Trace writer: MCAP layout, schemas, metadata, NaN handling, determinism."""
+"""Trace writer: MCAP layout, protobuf schemas, /tf, metadata, NaN handling, chunking,
+determinism, and what Foxglove's and Rerun's readers see."""
 
 import json
 import math
 
 import numpy as np
 import pytest
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 from gaitregen.trace import (
     CHUNK_SIZE,
+    TF_TOPIC,
     TOPIC_SCHEMAS,
+    TraceError,
     TraceWriter,
     read_metadata,
     read_trace,
@@ -19,7 +24,12 @@ SPEC_TOPICS = ["/com/reference", "/com/estimate", "/com/true", "/zmp/reference",
                "/zmp/measured", "/feet", "/step", "/regeneration", "/push", "/controller",
                "/joints"]
 METADATA = {"scenario": {"toml": 'name = "demo"\n'},
-            "gaitregen": {"version": "0.1.0", "model_sha256": "ab" * 32}}
+            "gaitregen": {"version": "0.1.0", "model_sha256": "ab" * 32},
+            "joints": {"names": '["a", "b", "c"]'}}
+BODIES = ["Waist", "LFoot", "RFoot"]
+REGENERATION = {"time": 0.5, "com_position": [0.0, 0.01], "com_velocity": [0.0, 0.1],
+                "T": [0.4, 0.9, 1.0], "step_length": 0.0, "status": "ok", "iterations": 5,
+                "solve_time_ms": 0.05, "total_time_ms": 1.9}
 
 
 def com(x):
@@ -32,6 +42,15 @@ def feet():
             "support": "double", "left_force": 196.2, "right_force": 196.2}
 
 
+def body_poses(i):
+    """(positions (3, 3), quaternions wxyz (3, 4)) of BODIES in frame i."""
+    positions = np.array([[0.001 * i, 0.0, 0.6], [0.0, 0.07, 0.1], [0.0, -0.07, 0.1]])
+    half = 0.0005 * i  # half the yaw angle [rad] of the pelvis
+    quaternions = np.array([[math.cos(half), 0.0, 0.0, math.sin(half)],
+                            [1.0, 0.0, 0.0, 0.0], [0.5, 0.5, 0.5, 0.5]])
+    return positions, quaternions
+
+
 def write_sample(path):
     with TraceWriter(path, METADATA) as trace:
         for i in range(200):
@@ -39,49 +58,84 @@ def write_sample(path):
             trace.write("/com/true", t, com(0.001 * i))
             trace.write("/com/reference", t, com(0.0))
             trace.write("/feet", t, feet())
+            if i % 10 == 0:
+                trace.write_body_poses(t, BODIES, *body_poses(i))
         trace.write("/push", 0.1, {"event": "start", "force": [0.0, -80.0, 0.0],
                                    "body": "pelvis"})
         trace.write("/step", 0.15, {"index": 1, "foot": "left", "start": 0.05, "duration": 0.1,
                                     "planned_duration": 0.1, "position": [0.0, 0.0725]})
+        trace.write("/regeneration", 0.16, REGENERATION)
 
 
-def test_read_back_with_mcap_reader(tmp_path):
+def test_read_back_with_the_mcap_protobuf_decoders(tmp_path):
+    """Every channel is protobuf (no JSON left): mcap's own decoder factory reads them all."""
     path = tmp_path / "trace.mcap"
     write_sample(path)
     with open(path, "rb") as stream:
-        reader = make_reader(stream)
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
         assert reader.get_header().profile == ""
         summary = reader.get_summary()
         topics = {c.topic: c for c in summary.channels.values()}
-        assert set(SPEC_TOPICS) | {"/fault"} <= set(topics)
+        assert set(topics) == set(SPEC_TOPICS) | {"/fault", TF_TOPIC}
         for channel in topics.values():
-            assert channel.message_encoding == "json"
+            assert channel.message_encoding == "protobuf"
             schema = summary.schemas[channel.schema_id]
-            assert schema.encoding == "jsonschema"
-            assert schema.name == TOPIC_SCHEMAS[channel.topic][0]
-            assert json.loads(schema.data) == TOPIC_SCHEMAS[channel.topic][1]
-        assert summary.statistics.message_count == 602
-        assert len(summary.chunk_indexes) >= 1
-        messages = list(reader.iter_messages(topics=["/com/true"]))
-    assert [m.sequence for _, _, m in messages] == list(range(200))
-    _, _, last = messages[-1]
+            assert schema.encoding == "protobuf"
+            expected = ("foxglove.FrameTransform" if channel.topic == TF_TOPIC
+                        else TOPIC_SCHEMAS[channel.topic][0])
+            assert schema.name == expected
+        assert summary.statistics.message_count == 200 * 3 + 20 * 3 + 3
+        decoded = {}
+        for _, channel, message, proto in reader.iter_decoded_messages():
+            decoded.setdefault(channel.topic, []).append((message, proto))
+    com_true = decoded["/com/true"]
+    assert [m.sequence for m, _ in com_true] == list(range(200))
+    last, proto = com_true[-1]
     assert last.log_time == last.publish_time == 199_000_000  # sim time [ns]
-    decoded = json.loads(last.data)
-    assert decoded["t"] == pytest.approx(0.199)
-    assert decoded["position"][0] == pytest.approx(0.199)
+    assert proto.t == pytest.approx(0.199)
+    assert list(proto.position) == pytest.approx([0.199, 0.0, 0.5])
+    _, pose = decoded[TF_TOPIC][-1]
+    assert type(pose).DESCRIPTOR.full_name == FrameTransform.DESCRIPTOR.full_name
+    assert (pose.parent_frame_id, pose.child_frame_id) == ("world", "RFoot")
+    assert pose.timestamp.ToNanoseconds() == 190_000_000
+    assert [pose.rotation.x, pose.rotation.y, pose.rotation.z, pose.rotation.w] == [0.5] * 4
+    _, regeneration = decoded["/regeneration"][0]
+    assert list(regeneration.step_times) == [0.4, 0.9, 1.0]  # 'T' clashes with 't'
 
 
 def test_read_trace_and_metadata(tmp_path):
     path = tmp_path / "trace.mcap"
     write_sample(path)
     trace = read_trace(path)
+    assert set(trace) == set(TOPIC_SCHEMAS) | {TF_TOPIC}
     assert len(trace["/com/true"]) == 200 and len(trace["/feet"]) == 200
-    assert trace["/regeneration"] == []  # registered, no messages
+    assert trace["/zmp/measured"] == []  # registered, no messages
     time_s, push = trace["/push"][0]
     assert time_s == pytest.approx(0.1)
     assert push == {"t": 0.1, "event": "start", "force": [0.0, -80.0, 0.0], "body": "pelvis"}
-    assert trace["/step"][0][1]["position"] == [0.0, 0.0725]
+    assert trace["/step"][0][1] == {"t": 0.15, "index": 1, "foot": "left", "start": 0.05,
+                                    "duration": 0.1, "planned_duration": 0.1,
+                                    "position": [0.0, 0.0725]}
+    assert trace["/regeneration"][0][1] == {"t": 0.16, **REGENERATION}
+    assert trace["/feet"][3][1] == {"t": 0.003, **feet(), "right_measured": [0.0, -0.07, 0.1]}
     assert read_metadata(path) == METADATA
+
+
+def test_body_poses_read_back_in_the_agreed_shape(tmp_path):
+    path = tmp_path / "trace.mcap"
+    write_sample(path)
+    poses = read_trace(path)[TF_TOPIC]
+    assert len(poses) == 20 * len(BODIES)
+    times = [t for t, _ in poses]
+    assert times == sorted(times)
+    assert [m["child_frame_id"] for _, m in poses[:6]] == BODIES * 2
+    time_s, waist = poses[-3]
+    positions, _ = body_poses(190)
+    assert time_s == pytest.approx(0.19)
+    assert waist == {"parent_frame_id": "world", "child_frame_id": "Waist",
+                     "translation": pytest.approx(list(positions[0])),
+                     "rotation": pytest.approx([0.0, 0.0, math.sin(0.095), math.cos(0.095)])}
+    assert set(waist) == {"parent_frame_id", "child_frame_id", "translation", "rotation"}
 
 
 def test_every_schema_lists_t_and_required_fields():
@@ -91,17 +145,29 @@ def test_every_schema_lists_t_and_required_fields():
         assert set(schema["required"]) <= set(schema["properties"])
 
 
-def test_non_finite_values_become_null(tmp_path):
+def test_non_finite_values_are_kept_in_the_file_and_read_as_none(tmp_path):
     path = tmp_path / "trace.mcap"
     with TraceWriter(path, {}) as trace:
         trace.write("/com/estimate", 1.0, {"position": [math.nan, 1.0, math.inf],
                                            "velocity": np.array([0.0, -np.inf, 2.0])})
         trace.write("/zmp/measured", 1.0, {"position": np.array([np.nan, 0.5], np.float32)})
-    (_, estimate), = read_trace(path)["/com/estimate"]
+        trace.write("/feet", 1.0, {**feet(), "left_force": math.nan, "right_force": None})
+        trace.write("/step", 1.0, {"index": 1, "foot": "left", "start": 0.5, "duration": 0.5,
+                                   "planned_duration": None, "position": [None, 0.07],
+                                   "peak": math.inf})
+    trace = read_trace(path)
+    (_, estimate), = trace["/com/estimate"]
     assert estimate["position"] == [None, 1.0, None]
     assert estimate["velocity"] == [0.0, None, 2.0]
-    (_, zmp), = read_trace(path)["/zmp/measured"]
-    assert zmp["position"] == [None, 0.5]
+    assert trace["/zmp/measured"][0][1]["position"] == [None, 0.5]
+    assert (trace["/feet"][0][1]["left_force"], trace["/feet"][0][1]["right_force"]) == \
+        (None, None)
+    step = trace["/step"][0][1]
+    assert (step["planned_duration"], step["position"], step["peak"]) == (None, [None, 0.07], None)
+    with open(path, "rb") as stream:  # what Foxglove and Rerun see: the values as written
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        (*_, proto), = reader.iter_decoded_messages(topics=["/com/estimate"])
+    assert math.isnan(proto.position[0]) and proto.position[2] == math.inf
 
 
 def test_numpy_values_are_written(tmp_path):
@@ -110,14 +176,27 @@ def test_numpy_values_are_written(tmp_path):
         trace.write("/joints", np.float64(0.5), {"link_position": np.arange(3.0),
                                                  "motor_position": np.zeros(3, np.float32),
                                                  "spring_torque": [np.float32(1.5)] * 3})
-        trace.write("/regeneration", 0.5, {
-            "time": 0.5, "com_position": [0.0, 0.01], "com_velocity": [0.0, 0.1],
-            "T": np.array([0.4, 0.9, 1.0]), "step_length": 0.0, "status": "ok",
-            "iterations": np.int64(5), "solve_time_ms": 0.05, "total_time_ms": 1.9})
+        trace.write("/regeneration", 0.5, {**REGENERATION, "iterations": np.int64(5),
+                                           "T": np.array([0.4, 0.9, 1.0])})
+        trace.write_body_poses(0.5, tuple(BODIES), *(a.tolist() for a in body_poses(0)))
     trace = read_trace(path)
     assert trace["/joints"][0][1]["link_position"] == [0.0, 1.0, 2.0]
     assert trace["/joints"][0][1]["spring_torque"] == [1.5] * 3
     assert trace["/regeneration"][0][1]["iterations"] == 5
+    assert trace["/regeneration"][0][1]["T"] == [0.4, 0.9, 1.0]
+    assert len(trace[TF_TOPIC]) == 3
+
+
+def test_open_ended_records_keep_their_extra_fields(tmp_path):
+    path = tmp_path / "trace.mcap"
+    extra = {"reason": "push", "state": {"y0": np.float64(0.01), "stance_side": "left"},
+             "lip_footsteps_y": [0.07, np.nan], "cost": 1.5}
+    with TraceWriter(path, {}) as trace:
+        trace.write("/regeneration", 1.0, {**REGENERATION, **extra, "iterations": None})
+    (_, record), = read_trace(path)["/regeneration"]
+    assert record == {"t": 1.0, **REGENERATION, "iterations": None, "reason": "push",
+                      "state": {"y0": 0.01, "stance_side": "left"},
+                      "lip_footsteps_y": [0.07, None], "cost": 1.5}
 
 
 def test_identical_messages_give_identical_bytes(tmp_path):
@@ -126,22 +205,44 @@ def test_identical_messages_give_identical_bytes(tmp_path):
     assert (tmp_path / "a.mcap").read_bytes() == (tmp_path / "b.mcap").read_bytes()
 
 
-def test_small_chunks(tmp_path):
+def chunk_indexes(path):
+    with open(path, "rb") as stream:
+        return make_reader(stream).get_summary().chunk_indexes
+
+
+def test_chunks_are_small(tmp_path):
     path = tmp_path / "trace.mcap"
-    with TraceWriter(path, {}) as trace:
+    with TraceWriter(path, {}, max_chunk_interval=math.inf) as trace:
         for i in range(5000):
             trace.write("/com/true", i * 0.001, com(i * 1e-4))
-    with open(path, "rb") as stream:
-        summary = make_reader(stream).get_summary()
-    assert all(c.uncompressed_size <= CHUNK_SIZE + 1024 for c in summary.chunk_indexes)
-    assert len(summary.chunk_indexes) > 5
+    chunks = chunk_indexes(path)
+    # The first chunk also holds the schemas and channels: up to one message more.
+    assert all(c.uncompressed_size <= CHUNK_SIZE + 1024 for c in chunks)
+    assert all(c.uncompressed_size <= CHUNK_SIZE for c in chunks[1:])
+    assert len(chunks) > 5
 
 
-def test_step_and_regeneration_records_may_grow(tmp_path):
+@pytest.mark.parametrize("interval", [0.1, 0.035])
+def test_chunks_are_closed_by_simulated_time(tmp_path, interval):
+    path = tmp_path / "trace.mcap"
+    with TraceWriter(path, {}, max_chunk_interval=interval) as trace:
+        for i in range(300):  # 3 s at 100 Hz: a few kB per second, far below CHUNK_SIZE
+            trace.write("/com/true", i * 0.01, com(0.0))
+    # A chunk closes at the first frame `interval` or more after the last one closed (or after
+    # the first message): every `step` here; the last chunk is closed by close().
+    step = math.ceil(interval / 0.01 - 1e-9) * 0.01
+    ends = [c.message_end_time / 1e9 for c in chunk_indexes(path)]
+    assert ends[0] == pytest.approx(step)
+    assert np.diff(ends[:-1]) == pytest.approx(step)
+    assert ends[-1] == pytest.approx(2.99)
+
+
+def test_events_may_carry_more_fields_than_the_schema(tmp_path):
     with TraceWriter(tmp_path / "trace.mcap", {}) as trace:
         trace.write("/step", 1.0, {"index": 1, "foot": "left", "start": 0.6, "duration": 1.0,
                                    "planned_duration": 1.0, "position": [0.0, 0.07],
                                    "touchdown_force": 300.0})
+    assert read_trace(tmp_path / "trace.mcap")["/step"][0][1]["touchdown_force"] == 300.0
 
 
 @pytest.mark.parametrize("topic, message, error", [
@@ -151,16 +252,39 @@ def test_step_and_regeneration_records_may_grow(tmp_path):
     ("/com/true", {**com(0.0), "t": 1.0}, ValueError),  # the writer adds t
     ("/step", {"index": 1, "foot": "left", "start": 0.6, "duration": 1.0,
                "planned_duration": 1.0, "position": [0.0, 0.07], "t": 1.0}, ValueError),
+    ("/step", {"index": 1, "foot": "left", "start": 0.6, "duration": 1.0,
+               "planned_duration": 1.0, "position": [0.0, 0.07], "extra": "{}"}, ValueError),
+    ("/com/true", {**com(0.0), "position": "up"}, TypeError),
+    ("/step", {"index": 1.5, "foot": "left", "start": 0.6, "duration": 1.0,
+               "planned_duration": 1.0, "position": [0.0, 0.07]}, TypeError),
 ])
 def test_programming_errors_are_raised(tmp_path, topic, message, error):
-    with TraceWriter(tmp_path / "trace.mcap", {}) as trace, pytest.raises(error):
+    with TraceWriter(tmp_path / "trace.mcap", {}) as trace, pytest.raises(error) as e:
         trace.write(topic, 1.0, message)
+    if error is TypeError:
+        assert topic in str(e.value)
 
 
 @pytest.mark.parametrize("time_s", [-0.001, math.nan, math.inf])
 def test_bad_time_is_rejected(tmp_path, time_s):
-    with TraceWriter(tmp_path / "trace.mcap", {}) as trace, pytest.raises(ValueError):
-        trace.write("/com/true", time_s, com(0.0))
+    with TraceWriter(tmp_path / "trace.mcap", {}) as trace:
+        with pytest.raises(ValueError):
+            trace.write("/com/true", time_s, com(0.0))
+        with pytest.raises(ValueError):
+            trace.write_body_poses(time_s, BODIES, *body_poses(0))
+
+
+def test_body_poses_must_match_the_names(tmp_path):
+    positions, quaternions = body_poses(0)
+    with TraceWriter(tmp_path / "trace.mcap", {}) as trace:
+        with pytest.raises(ValueError, match=r"3 names need positions of shape \(3, 3\)"):
+            trace.write_body_poses(0.0, BODIES, positions[:2], quaternions)
+        with pytest.raises(ValueError, match="quaternions"):
+            trace.write_body_poses(0.0, BODIES, positions, quaternions[:, :3])
+        trace.write_body_poses(0.0, BODIES, positions, quaternions)
+        trace.write_body_poses(0.01, BODIES[:2], positions[:2], quaternions[:2])  # new names
+    poses = read_trace(tmp_path / "trace.mcap")[TF_TOPIC]
+    assert [m["child_frame_id"] for _, m in poses] == BODIES + BODIES[:2]
 
 
 def test_metadata_must_be_strings(tmp_path):
@@ -178,6 +302,8 @@ def test_close_is_idempotent_and_final(tmp_path):
     assert path.stat().st_size == size
     with pytest.raises(ValueError, match="closed"):
         trace.write("/com/true", 0.1, com(0.0))
+    with pytest.raises(ValueError, match="closed"):
+        trace.write_body_poses(0.1, BODIES, *body_poses(0))
     assert len(read_trace(path)["/com/true"]) == 1
 
 
@@ -188,3 +314,88 @@ def test_context_manager_finishes_the_file_on_error(tmp_path):
         raise KeyboardInterrupt
     assert len(read_trace(path)["/com/true"]) == 1
     assert read_metadata(path) == METADATA
+
+
+def test_an_unfinished_file_is_a_trace_error_that_names_recover(tmp_path):
+    path = tmp_path / "trace.mcap"
+    write_sample(path)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(TraceError, match=r"cut.mcap: not a finished MCAP trace .* gaitregen "
+                       r"recover"):
+        read_trace(cut)
+    with pytest.raises(TraceError, match="cut.mcap"):
+        read_metadata(cut)
+
+
+def test_json_traces_written_before_protobuf_still_read(tmp_path):
+    from mcap.writer import Writer
+    path = tmp_path / "old.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        channel = writer.register_channel("/com/true", "json", writer.register_schema(
+            "gaitregen.ComState", "jsonschema", json.dumps(TOPIC_SCHEMAS["/com/true"][1]).encode()))
+        writer.add_message(channel, log_time=10**9, publish_time=10**9,
+                           data=json.dumps({"t": 1.0, **com(0.2)}).encode())
+        writer.finish()
+    assert read_trace(path) == {"/com/true": [(1.0, {"t": 1.0, **com(0.2)})]}
+
+
+# --- what Rerun's MCAP importer makes of a trace --------------------------------------------------
+
+def rerun_columns(path):
+    """entity path -> {column name: (arrow type, values)} from Rerun's MCAP importer."""
+    rr = pytest.importorskip("rerun", reason="rerun-sdk not installed")
+    if not hasattr(getattr(rr, "chunk", None), "McapReader"):
+        pytest.skip("this rerun-sdk has no rr.chunk.McapReader (MCAP import needs >= 0.41)")
+    reader = rr.chunk.McapReader(str(path), timeline_type="duration_ns", recover=True)
+    columns = {}
+    for chunk in reader.stream().to_chunks():
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            entry = columns.setdefault(chunk.entity_path, {}).setdefault(
+                name, (batch.schema.field(name).type, []))
+            entry[1].extend(batch.column(name).to_pylist())
+    return columns
+
+
+def test_rerun_imports_poses_as_transforms_and_fields_as_numbers(tmp_path):
+    import pyarrow as pa
+
+    path = tmp_path / "trace.mcap"
+    with TraceWriter(path, METADATA) as trace:  # one message on every topic
+        for topic, (_, schema) in TOPIC_SCHEMAS.items():
+            fields = {}
+            for name, prop in schema["properties"].items():
+                kind = prop["type"] if isinstance(prop["type"], str) else prop["type"][0]
+                fields[name] = {"array": [1.0, 2.0], "number": 1.5, "integer": 3,
+                                "string": "ok"}[kind]
+            del fields["t"]
+            trace.write(topic, 0.5, fields)
+        trace.write_body_poses(0.5, BODIES, *body_poses(0))
+        trace.write_body_poses(0.6, BODIES, *body_poses(200))
+    columns = rerun_columns(path)
+
+    tf = columns[TF_TOPIC]
+    assert tf["Transform3D:child_frame"][1] == [[b] for b in BODIES] * 2
+    assert tf["Transform3D:parent_frame"][1] == [["world"]] * 6
+    assert tf["Transform3D:translation"][1][3] == [pytest.approx([0.2, 0.0, 0.6])]
+    assert tf["Transform3D:quaternion"][1][3] == [pytest.approx([0, 0, math.sin(0.1),
+                                                                 math.cos(0.1)], abs=1e-6)]
+    assert tf["message_log_time"][1][3].total_seconds() == pytest.approx(0.6)
+
+    for topic, (schema_name, schema) in TOPIC_SCHEMAS.items():
+        arrow_type, values = columns[topic][f"{schema_name}:message"]
+        struct = arrow_type.value_type
+        for name, prop in schema["properties"].items():
+            field = struct.field(prop.get("x-protobuf-name", name))
+            if prop["type"] == "array":
+                assert field.type.value_type == pa.float64(), (topic, name)
+            elif "number" in prop["type"]:
+                assert field.type == pa.float64(), (topic, name)
+        (message,), = values
+        assert message["t"] == 0.5
+        for name, prop in schema["properties"].items():
+            if prop["type"] == "array":
+                assert message[prop.get("x-protobuf-name", name)] == [1.0, 2.0], (topic, name)
