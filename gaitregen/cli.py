@@ -15,6 +15,7 @@ import argparse
 import datetime
 import importlib
 import logging
+import math
 import sys
 import time
 import traceback
@@ -76,19 +77,52 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=_seed, metavar="N", help="override the scenario's seed")
     run.set_defaults(handler=_run)
 
-    view = commands.add_parser("view", parents=[common], help="show a trace in Rerun")
-    view.add_argument("trace", metavar="TRACE.mcap")
-    view.add_argument("--save", metavar="FILE.rrd", help="write the .rrd without a viewer")
-    view.set_defaults(handler=_not_implemented("view"))
+    view = commands.add_parser("view", parents=[common], help="show a trace in Rerun",
+                               description="Show a trace in Rerun: 3D robot, COM/ZMP/ankle "
+                               "plots, step times, regeneration and push events.")
+    view.add_argument("trace", metavar="TRACE.mcap", help="trace (or the run directory)")
+    view.add_argument("--save", type=Path, metavar="FILE.rrd",
+                      help="write the recording to FILE.rrd instead of spawning a viewer")
+    view.set_defaults(handler=_view)
 
-    plot = commands.add_parser("plot", parents=[common], help="write PNG figures of a trace")
-    plot.add_argument("trace", metavar="TRACE.mcap")
-    plot.add_argument("--out", type=Path, metavar="DIR")
-    plot.set_defaults(handler=_not_implemented("plot"))
+    plot = commands.add_parser("plot", parents=[common], help="write PNG figures of a trace",
+                               description="Write paper-style PNG figures of one trace, or of "
+                               "two overlaid (black, red).")
+    plot.add_argument("traces", nargs="+", metavar="TRACE.mcap",
+                      help="one or two traces (or run directories)")
+    plot.add_argument("--out", type=Path, metavar="DIR",
+                      help="output directory (default: the first trace's directory)")
+    plot.add_argument("--label", dest="labels", action="append", metavar="TEXT",
+                      help="legend label, once per trace (default: from the scenarios)")
+    plot.set_defaults(handler=_plot)
+
+    render = commands.add_parser("render", parents=[common], help="render a run to MP4",
+                                 description="Render a trace, or a scenario after running it, "
+                                 "to an MP4 video (headless MuJoCo, MUJOCO_GL=egl by default).")
+    render.add_argument("source", metavar="SCENARIO.toml|TRACE.mcap")
+    render.add_argument("--out", type=Path, metavar="FILE.mp4", required=True)
+    render.add_argument("--fps", type=_positive(float), default=30.0,
+                        help="frames per simulated second (default 30)")
+    render.add_argument("--width", type=_even_pixels, default=640, help="[px], even (default 640)")
+    render.add_argument("--height", type=_even_pixels, default=480,
+                        help="[px], even (default 480)")
+    render.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="KEY=VALUE", help="override a scenario key (scenarios only)")
+    render.set_defaults(handler=_render)
 
     bench = commands.add_parser("bench", parents=[common], help="solver and loop benchmarks")
     bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
     bench.set_defaults(handler=_not_implemented("bench"))
+
+    recover = commands.add_parser("recover", parents=[common],
+                                  help="rebuild a finished trace from a killed run's trace",
+                                  description="Copy every complete chunk of a trace whose run was "
+                                  "killed (messages, schemas, channels, metadata) into a new, "
+                                  "finished MCAP file. The input is only read.")
+    recover.add_argument("trace", metavar="TRACE.mcap")
+    recover.add_argument("--out", type=Path, metavar="FILE",
+                         help="output file, must not exist (default: TRACE.recovered.mcap)")
+    recover.set_defaults(handler=_recover)
     return parser
 
 
@@ -153,9 +187,157 @@ def _run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _recover(args: argparse.Namespace) -> int:
+    """``recover TRACE [--out FILE]``: one line on stdout saying what was kept."""
+    recover = importlib.import_module("gaitregen.recover")
+    try:
+        result = recover.recover_trace(args.trace, args.out)
+    except recover.RecoveryError as error:
+        return _bad_input(str(error))
+    except KeyboardInterrupt:  # the partial output is removed
+        print("gaitregen: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as error:  # noqa: BLE001 - the CLI's last resort: report, exit 1
+        return _internal_error(args, error)
+    if result.messages == 0:
+        kept = "no complete chunk: 0 messages"
+    else:
+        kept = (f"{result.messages} messages in {result.chunks} chunks, simulated time "
+                f"{result.start_time:.3f} to {result.end_time:.3f} s")
+    state = "was already finished" if result.finished else \
+        f"torn tail of {result.dropped_bytes} bytes dropped"
+    print(f"{result.output}: {kept} ({args.trace} {state})")
+    return EXIT_OK
+
+
 def _bad_input(message: str) -> int:
     print(f"gaitregen: error: {message}", file=sys.stderr)
     return EXIT_BAD_INPUT
+
+
+def _internal_error(args: argparse.Namespace, error: Exception) -> int:
+    if args.debug:
+        traceback.print_exc()
+    first_line = (str(error).splitlines() or [""])[0]
+    hint = "" if args.debug else " (run with --debug for the traceback)"
+    print(f"gaitregen: internal error: {type(error).__name__}: {first_line}{hint}",
+          file=sys.stderr)
+    return EXIT_INTERNAL_ERROR
+
+
+def _positive(kind: Callable[[str], float]) -> Callable[[str], float]:
+    def parse(text: str) -> float:
+        try:
+            value = kind(text)
+        except ValueError:
+            value = float("nan")
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"must be a number > 0, got {text!r}")
+        return value
+
+    return parse
+
+
+def _even_pixels(text: str) -> int:
+    try:
+        pixels = int(text)
+    except ValueError:
+        pixels = -1
+    if not (16 <= pixels <= 4096 and pixels % 2 == 0):
+        raise argparse.ArgumentTypeError(f"must be an even number of pixels in [16, 4096], "
+                                         f"got {text!r}")
+    return pixels
+
+
+def _view(args: argparse.Namespace) -> int:
+    """``view TRACE [--save FILE.rrd]``: exit 2 for a missing or unreadable trace."""
+    if args.save is not None and args.save.is_dir():
+        return _bad_input(f"--save {args.save}: is a directory; give a FILE.rrd")
+    try:
+        trace = importlib.import_module("gaitregen.trace")
+        view = importlib.import_module("gaitregen.view")
+        try:
+            if args.save is not None:
+                print(view.save(args.trace, args.save))
+            else:
+                view.show(args.trace)
+        except trace.TraceError as error:
+            return _bad_input(str(error))
+        except view.ViewerError as error:
+            print(f"gaitregen: error: {error}", file=sys.stderr)
+            return EXIT_INTERNAL_ERROR
+    except KeyboardInterrupt:
+        print("gaitregen: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as error:  # noqa: BLE001 - the CLI's last resort: report, exit 1
+        return _internal_error(args, error)
+    return EXIT_OK
+
+
+def _plot(args: argparse.Namespace) -> int:
+    """``plot TRACE [TRACE2] [--out DIR] [--label A --label B]``: prints the written paths."""
+    if len(args.traces) > 2:
+        return _bad_input(f"at most two traces to overlay, got {len(args.traces)}")
+    if args.labels is not None and len(args.labels) != len(args.traces):
+        return _bad_input(f"--label given {len(args.labels)} time(s) for {len(args.traces)} "
+                          "trace(s); give one per trace or none")
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        return _bad_input(f"--out {args.out}: exists and is not a directory")
+    try:
+        trace = importlib.import_module("gaitregen.trace")
+        plot = importlib.import_module("gaitregen.plot")
+        try:
+            traces = [plot.TraceData.load(path) for path in args.traces]
+        except trace.TraceError as error:
+            return _bad_input(str(error))
+        out_dir = args.out if args.out is not None else traces[0].path.parent
+        for path in plot.write_figures(traces, out_dir, args.labels):
+            print(path)
+    except KeyboardInterrupt:
+        print("gaitregen: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as error:  # noqa: BLE001 - the CLI's last resort: report, exit 1
+        return _internal_error(args, error)
+    return EXIT_OK
+
+
+def _render(args: argparse.Namespace) -> int:
+    """``render SCENARIO.toml|TRACE.mcap --out FILE.mp4``: a scenario is run first."""
+    source = Path(args.source)
+    is_scenario = source.suffix == ".toml"
+    if args.out.suffix.lower() != ".mp4":
+        return _bad_input(f"--out {args.out}: must end in .mp4")
+    if args.overrides and not is_scenario:
+        return _bad_input(f"--set: only applies to a scenario (.toml), not to the trace {source}")
+    progress = _Progress(enabled=sys.stderr.isatty())
+    try:
+        trace = importlib.import_module("gaitregen.trace")
+        render = importlib.import_module("gaitregen.render")
+        try:
+            settings = render.VideoSettings(fps=args.fps, width=args.width, height=args.height)
+        except ValueError as error:
+            return _bad_input(str(error))
+        try:
+            if is_scenario:
+                try:
+                    frames = render.render_scenario(source, args.out, args.overrides, settings,
+                                                    progress=progress)
+                finally:
+                    progress.finish()
+            else:
+                frames = render.render_trace(source, args.out, settings)
+        except (ScenarioError, trace.TraceError) as error:
+            return _bad_input(str(error))
+        except render.RenderError as error:
+            print(f"gaitregen: error: {error}", file=sys.stderr)
+            return EXIT_INTERNAL_ERROR
+    except KeyboardInterrupt:
+        print("gaitregen: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as error:  # noqa: BLE001 - the CLI's last resort: report, exit 1
+        return _internal_error(args, error)
+    print(f"{args.out} ({frames} frames at {args.fps:g} fps)")
+    return EXIT_OK
 
 
 def _default_out_dir(name: str) -> Path:
@@ -240,3 +422,7 @@ def _configure_logging(debug: bool) -> None:
     if _LOG_HANDLER not in logger.handlers:
         logger.addHandler(_LOG_HANDLER)
     logger.setLevel(logging.DEBUG if debug else logging.WARNING)
+
+
+if __name__ == "__main__":  # python -m gaitregen.cli, same as the gaitregen console script
+    sys.exit(main())
