@@ -30,6 +30,9 @@ class ComEstimate:
 
 
 class ComEstimator:
+    """Per tick: one Pinocchio forward-kinematics pass, the rest in plain floats; the only numpy
+    arrays made per tick are the two returned (no numpy arithmetic on 3-vectors)."""
+
     def __init__(self, robot: Robot, control_period: float, velocity_window: int = 30):
         """control_period: estimator sample time [s] (1 ms); velocity_window: samples (paper: 30)."""
         self.robot = robot
@@ -38,34 +41,44 @@ class ComEstimator:
         self.dt = control_period
         self._q = pin.neutral(self.model)
         self._qidx = robot.pin_joint_qidx
-        self._imu_in_pelvis_T = robot.imu_in_pelvis.T.copy()
+        # Pelvis orientation from the IMU's: q_world_pelvis = q_world_imu * q_imu_pelvis, with
+        # q_imu_pelvis the conjugate of the (fixed) IMU site orientation in the pelvis, (w, x, y, z).
+        imu_in_pelvis = pin.Quaternion(robot.imu_in_pelvis)
+        self._imu_to_pelvis = (imu_in_pelvis.w, -imu_in_pelvis.x, -imu_in_pelvis.y, -imu_in_pelvis.z)
         self._ankle_frames = [robot.pin_ankle_frame[s] for s in SIDES]
-        self._window = np.zeros((velocity_window, 3))
-        self._window_sum = np.zeros(3)
+        self._window = [(0.0, 0.0, 0.0)] * velocity_window   # derivatives [m/s], a ring
+        self._window_sum = (0.0, 0.0, 0.0)
         self._window_index = 0
         self._window_fill = 0
-        self._previous_position: np.ndarray | None = None
-        self._weights = np.array([0.5, 0.5])
+        self._previous_position: tuple[float, float, float] | None = None
+        self._weights = (0.5, 0.5)
+
+    def _kinematics(self, imu_quat_wxyz, link_positions) -> tuple[list[float], list[list[float]]]:
+        """kinematics() as plain lists: COM (3,) and the two ankles (2, 3) [m]."""
+        w1, x1, y1, z1 = imu_quat_wxyz.tolist() if isinstance(imu_quat_wxyz, np.ndarray) \
+            else imu_quat_wxyz
+        w2, x2, y2, z2 = self._imu_to_pelvis
+        q = self._q
+        # Hamilton product, stored in Pinocchio's (x, y, z, w) order; q[:3] (pelvis origin) stays 0.
+        q[3:7] = (w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                  w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                  w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+                  w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2)
+        q[self._qidx] = link_positions
+        model, data = self.model, self.data
+        com = pin.centerOfMass(model, data, q, False).tolist()   # runs the forward kinematics
+        ankles = [pin.updateFramePlacement(model, data, f).translation.tolist()
+                  for f in self._ankle_frames]
+        return com, ankles
 
     def kinematics(self, imu_quat_wxyz: np.ndarray, link_positions: np.ndarray):
         """COM and both ankles [m] relative to the pelvis origin, axes aligned with the world.
 
         imu_quat_wxyz: IMU orientation in the world; link_positions: joint angles [rad], actuator order.
+        Returns (com (3,), [left ankle (3,), right ankle (3,)]).
         """
-        w, x, y, z = imu_quat_wxyz
-        # Rotation matrix of the unit quaternion (world <- imu), then world <- pelvis.
-        rot = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-        pelvis_rot = rot @ self._imu_in_pelvis_T
-        q = self._q
-        q[:3] = 0.0
-        q[3:7] = pin.Quaternion(pelvis_rot).coeffs()
-        q[self._qidx] = link_positions
-        pin.forwardKinematics(self.model, self.data, q)
-        com = pin.centerOfMass(self.model, self.data, q, False)
-        ankles = [pin.updateFramePlacement(self.model, self.data, f).translation for f in self._ankle_frames]
-        return com, ankles
+        com, ankles = self._kinematics(imu_quat_wxyz, link_positions)
+        return np.array(com), [np.array(a) for a in ankles]
 
     def update(self, imu_quat_wxyz: np.ndarray, link_positions: np.ndarray,
                foot_vertical_force: np.ndarray, reference_ankles_in_world: np.ndarray) -> ComEstimate:
@@ -74,24 +87,44 @@ class ComEstimator:
         foot_vertical_force: measured vertical ground reaction [N], (left, right).
         reference_ankles_in_world: pattern ankle positions [m], shape (2, 3), (left, right).
         """
-        com, ankles = self.kinematics(imu_quat_wxyz, link_positions)
-        forces = np.maximum(foot_vertical_force, 0.0)
-        loaded = forces > MIN_SUPPORT_FORCE
-        if loaded.any():
-            self._weights = np.where(loaded, forces, 0.0) / np.sum(forces[loaded])
-        position = np.zeros(3)
-        for i in range(2):
-            if self._weights[i] > 0.0:
-                position += self._weights[i] * (reference_ankles_in_world[i] + com - ankles[i])
+        com, ankles = self._kinematics(imu_quat_wxyz, link_positions)
+        f_left, f_right = np.asarray(foot_vertical_force, dtype=float).tolist()
+        f_left, f_right = max(f_left, 0.0), max(f_right, 0.0)   # as np.maximum: NaN stays NaN
+        left_loaded, right_loaded = f_left > MIN_SUPPORT_FORCE, f_right > MIN_SUPPORT_FORCE
+        if left_loaded and right_loaded:
+            total = f_left + f_right
+            self._weights = (f_left / total, f_right / total)
+        elif left_loaded:
+            self._weights = (f_left / f_left, 0.0)
+        elif right_loaded:
+            self._weights = (0.0, f_right / f_right)
+        (rl, rr), (al, ar) = np.asarray(reference_ankles_in_world).tolist(), ankles
+        cx, cy, cz = com
+        px = py = pz = 0.0
+        wl, wr = self._weights
+        if wl > 0.0:
+            px += wl * (rl[0] + cx - al[0])
+            py += wl * (rl[1] + cy - al[1])
+            pz += wl * (rl[2] + cz - al[2])
+        if wr > 0.0:
+            px += wr * (rr[0] + cx - ar[0])
+            py += wr * (rr[1] + cy - ar[1])
+            pz += wr * (rr[2] + cz - ar[2])
 
-        if self._previous_position is None:
-            self._previous_position = position
-        derivative = (position - self._previous_position) / self.dt
-        self._previous_position = position
+        previous = self._previous_position
+        if previous is None:
+            previous = (px, py, pz)
+        self._previous_position = (px, py, pz)
+        dt = self.dt
+        derivative = ((px - previous[0]) / dt, (py - previous[1]) / dt, (pz - previous[2]) / dt)
+        window = self._window
         slot = self._window_index
-        self._window_sum += derivative - self._window[slot]
-        self._window[slot] = derivative
-        self._window_index = (slot + 1) % len(self._window)
-        self._window_fill = min(self._window_fill + 1, len(self._window))
-        velocity = self._window_sum / self._window_fill
-        return ComEstimate(position.copy(), velocity)
+        (ox, oy, oz), (sx, sy, sz) = window[slot], self._window_sum
+        sx += derivative[0] - ox
+        sy += derivative[1] - oy
+        sz += derivative[2] - oz
+        self._window_sum = (sx, sy, sz)
+        window[slot] = derivative
+        self._window_index = (slot + 1) % len(window)
+        self._window_fill = fill = min(self._window_fill + 1, len(window))
+        return ComEstimate(np.array([px, py, pz]), np.array([sx / fill, sy / fill, sz / fill]))

@@ -48,13 +48,32 @@ class ComFeedback:
                zmp_reference: np.ndarray, zmp_measured: np.ndarray | None) -> FeedbackOutput:
         """All positions in the world [m], velocities [m/s], horizontal (x, y) parts used.
 
-        zmp_measured None (no foot loaded) freezes the integrator.
+        zmp_measured None (no foot loaded) freezes the integrator. Plain-float arithmetic (the
+        same operations, in the same order, as on numpy arrays).
         """
         g = self.gains
-        com_error = com_estimate[:2] - com_reference[:2]
-        zmp_modified = (zmp_reference + g.com_kp * com_error
-                        + g.com_kd * (com_velocity_estimate[:2] - com_velocity_reference[:2]))
+        kp, kd = g.com_kp, g.com_kd
+        (cx, cy), (vx, vy) = _xy(com_reference), _xy(com_velocity_reference)
+        (ex, ey), (evx, evy) = _xy(com_estimate), _xy(com_velocity_estimate)
+        ex, ey = ex - cx, ey - cy
+        zx, zy = _xy(zmp_reference)
+        zx = zx + kp * ex + kd * (evx - vx)
+        zy = zy + kp * ey + kd * (evy - vy)
         if zmp_measured is not None:
-            self.pelvis_shift = np.clip(self.pelvis_shift + g.zmp_ki * (zmp_measured - zmp_modified),
-                                        -g.pelvis_shift_limit, g.pelvis_shift_limit)
-        return FeedbackOutput(zmp_modified, self.pelvis_shift.copy(), com_error)
+            mx, my = _xy(zmp_measured)
+            sx, sy = self.pelvis_shift.tolist()
+            limit = g.pelvis_shift_limit
+            sx = _clip(sx + g.zmp_ki * (mx - zx), limit)
+            sy = _clip(sy + g.zmp_ki * (my - zy), limit)
+            self.pelvis_shift = np.array([sx, sy])
+        return FeedbackOutput(np.array([zx, zy]), self.pelvis_shift.copy(), np.array([ex, ey]))
+
+
+def _xy(vector) -> list[float]:
+    """The (x, y) part of a 2- or 3-vector as plain floats."""
+    return (vector.tolist() if isinstance(vector, np.ndarray) else [float(v) for v in vector])[:2]
+
+
+def _clip(value: float, limit: float) -> float:
+    """np.clip(value, -limit, limit) for a float (NaN passes through, as in numpy)."""
+    return limit if value > limit else max(value, -limit)

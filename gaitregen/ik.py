@@ -9,12 +9,18 @@ two-axis ankle the six joint angles follow in closed form from the pelvis and an
 3. The thigh orientation R_pelvis^T R_foot (Rx(roll) Ry(pitch))^T Ry(knee)^T is Ry Rx Rz Euler
    angles, which are the hip pitch, roll and yaw.
 
-Everything is vectorised over leading dimensions, so the pattern generator solves thousands of
-samples at once. Frames: pelvis (Waist) and foot (ankle) orientations as rotation matrices, in any
-common frame (usually the world).
+``leg_ik`` is vectorised over leading dimensions, so the pattern generator solves thousands of
+samples at once. ``legs_ik`` with one pose (the 1 kHz loop) takes a scalar path: the same formulas
+in plain floats and ``math`` functions, the rotation products written out element by element in
+the same order, about 20 times cheaper than numpy on 3-vectors; it agrees with the vectorised path
+to floating-point round-off; with an upright pelvis and flat feet (identity rotations, the
+closed loop's case) it also skips the products by the identity, giving the same floats. Frames: pelvis (Waist) and foot (ankle) orientations as rotation
+matrices, in any common frame (usually the world).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -69,9 +75,84 @@ def legs_ik(pelvis_position: np.ndarray, pelvis_rotation: np.ndarray, ankle_posi
 
     Returns angles (2, 6) [rad] and reachable (2,), same conventions as leg_ik.
     """
+    pelvis_position = np.asarray(pelvis_position, dtype=float)
     pelvis_rotation = np.asarray(pelvis_rotation, dtype=float)
-    hips = np.asarray(pelvis_position, dtype=float) + _HIP_OFFSETS @ pelvis_rotation.T
+    ankle_positions = np.asarray(ankle_positions, dtype=float)
+    foot_rotations = np.asarray(foot_rotations, dtype=float)
+    if (pelvis_position.shape == (3,) and pelvis_rotation.shape == (3, 3)
+            and ankle_positions.shape == (2, 3) and foot_rotations.shape == (2, 3, 3)):
+        pelvis_rot, foot_rots = pelvis_rotation.tolist(), foot_rotations.tolist()
+        if pelvis_rot == _EYE and foot_rots[0] == _EYE and foot_rots[1] == _EYE:
+            return _solve_upright_flat(pelvis_position.tolist(), ankle_positions.tolist())
+        return _solve_one_pose(pelvis_position.tolist(), pelvis_rot, ankle_positions.tolist(),
+                               foot_rots)
+    hips = pelvis_position + _HIP_OFFSETS @ pelvis_rotation.T
     return _solve(hips, pelvis_rotation, ankle_positions, foot_rotations)
+
+
+_A, _B = THIGH_LENGTH, SHANK_LENGTH
+_TWO_PI = 2.0 * math.pi
+_EYE = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+
+
+def _clip_unit(value: float) -> float:
+    """np.clip(value, -1, 1) for a float (NaN passes through, as in numpy)."""
+    return 1.0 if value > 1.0 else max(value, -1.0)
+
+
+def _solve_one_pose(pelvis, pelvis_rot, ankles, foot_rots):
+    """Scalar _solve for both legs of one pose; arguments as nested lists (from tolist())."""
+    (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = pelvis_rot
+    out = []
+    ok = []
+    for offset, ankle, foot in ((HIP_OFFSET_Y, ankles[0], foot_rots[0]),
+                                (-HIP_OFFSET_Y, ankles[1], foot_rots[1])):
+        # hip centre - ankle, in the world, then in the foot frame (foot^T @ d)
+        d0 = pelvis[0] + offset * p01 - ankle[0]
+        d1 = pelvis[1] + offset * p11 - ankle[1]
+        d2 = pelvis[2] + offset * p21 - ankle[2]
+        (f00, f01, f02), (f10, f11, f12), (f20, f21, f22) = foot
+        rx = f00 * d0 + f10 * d1 + f20 * d2
+        ry = f01 * d0 + f11 * d1 + f21 * d2
+        rz = f02 * d0 + f12 * d1 + f22 * d2
+
+        cos_knee = (rx * rx + ry * ry + rz * rz - _A * _A - _B * _B) / (2.0 * _A * _B)
+        ok.append(cos_knee <= 1.0)
+        knee = math.acos(_clip_unit(cos_knee))
+        ankle_pitch = (math.atan2(rz, rx)
+                       - math.acos(_clip_unit(-_A * math.sin(knee) / math.hypot(rx, rz))))
+        ankle_pitch = (ankle_pitch + math.pi) % _TWO_PI - math.pi   # wrap to [-pi, pi)
+        cp, sp = math.cos(ankle_pitch), math.sin(ankle_pitch)
+        ankle_roll = math.atan2(ry, -sp * rx + cp * rz)
+
+        # thigh = pelvis^T @ foot @ Ry(-ankle_pitch) @ Rx(-ankle_roll) @ Ry(-knee), left to right
+        m00 = p00 * f00 + p10 * f10 + p20 * f20
+        m01 = p00 * f01 + p10 * f11 + p20 * f21
+        m02 = p00 * f02 + p10 * f12 + p20 * f22
+        m10 = p01 * f00 + p11 * f10 + p21 * f20
+        m11 = p01 * f01 + p11 * f11 + p21 * f21
+        m12 = p01 * f02 + p11 * f12 + p21 * f22
+        m20 = p02 * f00 + p12 * f10 + p22 * f20
+        m21 = p02 * f01 + p12 * f11 + p22 * f21
+        m22 = p02 * f02 + p12 * f12 + p22 * f22
+        # @ Ry(-ankle_pitch) = [[cp, 0, -sp], [0, 1, 0], [sp, 0, cp]]
+        a00, a02 = m00 * cp + m02 * sp, m02 * cp - m00 * sp
+        a10, a12 = m10 * cp + m12 * sp, m12 * cp - m10 * sp
+        a20, a22 = m20 * cp + m22 * sp, m22 * cp - m20 * sp
+        # @ Rx(-ankle_roll) = [[1, 0, 0], [0, cr, sr], [0, -sr, cr]]
+        cr, sr = math.cos(ankle_roll), math.sin(ankle_roll)
+        b02 = m01 * sr + a02 * cr
+        b11, b12 = m11 * cr - a12 * sr, m11 * sr + a12 * cr
+        b22 = m21 * sr + a22 * cr
+        # @ Ry(-knee) = [[ck, 0, -sk], [0, 1, 0], [sk, 0, ck]]; columns 0 and 2 of rows 0-2
+        ck, sk = math.cos(knee), math.sin(knee)
+        t02 = b02 * ck - a00 * sk
+        t10 = a10 * ck + b12 * sk
+        t12 = b12 * ck - a10 * sk
+        t22 = b22 * ck - a20 * sk
+        out.append([math.atan2(t02, t22), math.asin(_clip_unit(-t12)), math.atan2(t10, b11),
+                    knee, ankle_roll, ankle_pitch])
+    return np.array(out), np.array(ok)
 
 
 def _solve(hip, pelvis_rotation, ankle_position, foot_rotation):
@@ -99,3 +180,32 @@ def _solve(hip, pelvis_rotation, ankle_position, foot_rotation):
     hip_yaw = np.arctan2(thigh[..., 1, 0], thigh[..., 1, 1])
     angles = np.stack([hip_pitch, hip_roll, hip_yaw, knee, ankle_roll, ankle_pitch], axis=-1)
     return angles, reachable
+
+
+def _solve_upright_flat(pelvis, ankles):
+    """_solve_one_pose with identity pelvis and foot rotations (the closed loop's case): the same
+    operations with the products by the identity's ones and zeros left out, so the same floats
+    (up to the sign of an exact zero)."""
+    out = []
+    ok = []
+    for offset, ankle in ((HIP_OFFSET_Y, ankles[0]), (-HIP_OFFSET_Y, ankles[1])):
+        rx = pelvis[0] - ankle[0]
+        ry = pelvis[1] + offset - ankle[1]
+        rz = pelvis[2] - ankle[2]
+        cos_knee = (rx * rx + ry * ry + rz * rz - _A * _A - _B * _B) / (2.0 * _A * _B)
+        ok.append(cos_knee <= 1.0)
+        knee = math.acos(_clip_unit(cos_knee))
+        ankle_pitch = (math.atan2(rz, rx)
+                       - math.acos(_clip_unit(-_A * math.sin(knee) / math.hypot(rx, rz))))
+        ankle_pitch = (ankle_pitch + math.pi) % _TWO_PI - math.pi   # wrap to [-pi, pi)
+        cp, sp = math.cos(ankle_pitch), math.sin(ankle_pitch)
+        ankle_roll = math.atan2(ry, -sp * rx + cp * rz)
+        # thigh = Ry(-ankle_pitch) @ Rx(-ankle_roll) @ Ry(-knee): rows 0-2 of columns 0 and 2
+        cr, sr = math.cos(ankle_roll), math.sin(ankle_roll)
+        ck, sk = math.cos(knee), math.sin(knee)
+        t02 = -sp * cr * ck - cp * sk
+        t22 = cp * cr * ck - sp * sk
+        out.append([math.atan2(t02, t22), math.asin(_clip_unit(-(sr * ck))),
+                    math.atan2(sr * sk, cr), knee, ankle_roll, ankle_pitch])
+    return np.array(out), np.array(ok)
+

@@ -46,3 +46,69 @@ def test_out_of_reach_is_flagged_not_raised():
     assert not ok
     assert np.isfinite(angles).all()
     assert angles[3] == pytest.approx(0.0)   # knee clamped straight
+
+
+def test_one_pose_path_agrees_with_the_vectorised_path(robot):
+    """legs_ik on one pose takes the scalar path; leg_ik on a batch the numpy one: same angles."""
+    pm = robot.pin_model
+    pd = pm.createData()
+    rng = np.random.default_rng(2)
+    qidx = {s: [pm.joints[pm.getJointId(j)].idx_q for j in leg_joint_names(s)] for s in SIDES}
+    poses = []
+    for _ in range(200):
+        q = pin.neutral(pm)
+        q[:3] = rng.normal(size=3) * 0.1
+        q[3:7] = pin.Quaternion(pin.SE3.Random().rotation).coeffs()
+        for s in SIDES:
+            q[qidx[s]] = [rng.uniform(lo, hi) for lo, hi in RANGES]
+        pin.forwardKinematics(pm, pd, q)
+        pin.updateFramePlacements(pm, pd)
+        ankles = [pd.oMf[robot.pin_ankle_frame[s]] for s in SIDES]
+        poses.append((pd.oMi[1].translation.copy(), pd.oMi[1].rotation.copy(),
+                      np.stack([a.translation for a in ankles]), np.stack([a.rotation for a in ankles])))
+    pelvis, pelvis_rot, ankle, foot_rot = (np.stack(x) for x in zip(*poses))
+    batch = np.stack([leg_ik(s, pelvis, pelvis_rot, ankle[:, i], foot_rot[:, i])[0]
+                      for i, s in enumerate(SIDES)], axis=1)      # (200, 2, 6)
+    for k, pose in enumerate(poses):
+        angles, ok = legs_ik(*pose)
+        assert angles.shape == (2, 6) and ok.dtype == bool and ok.all()
+        np.testing.assert_allclose(angles, batch[k], rtol=1e-12, atol=1e-13)
+
+
+def test_one_pose_out_of_reach_is_flagged_per_leg():
+    ankles = np.array([[0.0, 0.0726, -0.6], [0.0, -0.0726, -0.35]])   # left beyond reach
+    angles, ok = legs_ik(np.zeros(3), np.eye(3), ankles, np.stack([np.eye(3), np.eye(3)]))
+    assert ok.tolist() == [False, True]
+    assert np.isfinite(angles).all()
+    assert angles[0, 3] == pytest.approx(0.0)    # knee clamped straight
+    reference, _ = leg_ik("right", np.zeros(3), np.eye(3), ankles[1], np.eye(3))
+    np.testing.assert_allclose(angles[1], reference, rtol=1e-12, atol=1e-13)
+
+
+def test_upright_pelvis_and_flat_feet(robot):
+    """The closed loop's case (identity rotations, its own shortcut): FK of the angles puts the
+    ankles where asked, and the vectorised path gives the same angles."""
+    pm = robot.pin_model
+    pd = pm.createData()
+    rng = np.random.default_rng(3)
+    qidx = {s: [pm.joints[pm.getJointId(j)].idx_q for j in leg_joint_names(s)] for s in SIDES}
+    eye = np.eye(3)
+    for _ in range(100):
+        pelvis = np.array([0.0, 0.0, 0.42]) + rng.uniform(-0.02, 0.02, size=3)
+        # within reach: hip-ankle distance 0.28 to 0.40 m, the straight leg is 0.427 m
+        ankles = (np.array([[0.0, 0.0726, 0.09], [0.0, -0.0726, 0.09]])
+                  + rng.uniform([-0.05, -0.03, -0.03], [0.05, 0.03, 0.03], (2, 3)))
+        angles, ok = legs_ik(pelvis, eye, ankles, np.stack([eye, eye]))
+        assert ok.all()
+        q = pin.neutral(pm)
+        q[:3] = pelvis
+        for i, s in enumerate(SIDES):
+            q[qidx[s]] = angles[i]
+            vectorised, _ = leg_ik(s, pelvis[None], eye[None], ankles[i][None], eye[None])
+            np.testing.assert_allclose(angles[i], vectorised[0], rtol=1e-12, atol=1e-13)
+        pin.forwardKinematics(pm, pd, q)
+        pin.updateFramePlacements(pm, pd)
+        for i, s in enumerate(SIDES):
+            np.testing.assert_allclose(pd.oMf[robot.pin_ankle_frame[s]].translation, ankles[i],
+                                       atol=1e-9)
+            np.testing.assert_allclose(pd.oMf[robot.pin_ankle_frame[s]].rotation, eye, atol=1e-9)
