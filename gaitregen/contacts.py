@@ -3,7 +3,8 @@
 Touchdown and lift-off use two thresholds (hysteresis) on each foot's vertical ground reaction, so
 contact-solver chatter at light load does not count as steps. A foot exchange is the touchdown of a
 foot that had lifted off while the other foot carried the robot; a foot that lifts and lands again
-with no exchange in between (a bounce after touchdown) is not a step. The measured step duration is
+with no exchange in between (a bounce after touchdown) is not a step, and neither is a touchdown
+less than ``MIN_AIR_TIME`` after the lift-off (the sole rocking off its heel or toe). The measured step duration is
 the time between foot exchanges.
 """
 
@@ -20,6 +21,9 @@ from gaitregen.model import SIDES, Robot
 # above solver noise on an unloaded foot, well below single-support load).
 TOUCHDOWN_FORCE = 33.0
 LIFTOFF_FORCE = 10.0
+# A foot must have been off the floor this long for its next touchdown to count [s] (assumed: a
+# swing lasts ~0.9 s; a sole rocking off heel or toe at lift-off unloads it for a few ms only).
+MIN_AIR_TIME = 0.05
 
 
 @dataclass
@@ -50,6 +54,7 @@ class StepDetector:
     last_foot: str | None = None
     count: int = 0
     bounces: int = 0
+    chatter: int = 0
 
     def update(self, time: float, vertical_force: dict[str, float], ankle_in_world: dict[str, np.ndarray],
                planned_duration: float | None = None) -> StepRecord | None:
@@ -61,6 +66,10 @@ class StepDetector:
                 self.liftoff_time[side] = time
             elif not self.in_contact[side] and force > TOUCHDOWN_FORCE:
                 self.in_contact[side] = True
+                lifted = self.liftoff_time[side]
+                if lifted is not None and time - lifted < MIN_AIR_TIME:
+                    self.chatter += 1        # lift-off chatter, not a step
+                    continue
                 if side == self.last_foot:
                     self.bounces += 1
                     continue
@@ -96,11 +105,12 @@ class FallDetector:
             return f"pelvis below {self.pelvis_min_height:g} m"
         if d.xmat[r.torso_body_id, 8] < self.min_cos_tilt:
             return f"torso tilt above {self.max_tilt_deg:g} deg"
-        for i in range(d.ncon):
-            c = d.contact[i]
-            g1, g2 = int(c.geom1), int(c.geom2)
-            if self._floor in (g1, g2):
-                other = g2 if g1 == self._floor else g1
-                if other not in self._allowed:
-                    return f"non-foot contact with floor ({self._geom_names[other]})"
+        floor = self._floor
+        if d.ncon:
+            # the (ncon, 2) geom pairs at once: one array read, not one struct wrapper per contact
+            for g1, g2 in d.contact.geom.tolist():
+                if g1 == floor or g2 == floor:
+                    other = g2 if g1 == floor else g1
+                    if other not in self._allowed:
+                        return f"non-foot contact with floor ({self._geom_names[other]})"
         return None

@@ -159,6 +159,12 @@ class ControllerConfig:
     velocity_window: int = _param(
         30, "samples", "moving-average window of the COM velocity estimate (paper III-A)", ge=1
     )
+    swing_foot_feedback: bool = _param(
+        True, "",
+        "swing leg IK from the IMU's pelvis orientation, so the swing foot lands where the "
+        "pattern puts it relative to the stance foot (not in the paper, which leaves foot "
+        "position feedback for later, Sec. IV; see experiments/README.md)",
+    )
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -75,7 +75,8 @@ class ClosedLoop:
     """Owns the MuJoCo data, the estimator and the feedback; steps the closed loop."""
 
     def __init__(self, robot: Robot, pattern, timing: LoopTiming, feedback_enabled: bool,
-                 gains: FeedbackGains, velocity_window: int = 30):
+                 gains: FeedbackGains, velocity_window: int = 30,
+                 swing_foot_feedback: bool = False, swing_blend_time: float = 0.1):
         self.robot = robot
         self.m = robot.mj_model
         self.m.opt.timestep = timing.physics_timestep
@@ -92,6 +93,13 @@ class ClosedLoop:
         self._wrench = [robot.foot_wrench_slice[s] for s in SIDES]
         self._foot_ids = [robot.foot_body_id[s] for s in SIDES]
         self.ik_unreachable_ticks = 0
+        # Swing-foot placement from the measured pelvis orientation (see tick()).
+        self.swing_foot_feedback = swing_foot_feedback
+        self.swing_blend_time = swing_blend_time   # [s] ramp in after lift-off, out after touchdown
+        self._support = None
+        self._swing_side = None       # index into SIDES of the leg being corrected
+        self._swing_since = 0.0       # [s] lift-off time of that leg
+        self._landed_at = None        # [s] its touchdown (reference), or None while swinging
 
     # ---- set-up ------------------------------------------------------------------------------
     def joint_commands(self, pelvis_in_world: np.ndarray, ankles_in_world: np.ndarray) -> np.ndarray:
@@ -164,6 +172,52 @@ class ClosedLoop:
             return None, None
         return zmp / total, zmp_world / total
 
+    def _correct_swing_leg(self, t, support, ctrl, ankles_ref, s) -> None:
+        """Place the swing foot relative to the stance foot as the pattern says, in the world.
+
+        The plain loop (paper Fig. 2) solves the IK for an upright pelvis. On the compliant robot
+        the stance leg tilts the pelvis (5-7 deg of pitch in single support), and the swing foot,
+        hanging from it, lands that tilt x leg length (~4 cm) away from its reference, so the
+        feet creep and the estimator's assumption (feet where the pattern put them) breaks.
+        Here the swing leg's IK uses the IMU's pelvis orientation and puts the pelvis where the
+        link encoders say it is relative to the stance ankle, so the swing ankle reaches
+        ``swing_ref - stance_ref`` relative to the real stance ankle, sole level. The correction
+        ramps in over ``swing_blend_time`` after lift-off and out over the same time after
+        touchdown (the foot is then on the ground: only the spring loads change).
+        """
+        if support != self._support:
+            if support != 0:                      # lift-off: the other leg swings
+                self._swing_side = 1 if support == 1 else 0
+                self._swing_since = t
+                self._landed_at = None
+            elif self._swing_side is not None:    # touchdown
+                self._landed_at = t
+            self._support = support
+        side = self._swing_side
+        if side is None:
+            return
+        if self._landed_at is None:
+            weight = min(1.0, (t - self._swing_since) / self.swing_blend_time)
+        else:
+            weight = 1.0 - (t - self._landed_at) / self.swing_blend_time
+            if weight <= 0.0:
+                self._swing_side = None
+                return
+        _, ankles = self.estimator.kinematics(s[self._quat], s[self._enc])
+        stance = 1 - side
+        w, x, y, z = s[self._quat]
+        imu = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        pelvis_rotation = imu @ self.robot.imu_in_pelvis.T
+        # pelvis placed so that the measured stance ankle sits on its reference
+        pelvis = ankles_ref[stance] - ankles[stance]
+        angles, reachable = legs_ik(pelvis, pelvis_rotation, ankles_ref, _FLAT)
+        if not reachable[side]:
+            return
+        index = self.robot.leg_actuator_index[SIDES[side]]
+        ctrl[index] = (1.0 - weight) * ctrl[index] + weight * angles[side]
+
     def tick(self) -> TickState:
         d = self.d
         t = d.time
@@ -180,7 +234,10 @@ class ClosedLoop:
                                       estimate.position_in_world, estimate.velocity_in_world,
                                       ref.zmp_reference_in_world, zmp_measured)
             pelvis[:2] += fb.pelvis_shift
-        d.ctrl[:] = self.joint_commands(pelvis, ankles_ref)
+        ctrl = self.joint_commands(pelvis, ankles_ref)
+        if self.swing_foot_feedback:
+            self._correct_swing_leg(t, ref.support, ctrl, ankles_ref, s)
+        d.ctrl[:] = ctrl
         for _ in range(self.timing.substeps):
             mujoco.mj_step(self.m, d)
         return TickState(t, ref, estimate, fb, zmp_measured, zmp_measured_in_world, foot_force, pelvis)

@@ -1,8 +1,8 @@
 """Regression on the paper's experiment IV-A and on forward walking: full closed-loop runs.
 
 Each scenario runs once per session (module fixtures); together about 30 s of wall time.
-Outcomes that the issue asks for but this model does not reproduce yet are strict xfails: they
-run, their assertion is the issue's, and they turn into failures the day they start passing.
+The swing-foot placement feedback (controller.swing_foot_feedback, on by default, README) is what
+makes the 30 s runs complete; the test without it shows the paper's bare stack falling.
 """
 
 import json
@@ -57,20 +57,32 @@ def test_feedback_keeps_the_com_on_its_reference(feedback_on, feedback_off):
     reference = {round(t, 3): m["position"] for t, m in trace["/com/reference"]}
     errors = [abs(m["position"][i] - reference[round(t, 3)][i]) for t, m in trace["/com/estimate"]
               if t < 12.0 for i in (0, 1)]
-    # Regression guard: measured 0.022 m over the first 12 s (11 steps); the issue's 0.02 m over
-    # the whole run is the xfail below. Without feedback the error passes 0.1 m before the fall.
-    assert max(errors) < 0.025
+    # The issue's bound over the whole run is asserted below; without feedback the error passes
+    # 0.1 m before the fall.
+    assert max(errors) < 0.02
     assert off["max_com_error"] > 0.1
     survived = on["fall_time"] if on["fell"] else on["sim_time"]
     assert survived > off["fall_time"] + 10.0
 
 
-@pytest.mark.xfail(strict=True, reason="feet drift ~1.7 cm/step and the robot falls at ~26 s (README)")
 def test_feedback_completes_every_step_of_30_s(feedback_on):
     summary, _ = feedback_on
     assert not summary["fell"]
     assert len(summary["steps"]) == summary["planned_steps"]
     assert summary["max_com_error"] < 0.02
+    durations = [s["duration"] for s in summary["steps"][1:]]
+    assert all(0.9 < d < 1.1 for d in durations), durations
+    # the feet stay where the pattern put them (stepping in place): within 5 cm after 30 s
+    assert max(abs(s["position"][0]) for s in summary["steps"]) < 0.05
+
+
+def test_without_swing_foot_feedback_the_feet_creep_and_the_robot_falls(tmp_path_factory):
+    """The paper's bare stack on this model: the pelvis pitches back 5-7 deg in single support,
+    each swing foot lands ~4 cm ahead, the feet creep forward and the robot falls before 30 s."""
+    summary, _ = _run(tmp_path_factory, "com_feedback", ["controller.swing_foot_feedback=false"])
+    assert summary["fell"] and summary["fall_time"] < 30.0
+    creep = [s["position"][0] for s in summary["steps"]]
+    assert creep[9] > 0.1   # after 10 steps of stepping in place
 
 
 def test_walking_at_paper_speed_completes_every_step(walk_slow):
@@ -82,10 +94,12 @@ def test_walking_at_paper_speed_completes_every_step(walk_slow):
     assert all(0.8 < d < 1.2 for d in durations), durations
 
 
-@pytest.mark.xfail(strict=True, reason="at 0.1 m/s the robot falls at ~14 s (README)")
 def test_walking_at_0_1_m_s(tmp_path_factory):
     summary, _ = _run(tmp_path_factory, "walk", ["gait.velocity=0.1"])
-    assert not summary["fell"]
+    assert not summary["fell"], summary["fall_reason"]
+    assert len(summary["steps"]) == summary["planned_steps"]
+    last = summary["steps"][-2]["position"][0]
+    assert last == pytest.approx(0.1 * (summary["planned_steps"] - 2), rel=0.25)   # it advanced
 
 
 def test_trace_has_the_spec_topics_and_metadata(feedback_off):
