@@ -1,0 +1,964 @@
+"""Regeneration optimizer: step timing and placement, Kryczka et al., IROS 2015, eqs. (1)-(14).
+
+The problem
+-----------
+LIP with ``k = sqrt(com_height / g)`` (:mod:`gaitregen.lip`); for step ``i`` of duration ``T_i``
+``A_i = cosh(T_i/k)``, ``B_i = k sinh(T_i/k)``, ``C_i = sinh(T_i/k)/k``. Step 0 is the present step
+(``T0`` is its *remaining* time), steps 1 and 2 follow; foot exchanges are instantaneous. The
+decision vector is eq. (3), ``v = [T0, T1, T2, x_SL]`` [s, s, s, m], inside the box of eq. (4).
+
+*Lateral* (coronal plane, world-aligned axes, positions relative to the support ankle unless
+``_w``):
+
+- eqs. (8), (9): the world COM and the velocity at the first exchange,
+  ``1y_w = stance_y + y0 A0 + yd0 B0``, ``1yd = y0 C0 + yd0 A0``;
+- eq. (7): ``1y``, ``2y`` (COM relative to the new support foot right after exchanges 1 and 2) solve
+
+      [[C1 B2 + A1 - 1, A2 - 1], [C1 A2, C2]] [1y, 2y]^T = [dy3 - 1yd (B1 + A1 B2), 3yd - 1yd A1 A2]^T
+
+  where ``dy3 = 3y_w - 1y_w`` is the desired lateral COM displacement over the two steps (the
+  paper's experiments: 0) and ``3yd`` the desired velocity at the start of step 3. Row 1 is the
+  world position after two steps, row 2 the velocity. Cramer's rule, with ``a = T1/k``,
+  ``b = T2/k``, ``q = k * velocity`` and the half-angle identities, gives the closed form used here
+  (exactly Cramer's rule; at T1 = T2 = 1 s the literal determinant subtracts two terms of ~3e5
+  to get ~2e4, and the numerators cancel likewise, losing digits the optimizer needs):
+
+      det  = [sinh a (cosh b - 1) + (cosh a - 1) sinh b] / k
+           = 4 sinh(a/2) sinh(b/2) sinh((a+b)/2) / k                      (> 0 for a, b > 0)
+      1y = [cosh(b/2) dy3 - sinh(b/2) q3 - sinh(a + b/2) q1] / [2 sinh(a/2) sinh((a+b)/2)]
+      2y = [q3 (cosh(a/2) sinh b + sinh(a/2)) - dy3 cosh(a/2) cosh b + q1 sinh(a/2) cosh b]
+           / [2 sinh(b/2) sinh((a+b)/2)]
+
+- footsteps: ``foot1_y = 1y_w - 1y``; ``foot2_y = foot1_y + 1y A1 + 1yd B1 - 2y``.
+
+*Sagittal*, eqs. (10)-(13): ``0x(T0) = x0 A0 + xd0 B0``, ``1xd = x0 C0 + xd0 A0``,
+``1x = 0x(T0) - x_SL``, ``2xd = 1x C1 + 1xd A1``.
+
+*Cost*, eqs. (5), (6), (14): ``w . [(1y - 1y_ref)^2, (2y - 2y_ref)^2, (x_SL - x_SL_ref)^2,
+(T1 - T_ref)^2, (T2 - T_ref)^2, (2xd - 2xd_ref)^2]``.
+
+*Extension* (our issue: feet must never cross or collide), with ``s = stance_side`` (+1: the
+present stance foot is the left one, so foot 1 lands to its right):
+
+    min_width <= s (stance_y - foot1_y) <= max_width,   min_width <= s (foot2_y - foot1_y) <= max_width
+
+With ``min_width = -inf`` and ``max_width = +inf`` (:meth:`OptimizerSettings.paper`) the problem is
+exactly the paper's. The extension can make the problem infeasible: after a push toward the stance
+foot early in a step, no timing in the bounds of eq. (4) brings the COM back to the limit cycle in
+two steps without foot 1 landing on or across the stance foot. The solvers then report failure.
+
+Solvers
+-------
+Both are built once, in :class:`StepOptimizer`'s constructor, from the one CasADi SX expression of
+the cost and constraints:
+
+- ``"ipopt"``, the reference (the paper's solver): IPOPT on the full problem in ``v``.
+- ``"fast"``: CasADi ``sqpmethod`` + ``qrqp`` on the same problem with ``x_SL`` eliminated. The
+  cost is a convex quadratic in ``x_SL`` (``2xd`` is affine in it) and ``x_SL`` appears in no
+  constraint, so for given times the optimal ``x_SL`` is the clipped 1-D minimiser, in closed form;
+  substituting it into the same expression leaves a problem in ``[T0, T1, T2]`` with the same
+  optimum and without the narrow valley that ``x_SL`` and the exponential ``2xd`` make (measured:
+  median 17 SQP iterations and 7 % failures on the full problem from the default guess; median 5,
+  no failures on the reduced one from the start below). The
+  start is the best (cost + 1e6 * squared constraint violation) of the warm start and a grid over
+  ``T0`` x ``T1`` (``T2 = T_ref``), evaluated inside the same function. The whole thing (start,
+  SQP, KKT check) is generated as C and compiled once when a C compiler is present (cached under
+  ``$GAITREGEN_CACHE_DIR`` or ``~/.cache/gaitregen``), else run by CasADi's virtual machine. The
+  generated SQP cannot report its status, so success is decided by a first-order (KKT) check of
+  the returned point and multipliers, the same for both back-ends: see ``_KKT_TOLERANCE``. A
+  failed fast solve is restarted once from its end point clipped to the bounds (no grid);
+  ``solve_time_s`` covers both calls.
+
+``solve`` never raises for solver failures or non-finite input; it returns ``success=False`` with a
+status. A solution whose numbers are not finite is a failure (``status="non-finite"``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import hashlib
+import logging
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from gaitregen.errors import GaitregenError
+from gaitregen.lip import GRAVITY, lateral_limit_cycle, propagate, sagittal_steady_state
+
+logger = logging.getLogger("gaitregen")
+
+SOLVERS = ("fast", "ipopt")
+
+COST_FLOOR = 1e-9
+"""Denominator floor of the relative cost gap [cost units]: ``950 * (1e-6 m)^2`` ~ 1e-9, the cost
+of a 1 um error in ``1y``. Below it, cost differences are reported relative to this floor instead of
+to a near-zero optimum (see :func:`relative_cost_gap`)."""
+
+_START_PENALTY = 1e6  # [cost/m^2] weight of squared width violation when picking the start (assumed)
+# start grid (cell centres) over [T0_min, T0_max] x [T1_min, T1_max]: 0.1 s x 0.15 s with eq. (4).
+# Measured on 600 states of the paper's problem: with 12 x 3 or 12 x 4 the SQP ends in a worse local
+# minimum than IPOPT on one state (gap 2e-3, 6e-4), with 9 x 3 up to 6e-2; 12 x 6 on none; ~4 us
+_T0_GRID_POINTS = 12
+_T1_GRID_POINTS = 6
+_KKT_TOLERANCE = 1e-6
+"""Fast-path acceptance: stationarity and complementarity residuals <= this times
+``1 + |grad f|_inf`` (the gradient scale reaches ~1e4 here), primal violation <= ``_FEASIBILITY``."""
+_FEASIBILITY = 1e-8  # [s] / [m] allowed violation of bounds and width constraints (both solvers)
+
+_STATE_FIELDS = (
+    "com_height", "y0", "yd0", "x0", "xd0", "stance_y", "stance_side",
+    "y1_ref", "y2_ref", "step_length_ref", "xd2_ref", "yd3_ref", "dy3",
+    "inner_width_offset", "next_width_offset",
+)
+_N_PARAMETERS = len(_STATE_FIELDS)
+_REPORT_FIELDS = (
+    "step_length", "cost", "y1", "y2", "foot1_y", "foot2_y", "xd2", "inner_width", "next_width",
+)
+
+_IPOPT_OPTIONS = {
+    "ipopt.print_level": 0,
+    "ipopt.sb": "yes",
+    "print_time": False,
+    "error_on_fail": False,
+    "show_eval_warnings": False,  # library code does not print; failures surface in the status
+    "ipopt.tol": 1e-9,  # measured: 1e-10 and tighter end in "acceptable" / stalls on some states
+    "ipopt.mu_strategy": "adaptive",  # measured: fewer iterations, agrees with the SQP to 1e-9
+    "ipopt.bound_relax_factor": 0.0,  # solve on the bounds of eq. (4) exactly, not relaxed by 1e-8
+    "ipopt.constr_viol_tol": _FEASIBILITY,
+    "ipopt.acceptable_tol": 1e-7,
+    "ipopt.acceptable_constr_viol_tol": _FEASIBILITY,
+}
+_SQP_OPTIONS = {
+    "qpsol": "qrqp",
+    "qpsol_options": {
+        "print_iter": False, "print_header": False, "error_on_fail": False,
+        "max_iter": 50,  # default 1000; a cycling (degenerate) QP then costs ~0.05 ms, not ~1
+    },
+    "print_header": False,
+    "print_iteration": False,
+    "print_status": False,
+    "print_time": False,
+    "error_on_fail": False,
+    "show_eval_warnings": False,
+    # measured on 600 sampled states: without convexification the indefinite Hessian breaks qrqp
+    # (iterates leave the bounds); "regularize" converges linearly; eigen-reflect/-clip are best;
+    # a margin of 0.1 (default 1e-7) avoids near-singular QPs that make qrqp cycle
+    "convexify_strategy": "eigen-reflect",
+    "convexify_margin": 0.1,
+    # bounds the worst-case time (~4 us per iteration in generated C); measured on 2000 states:
+    # median 5, 99th percentile 15 iterations on the paper's problem; the cap is hit on infeasible
+    # ones (30 instead of 50 took the constrained problem's p99 from 0.71 to 0.43 ms, same results)
+    "max_iter": 30,
+    "max_iter_ls": 10,  # default 3 accepts failed line searches and can cycle
+    "min_step_size": 1e-16,
+    "tol_pr": 1e-10,
+    "tol_du": 1e-9,
+}
+_COMPILER_FLAGS = ("-O1", "-shared", "-fPIC")  # -O1: 1 s compile, -O2: 2.7 s for 5 % speed
+_COMPILE_TIMEOUT = 120.0  # [s]
+
+
+@dataclass(frozen=True)
+class RegenerationState:
+    """The state a regeneration starts from and the references it aims at (world-aligned axes).
+
+    Attributes:
+        com_height: COM height above the ground, the LIP length [m], > 0.
+        y0: lateral COM position relative to the present stance ankle [m].
+        yd0: lateral COM velocity [m/s].
+        x0: sagittal COM position relative to the present stance ankle [m].
+        xd0: sagittal COM velocity [m/s].
+        stance_y: world lateral position of the present stance ankle [m].
+        stance_side: +1 if the present stance foot is the left one, -1 if the right one.
+        y1_ref: reference ``1y(0)``: COM relative to foot 1 right after the first exchange [m].
+        y2_ref: reference ``2y(0)``: COM relative to foot 2 right after the second exchange [m].
+        step_length_ref: reference present step length ``x_SL`` (stance ankle to foot 1) [m].
+        xd2_ref: reference sagittal COM velocity at the start of step 2 [m/s].
+        yd3_ref: desired lateral COM velocity at the start of step 3, ``3yd(0)`` [m/s].
+        dy3: desired lateral COM displacement over steps 1 and 2, ``3y_w(0) - 1y_w(0)`` [m]
+            (the paper's experiments: 0).
+        planned_remaining_time: remaining time of the present step in the running pattern [s];
+            only used for the default initial guess (``None``: ``T_ref / 2``).
+        inner_width_offset, next_width_offset: added to the two width-constraint values [m]
+            (0: the footsteps are eq. (7)'s). The regenerator places the footsteps at eq. (7)'s
+            plus a correction for its pattern's LIP-model error; these offsets make the width
+            limits apply to the footsteps it really plans.
+
+    Non-finite numbers are accepted here and make :meth:`StepOptimizer.solve` return a failure.
+    """
+
+    com_height: float
+    y0: float
+    yd0: float
+    x0: float
+    xd0: float
+    stance_y: float
+    stance_side: int
+    y1_ref: float
+    y2_ref: float
+    step_length_ref: float
+    xd2_ref: float
+    yd3_ref: float
+    dy3: float = 0.0
+    planned_remaining_time: float | None = None
+    inner_width_offset: float = 0.0
+    next_width_offset: float = 0.0
+
+    def __post_init__(self):
+        if self.stance_side not in (1, -1):
+            raise GaitregenError(
+                f"RegenerationState.stance_side must be +1 (left) or -1 (right), "
+                f"got {self.stance_side!r}"
+            )
+
+    def parameters(self) -> tuple[float, ...]:
+        """The state as the optimizer's parameter vector (order of ``_STATE_FIELDS``)."""
+        return tuple(float(getattr(self, name)) for name in _STATE_FIELDS)
+
+
+@dataclass(frozen=True)
+class OptimizerSettings:
+    """Bounds, weights and limits of the problem (paper eqs. 4, 6, 14; width limits are ours).
+
+    Attributes:
+        lower_bounds: ``v^L`` of ``v = [T0, T1, T2, x_SL]`` [s, s, s, m] (paper eq. 4).
+        upper_bounds: ``v^U`` [s, s, s, m] (paper eq. 4).
+        weights: ``w`` of eq. (6)'s six terms [-] (paper eq. 14).
+        t_ref: reference step time ``T_ref`` [s] (paper Sec. II-B: 1 s).
+        min_width: least lateral distance between consecutive footsteps [m]. Default 0.12 m:
+            the COMAN sole is 0.10 m wide, centred on the ankle (reference/coman/FACTS.md §3, URDF
+            collision box), so 0.10 m is soles touching; plus 0.02 m clearance (assumed, for
+            swing-foot tracking error on the compliant robot). ``-inf``: no limit.
+        max_width: largest lateral distance between consecutive footsteps [m]. Default 0.35 m
+            (assumed leg reach: each ankle ~0.1 m outside its hip, 0.145 m apart per FACTS.md,
+            a hip roll of ~14 deg with the 0.43 m leg). ``+inf``: no limit.
+    """
+
+    lower_bounds: tuple[float, float, float, float] = (0.3, 0.6, 0.6, 0.0)
+    upper_bounds: tuple[float, float, float, float] = (1.5, 1.5, 1.5, 0.15)
+    weights: tuple[float, float, float, float, float, float] = (950.0, 5.0, 450.0, 0.1, 0.1, 4.4)
+    t_ref: float = 1.0
+    min_width: float = 0.12
+    max_width: float = 0.35
+
+    def __post_init__(self):
+        for name, length in (("lower_bounds", 4), ("upper_bounds", 4), ("weights", 6)):
+            values = tuple(float(x) for x in getattr(self, name))
+            if len(values) != length:
+                raise GaitregenError(
+                    f"OptimizerSettings.{name} must have {length} elements, got {len(values)}"
+                )
+            if not all(math.isfinite(x) for x in values):
+                raise GaitregenError(f"OptimizerSettings.{name} must be finite, got {values!r}")
+            object.__setattr__(self, name, values)
+        for i, (lower, upper) in enumerate(zip(self.lower_bounds, self.upper_bounds)):
+            if lower > upper:
+                raise GaitregenError(
+                    f"OptimizerSettings.upper_bounds[{i}] must be >= lower_bounds[{i}] "
+                    f"({lower!r}), got {upper!r}"
+                )
+        if not min(self.lower_bounds[:3]) > 0.0:
+            raise GaitregenError(
+                f"OptimizerSettings.lower_bounds of T0, T1, T2 must be > 0 s, "
+                f"got {self.lower_bounds[:3]!r}"
+            )
+        if min(self.weights) < 0.0 or not any(self.weights):
+            raise GaitregenError(
+                f"OptimizerSettings.weights must be >= 0, at least one > 0, got {self.weights!r}"
+            )
+        if not (math.isfinite(self.t_ref) and self.t_ref > 0.0):
+            raise GaitregenError(f"OptimizerSettings.t_ref must be > 0 s, got {self.t_ref!r}")
+        if math.isnan(self.min_width) or math.isnan(self.max_width) or (
+            self.min_width > self.max_width
+        ):
+            raise GaitregenError(
+                f"OptimizerSettings.min_width ({self.min_width!r} m) must be <= max_width "
+                f"({self.max_width!r} m)"
+            )
+
+    @classmethod
+    def from_config(cls, cfg) -> OptimizerSettings:
+        """Settings from a :class:`gaitregen.scenario.RegenerationConfig` (same-named attributes;
+        ``min_width``/``max_width`` fall back to the defaults here when the config lacks them)."""
+        defaults = cls()
+        return cls(**{
+            field.name: getattr(cfg, field.name, getattr(defaults, field.name))
+            for field in dataclasses.fields(cls)
+        })
+
+    @classmethod
+    def paper(cls) -> OptimizerSettings:
+        """Exactly the paper's problem (eqs. 1-14): no footstep-width constraints."""
+        return cls(min_width=-math.inf, max_width=math.inf)
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Result of one :meth:`StepOptimizer.solve`.
+
+    Attributes:
+        T: ``(T0, T1, T2)``: remaining time of the present step and the next two step times [s].
+        step_length: present step length ``x_SL`` [m].
+        y1, y2: ``1y(0)``, ``2y(0)`` of eq. (7) [m].
+        foot1_y, foot2_y: world lateral positions of the next two footsteps [m].
+        xd2: sagittal COM velocity at the start of step 2, eq. (13) [m/s].
+        cost: ``f_opt(v)``, eq. (5) [-].
+        status: ``"ok"``, or why the solve failed (the solver's text, ``"non-finite"``, ...).
+        success: whether the solution may be used.
+        iterations: solver iterations (``None`` where the solver cannot report them).
+        solve_time_s: wall time of the solver call [s].
+        solver: ``"ipopt"`` or the fast solver's name.
+    """
+
+    T: tuple[float, float, float]
+    step_length: float
+    y1: float
+    y2: float
+    foot1_y: float
+    foot2_y: float
+    xd2: float
+    cost: float
+    status: str
+    success: bool
+    iterations: int | None
+    solve_time_s: float
+    solver: str
+
+    @property
+    def v(self) -> tuple[float, float, float, float]:
+        """The decision vector ``[T0, T1, T2, x_SL]`` [s, s, s, m]."""
+        return (*self.T, self.step_length)
+
+
+@dataclass(frozen=True)
+class _Expressions:
+    """The problem as SX expressions of ``v`` (4) and ``p`` (13), and the reduced (fast) form."""
+
+    v: ca.SX
+    p: ca.SX
+    cost: ca.SX
+    constraints: ca.SX  # [inner_width, next_width] [m]
+    report: ca.SX  # _REPORT_FIELDS
+    times: ca.SX  # [T0, T1, T2] symbols of the reduced problem
+    optimal_step_length: ca.SX  # x_SL minimising the cost for given times, of (times, p)
+    reduced_cost: ca.SX
+    reduced_constraints: ca.SX
+
+
+def _build_expressions(settings: OptimizerSettings) -> _Expressions:
+    v = ca.SX.sym("v", 4)
+    p = ca.SX.sym("p", _N_PARAMETERS)
+    (com_height, y0, yd0, x0, xd0, stance_y, side,
+     y1_ref, y2_ref, step_length_ref, xd2_ref, yd3_ref, dy3,
+     inner_offset, next_offset) = ca.vertsplit(p)
+    t0, t1, t2, step_length = ca.vertsplit(v)
+    k = ca.sqrt(com_height / GRAVITY)
+
+    a0, b0, c0 = ca.cosh(t0 / k), k * ca.sinh(t0 / k), ca.sinh(t0 / k) / k
+    a1, b1, c1 = ca.cosh(t1 / k), k * ca.sinh(t1 / k), ca.sinh(t1 / k) / k
+    # eqs. (8), (9)
+    y1_world = stance_y + y0 * a0 + yd0 * b0
+    yd1 = y0 * c0 + yd0 * a0
+    # eq. (7), Cramer's rule in the half-angle form of the module docstring
+    phi1, phi2 = t1 / k, t2 / k
+    q1, q3 = k * yd1, k * yd3_ref
+    sum_half = ca.sinh((phi1 + phi2) / 2)
+    y1 = (ca.cosh(phi2 / 2) * dy3 - ca.sinh(phi2 / 2) * q3 - ca.sinh(phi1 + phi2 / 2) * q1) / (
+        2 * ca.sinh(phi1 / 2) * sum_half
+    )
+    y2 = (
+        q3 * (ca.cosh(phi1 / 2) * ca.sinh(phi2) + ca.sinh(phi1 / 2))
+        - dy3 * ca.cosh(phi1 / 2) * ca.cosh(phi2)
+        + q1 * ca.sinh(phi1 / 2) * ca.cosh(phi2)
+    ) / (2 * ca.sinh(phi2 / 2) * sum_half)
+    foot1_y = y1_world - y1
+    foot2_y = foot1_y + y1 * a1 + yd1 * b1 - y2
+    # eqs. (10)-(13)
+    x_end0 = x0 * a0 + xd0 * b0
+    xd1 = x0 * c0 + xd0 * a0
+    xd2 = (x_end0 - step_length) * c1 + xd1 * a1
+    # eqs. (5), (6), (14)
+    residuals = ca.vertcat(
+        y1 - y1_ref, y2 - y2_ref, step_length - step_length_ref,
+        t1 - settings.t_ref, t2 - settings.t_ref, xd2 - xd2_ref,
+    )
+    cost = ca.dot(ca.DM(settings.weights), residuals**2)
+    inner_width = side * (stance_y - foot1_y) + inner_offset
+    next_width = side * (foot2_y - foot1_y) + next_offset
+    constraints = ca.vertcat(inner_width, next_width)
+    report = ca.vertcat(step_length, cost, y1, y2, foot1_y, foot2_y, xd2, inner_width, next_width)
+
+    # x_SL eliminated: xd2 = xd2_free - C1 x_SL, cost terms 3 and 6 are a 1-D convex quadratic
+    times = ca.SX.sym("t", 3)
+    w3, w6 = settings.weights[2], settings.weights[5]
+    xd2_free = ca.substitute(xd2, step_length, 0.0)
+    denominator = w3 + w6 * c1**2
+    unclipped = ca.if_else(
+        denominator > 0.0,
+        (w3 * step_length_ref + w6 * c1 * (xd2_free - xd2_ref)) / denominator,
+        step_length_ref,
+    )
+    optimal = ca.fmin(ca.fmax(unclipped, settings.lower_bounds[3]), settings.upper_bounds[3])
+    optimal = ca.substitute(optimal, v[:3], times)
+    full = ca.vertcat(times, optimal)
+    return _Expressions(
+        v=v, p=p, cost=cost, constraints=constraints, report=report, times=times,
+        optimal_step_length=optimal,
+        # x_SL* appears several times; sharing it shrinks the SQP's derivative code
+        reduced_cost=ca.cse(ca.substitute(cost, v, full)),
+        reduced_constraints=ca.cse(ca.substitute(constraints, v, full)),
+    )
+
+
+def _start_function(expressions: _Expressions, settings: OptimizerSettings) -> ca.Function:
+    """``(p, candidate[3], use_grid) -> times[3]``: the candidate, or with ``use_grid > 0`` the best
+    of the candidate and the grid, by cost + ``_START_PENALTY`` x squared width violation."""
+    p = expressions.p
+    candidate = ca.SX.sym("candidate", 3)
+    use_grid = ca.SX.sym("use_grid")
+    lower, upper = settings.lower_bounds, settings.upper_bounds
+    t2_grid = min(max(settings.t_ref, lower[2]), upper[2])
+    grid = [
+        (t0, t1, t2_grid)
+        for t0 in _cell_centres(lower[0], upper[0], _T0_GRID_POINTS)
+        for t1 in _cell_centres(lower[1], upper[1], _T1_GRID_POINTS)
+    ]
+    merit_of_times = ca.vertcat(expressions.reduced_cost, expressions.reduced_constraints)
+    # one expression for all grid points, common subexpressions (sinh/cosh of the grid times)
+    # shared: ~4e3 operations instead of ~1.5e4
+    values = ca.cse(ca.horzcat(
+        ca.substitute(merit_of_times, expressions.times, candidate),
+        *(ca.substitute(merit_of_times, expressions.times, ca.DM(point)) for point in grid),
+    ))
+
+    def merit(column):
+        f, g = values[0, column], values[1:, column]
+        # 0 for infinite limits
+        violation = ca.fmax(0.0, settings.min_width - g) + ca.fmax(0.0, g - settings.max_width)
+        value = f + _START_PENALTY * ca.sumsqr(violation)
+        return ca.if_else(value < ca.inf, value, ca.inf)  # a NaN merit (overflow) never wins
+
+    best = candidate
+    best_merit = merit(0)
+    for column, point in enumerate(grid, start=1):
+        value = merit(column)
+        better = ca.logic_and(use_grid > 0, value < best_merit)
+        best = ca.if_else(better, ca.DM(point), best)
+        best_merit = ca.if_else(better, value, best_merit)
+    return ca.Function("gaitregen_start", [p, candidate, use_grid], [best])
+
+
+def _cell_centres(lower: float, upper: float, count: int) -> np.ndarray:
+    """``count`` points at the centres of equal cells of ``[lower, upper]``: never on a bound, where
+    the first QP of the SQP is degenerate (measured: qrqp cycles when the start is a box corner)."""
+    return lower + (np.arange(count) + 0.5) * (upper - lower) / count
+
+
+def _kkt_function(expressions: _Expressions, settings: OptimizerSettings) -> ca.Function:
+    """``(times, p, lam_x, lam_g) -> [stationarity, complementarity, primal violation]`` of the
+    reduced problem, the first two relative to ``1 + |grad f|_inf`` (CasADi sign convention:
+    a positive multiplier means the upper bound is active)."""
+    times, p = expressions.times, expressions.p
+    lam_x = ca.SX.sym("lam_x", 3)
+    lam_g = ca.SX.sym("lam_g", 2)
+    gradient = ca.gradient(expressions.reduced_cost, times)
+    jacobian = ca.jacobian(expressions.reduced_constraints, times)
+    scale = 1.0 + ca.norm_inf(gradient)
+    stationarity = ca.norm_inf(gradient + jacobian.T @ lam_g + lam_x) / scale
+    g = expressions.reduced_constraints
+    lbx, ubx = ca.DM(settings.lower_bounds[:3]), ca.DM(settings.upper_bounds[:3])
+    lbg = ca.DM([settings.min_width] * 2)
+    ubg = ca.DM([settings.max_width] * 2)
+
+    def slack_times_multiplier(lam, lower_gap, upper_gap):
+        # fmin(.., 1) keeps an infinite bound from producing inf * 0
+        return ca.norm_inf(
+            ca.fmax(lam, 0.0) * ca.fmin(upper_gap, 1.0) + ca.fmax(-lam, 0.0) * ca.fmin(lower_gap, 1.0)
+        )
+
+    complementarity = ca.fmax(
+        slack_times_multiplier(lam_x, times - lbx, ubx - times),
+        slack_times_multiplier(lam_g, g - lbg, ubg - g),
+    ) / scale
+    violation = ca.fmax(
+        ca.norm_inf(ca.vertcat(ca.fmax(lbx - times, 0.0), ca.fmax(times - ubx, 0.0))),
+        ca.norm_inf(ca.vertcat(ca.fmax(lbg - g, 0.0), ca.fmax(g - ubg, 0.0))),
+    )
+    return ca.Function(
+        "gaitregen_kkt", [times, p, lam_x, lam_g],
+        [ca.vertcat(stationarity, complementarity, violation)],
+    )
+
+
+def _cache_directory() -> Path:
+    configured = os.environ.get("GAITREGEN_CACHE_DIR")
+    if configured:
+        return Path(configured)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "gaitregen"
+
+
+class _VirtualMachineFunction:
+    """A one-input, one-output CasADi Function called with numpy (CasADi's VM)."""
+
+    backend = "CasADi VM"
+
+    def __init__(self, function: ca.Function):
+        self._function = function
+
+    def __call__(self, values: Sequence[float]) -> np.ndarray:
+        """Raises RuntimeError when the evaluation fails (as CasADi does)."""
+        return np.asarray(self._function(ca.DM(list(values))), dtype=float).ravel()
+
+
+class _CompiledFunction:
+    """A one-input, one-output CasADi Function compiled from generated C and called through
+    ``ctypes`` with buffers allocated once (the CasADi Python call costs ~30 us of conversions,
+    this ~3 us). Not reentrant: one call at a time per instance."""
+
+    backend = "generated C"
+
+    def __init__(self, library_path: Path, function: ca.Function):
+        name = function.name()
+        self._library = library = ctypes.CDLL(str(library_path))
+        int_size = getattr(library, f"{name}_casadi_int_size")
+        int_size.restype = ctypes.c_int
+        if int_size() != 8 or getattr(library, f"{name}_casadi_real_size")() != 8:
+            raise OSError(f"{library_path}: unexpected casadi_int/casadi_real size")
+        sizes = [ctypes.c_longlong() for _ in range(4)]
+        if getattr(library, f"{name}_work")(*(ctypes.byref(size) for size in sizes)):
+            raise OSError(f"{library_path}: {name}_work failed")
+        n_arg, n_res, n_iw, n_w = (size.value for size in sizes)
+        self._input = np.zeros(function.nnz_in(0))
+        self._output = np.zeros(function.nnz_out(0))
+        self._iw = np.zeros(max(n_iw, 1), dtype=np.int64)
+        self._w = np.zeros(max(n_w, 1))
+        self._arg = (ctypes.c_void_p * max(n_arg, 1))(self._input.ctypes.data)
+        self._res = (ctypes.c_void_p * max(n_res, 1))(self._output.ctypes.data)
+        getattr(library, f"{name}_incref")()
+        checkout = getattr(library, f"{name}_checkout")
+        checkout.restype = ctypes.c_int
+        self._memory = checkout()
+        self._entry = getattr(library, name)
+        self._entry.restype = ctypes.c_int
+        self._call_arguments = (
+            self._arg, self._res, self._iw.ctypes.data_as(ctypes.c_void_p),
+            self._w.ctypes.data_as(ctypes.c_void_p), ctypes.c_int(self._memory),
+        )
+
+    def __call__(self, values: Sequence[float]) -> np.ndarray:
+        """Raises RuntimeError when the generated code reports a failed evaluation."""
+        self._input[:] = values
+        if self._entry(*self._call_arguments):
+            raise RuntimeError("Evaluation failed (generated code)")
+        return self._output.copy()
+
+
+def _compile(function: ca.Function) -> _CompiledFunction | None:
+    """``function`` as generated C, compiled and loaded; ``None`` (logged) without a compiler or
+    when any step fails. Libraries are cached by the hash of their source, compiler and flags."""
+    compiler = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    if compiler is None or shutil.which(compiler) is None:
+        logger.info("optimizer: no C compiler found; the fast solver runs in CasADi's VM")
+        return None
+    name = function.name()
+    generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    generator.add(function)
+    source = generator.dump()
+    key = hashlib.sha256(
+        "\n".join([source, compiler, *_COMPILER_FLAGS, ca.__version__]).encode()
+    ).hexdigest()[:20]
+    directory = _cache_directory()
+    library = directory / f"{name}_{key}.so"
+    try:
+        if not library.exists():
+            started = time.perf_counter()
+            directory.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=directory) as scratch:
+                c_file = Path(scratch) / f"{name}.c"
+                c_file.write_text(source)
+                built = Path(scratch) / f"{name}.so"
+                subprocess.run(
+                    [compiler, *_COMPILER_FLAGS, str(c_file), "-o", str(built), "-lm"],
+                    check=True, capture_output=True, timeout=_COMPILE_TIMEOUT,
+                )
+                os.replace(built, library)  # atomic: concurrent builders never see half a file
+            logger.info("optimizer: compiled %s in %.2f s", library, time.perf_counter() - started)
+        return _CompiledFunction(library, function)
+    except (OSError, subprocess.SubprocessError, AttributeError) as error:
+        logger.warning("optimizer: C code generation failed (%s); using CasADi's VM", error)
+        return None
+
+
+class StepOptimizer:
+    """The regeneration problem, built once; :meth:`solve` only sets parameters and solves.
+
+    Args:
+        settings: bounds, weights and limits (default: :class:`OptimizerSettings`'s defaults).
+        compile: generate and compile C for the fast solver when a compiler is present (~1.6 s
+            the first time for given settings, then loaded from the cache).
+
+    Start of a solve without ``x0``, the same for both solvers: a candidate, which is the solver's
+    own previous successful solution (primal only) if it was for the same stance side, else the
+    default guess ``[clip(planned_remaining_time), T_ref, T_ref]`` (``T_ref / 2`` without a
+    planned time), compared with the grid of the module docstring; the best of them (cost plus
+    squared width violation) is the start, ``x_SL`` at its optimum for those times. See
+    :meth:`initial_guess`. The fast solver computes this inside its generated function.
+
+    Not thread-safe: one solve at a time per instance (the compiled solver's work buffers).
+    """
+
+    def __init__(self, settings: OptimizerSettings | None = None, *, compile: bool = True):
+        self.settings = settings if settings is not None else OptimizerSettings()
+        s = self.settings
+        self._expressions = e = _build_expressions(s)
+        self._lbx = ca.DM(s.lower_bounds)
+        self._ubx = ca.DM(s.upper_bounds)
+        self._lbg = ca.DM([s.min_width] * 2)
+        self._ubg = ca.DM([s.max_width] * 2)
+        self._zero_lam_x = ca.DM.zeros(4)
+        self._zero_lam_g = ca.DM.zeros(2)
+        self._report = ca.Function("gaitregen_report", [e.v, e.p], [e.report])
+        self._cost = ca.Function("gaitregen_cost", [e.v, e.p], [e.cost])
+        self._start = _start_function(e, s)
+        self._step_length = ca.Function(
+            "gaitregen_step_length", [e.times, e.p], [e.optimal_step_length]
+        )
+        self._ipopt = ca.nlpsol(
+            "gaitregen_ipopt", "ipopt",
+            {"x": e.v, "p": e.p, "f": e.cost, "g": e.constraints}, _IPOPT_OPTIONS,
+        )
+        self._fast = self._build_fast(compile)
+        self._warm: dict[str, tuple[int, tuple[float, float, float]]] = {}
+
+    def _build_fast(self, compile_c: bool) -> _CompiledFunction | _VirtualMachineFunction:
+        e, s = self._expressions, self.settings
+        sqp = ca.nlpsol(
+            "gaitregen_sqp", "sqpmethod",
+            {"x": e.times, "p": e.p, "f": e.reduced_cost, "g": e.reduced_constraints},
+            _SQP_OPTIONS,
+        )
+        packed = ca.MX.sym("input", _N_PARAMETERS + 4)  # p, candidate times, use_grid
+        p, candidate, use_grid = packed[:_N_PARAMETERS], packed[_N_PARAMETERS:-1], packed[-1]
+        start = self._start(p, candidate, use_grid)
+        result = sqp(
+            x0=start, p=p, lbx=self._lbx[:3], ubx=self._ubx[:3], lbg=self._lbg, ubg=self._ubg,
+        )
+        times = result["x"]
+        kkt = _kkt_function(e, s)(times, p, result["lam_x"], result["lam_g"])
+        step_length = self._step_length(times, p)
+        report = self._report(ca.vertcat(times, step_length), p)
+        function = ca.Function(
+            "gaitregen_fast", [packed], [ca.vertcat(times, report, kkt)]
+        )
+        compiled = _compile(function) if compile_c else None
+        fast = compiled if compiled is not None else _VirtualMachineFunction(function)
+        self.fast_backend = fast.backend
+        self.fast_name = f"sqpmethod+qrqp ({self.fast_backend})"
+        return fast
+
+    # -- public API ---------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget the warm starts."""
+        self._warm.clear()
+
+    def cost(self, state: RegenerationState, v: Sequence[float]) -> float:
+        """``f_opt(v)`` (eq. 5) for ``v = [T0, T1, T2, x_SL]`` [s, s, s, m]."""
+        return float(self._cost(ca.DM(list(map(float, v))), ca.DM(state.parameters())))
+
+    def evaluate(self, state: RegenerationState, v: Sequence[float]) -> dict[str, float]:
+        """Every derived quantity at ``v``: ``step_length``, ``cost``, ``y1``, ``y2``, ``foot1_y``,
+        ``foot2_y`` [m], ``xd2`` [m/s], and the constraint values ``inner_width`` =
+        ``s (stance_y - foot1_y)``, ``next_width`` = ``s (foot2_y - foot1_y)`` [m]."""
+        values = self._report(ca.DM(list(map(float, v))), ca.DM(state.parameters()))
+        return dict(zip(_REPORT_FIELDS, np.asarray(values, dtype=float).ravel().tolist()))
+
+    def initial_guess(
+        self, state: RegenerationState, solver: str = "fast", warm_start: bool = True
+    ) -> tuple[float, float, float, float]:
+        """The start :meth:`solve` uses without ``x0`` (class docstring): ``[T0, T1, T2, x_SL]``."""
+        params = ca.DM(state.parameters())
+        times = self._start(params, ca.DM(self._candidate(state, solver, warm_start)), 1.0)
+        step_length = self._step_length(times, params)
+        return tuple(np.asarray(ca.vertcat(times, step_length), dtype=float).ravel().tolist())
+
+    def solve(
+        self,
+        state: RegenerationState,
+        solver: str = "fast",
+        x0: Sequence[float] | None = None,
+        warm_start: bool = True,
+    ) -> Solution:
+        """Solve for ``state``.
+
+        Args:
+            state: start state and references.
+            solver: ``"fast"`` or ``"ipopt"``.
+            x0: start ``[T0, T1, T2]`` or ``[T0, T1, T2, x_SL]`` used as given (no grid; IPOPT
+                starts ``x_SL`` at its optimum for those times unless given); ``None``: see the
+                class docstring.
+            warm_start: consider the previous successful solution (ignored when ``x0`` is given).
+
+        Returns:
+            The solution; ``success`` is False (with ``status``) on failure, never an exception.
+        """
+        if solver not in SOLVERS:
+            raise GaitregenError(f"solver must be one of {SOLVERS}, got {solver!r}")
+        name = "ipopt" if solver == "ipopt" else self.fast_name
+        params = state.parameters()
+        problem = _input_problem(state, x0)
+        if problem:
+            return _failure(name, problem)
+        if x0 is not None:
+            candidate, use_grid = tuple(float(x) for x in x0[:3]), 0.0
+        else:
+            candidate, use_grid = self._candidate(state, solver, warm_start), 1.0
+        if solver == "ipopt":
+            solution = self._solve_ipopt(params, candidate, use_grid, x0)
+        else:
+            solution = self._solve_fast(params, candidate, use_grid)
+        if solution.success:
+            self._warm[solver] = (state.stance_side, solution.T)
+        return solution
+
+    # -- internals ----------------------------------------------------------------------------
+
+    def _candidate(self, state: RegenerationState, solver: str, warm_start: bool):
+        previous = self._warm.get(solver) if warm_start else None
+        if previous is not None and previous[0] == state.stance_side:
+            return previous[1]
+        s = self.settings
+        planned = state.planned_remaining_time
+        remaining = planned if planned is not None and math.isfinite(planned) else s.t_ref / 2
+        lower, upper = s.lower_bounds, s.upper_bounds
+        return (
+            min(max(remaining, lower[0]), upper[0]),
+            min(max(s.t_ref, lower[1]), upper[1]),
+            min(max(s.t_ref, lower[2]), upper[2]),
+        )
+
+    def _solve_fast(self, params, candidate, use_grid) -> Solution:
+        started = time.perf_counter()
+        values, status = self._call_fast(params, candidate, use_grid)
+        if status != "ok" and np.all(np.isfinite(values[:3])):
+            # measured: ~1 % of the width-constrained states end with a bound-violating step from
+            # a degenerate QP; one restart from the clipped point (no grid) rescues most of them
+            lower, upper = self.settings.lower_bounds[:3], self.settings.upper_bounds[:3]
+            restart = np.clip(values[:3], lower, upper).tolist()
+            values, status = self._call_fast(params, restart, 0.0)
+        elapsed = time.perf_counter() - started
+        times, report = values[:3], values[3:3 + len(_REPORT_FIELDS)]
+        return _solution(times, report, status, None, elapsed, self.fast_name)
+
+    def _call_fast(self, params, candidate, use_grid) -> tuple[np.ndarray, str]:
+        """One evaluation of the fast function: its outputs and the status they mean."""
+        try:
+            values = self._fast((*params, *candidate, use_grid))
+        except RuntimeError as error:  # the SQP's own evaluation failed (NaN/inf iterates)
+            message = str(error).strip().splitlines()[-1]
+            return np.full(3 + len(_REPORT_FIELDS) + 3, np.nan), f"solver error: {message}"
+        stationarity, complementarity, violation = values[-3:]
+        if not np.all(np.isfinite(values)):
+            status = "non-finite"
+        elif violation > _FEASIBILITY:
+            status = f"not converged: bound or width violation {violation:.2e} s or m"
+        elif stationarity > _KKT_TOLERANCE or complementarity > _KKT_TOLERANCE:
+            status = (
+                f"not converged: KKT residuals {stationarity:.1e} (stationarity), "
+                f"{complementarity:.1e} (complementarity)"
+            )
+        else:
+            status = "ok"
+        return values, status
+
+    def _solve_ipopt(self, params, candidate, use_grid, x0) -> Solution:
+        p = ca.DM(params)
+        times = self._start(p, ca.DM(candidate), use_grid)
+        if x0 is not None and len(x0) >= 4:
+            step_length = ca.DM(float(x0[3]))
+        else:
+            step_length = self._step_length(times, p)
+        start = ca.vertcat(times, step_length)
+        started = time.perf_counter()
+        result = self._ipopt(
+            start, p, self._lbx, self._ubx, self._lbg, self._ubg, self._zero_lam_x, self._zero_lam_g
+        )
+        elapsed = time.perf_counter() - started
+        stats = self._ipopt.stats()
+        v = result[0]
+        values = np.asarray(v, dtype=float).ravel()
+        report = np.asarray(self._report(v, p), dtype=float).ravel()
+        if not (np.all(np.isfinite(values)) and np.all(np.isfinite(report))):
+            status = "non-finite"
+        elif stats["success"]:
+            status = "ok"
+        else:
+            status = str(stats["return_status"])
+        return _solution(values[:3], report, status, int(stats["iter_count"]), elapsed, "ipopt")
+
+
+def _input_problem(state: RegenerationState, x0) -> str:
+    """Why the input cannot be solved ('' if it can)."""
+    for name in _STATE_FIELDS:
+        if not math.isfinite(float(getattr(state, name))):
+            return f"non-finite input: {name} = {getattr(state, name)!r}"
+    if not state.com_height > 0.0:
+        return f"invalid input: com_height must be > 0 m, got {state.com_height!r}"
+    if x0 is not None:
+        values = [float(x) for x in x0]
+        if len(values) not in (3, 4):
+            return f"invalid input: x0 must have 3 or 4 elements, got {len(values)}"
+        if not all(math.isfinite(x) for x in values):
+            return f"non-finite input: x0 = {values!r}"
+    return ""
+
+
+def _solution(times, report, status, iterations, elapsed, solver) -> Solution:
+    values = dict(zip(_REPORT_FIELDS, (float(x) for x in report)))
+    return Solution(
+        T=tuple(float(t) for t in times),
+        step_length=values["step_length"],
+        y1=values["y1"],
+        y2=values["y2"],
+        foot1_y=values["foot1_y"],
+        foot2_y=values["foot2_y"],
+        xd2=values["xd2"],
+        cost=values["cost"],
+        status=status,
+        success=status == "ok",
+        iterations=iterations,
+        solve_time_s=elapsed,
+        solver=solver,
+    )
+
+
+def _failure(solver: str, status: str) -> Solution:
+    nan = math.nan
+    return Solution(
+        T=(nan, nan, nan), step_length=nan, y1=nan, y2=nan, foot1_y=nan, foot2_y=nan, xd2=nan,
+        cost=nan, status=status, success=False, iterations=None, solve_time_s=0.0, solver=solver,
+    )
+
+
+# -- sampling and benchmarking --------------------------------------------------------------------
+
+
+def sample_states(
+    n: int,
+    rng: np.random.Generator,
+    step_time: float = 1.0,
+    max_push: float = 0.3,
+) -> list[RegenerationState]:
+    """``n`` plausible regeneration states, for tests and benchmarks.
+
+    Each is a point of the nominal gait plus a push: COM height U(0.48, 0.53) m (FACTS.md: 0.506 m
+    at the walking posture), step width U(0.135, 0.155) m (paper IV: 0.145 m), forward velocity 0
+    (stepping in place, half the states) or U(0, 0.1) m/s, step time ``step_time`` [s], the stance
+    side at random, elapsed time in the present step U(0, 0.8) x ``step_time``; the COM state is
+    the LIP's on the limit cycle (:mod:`gaitregen.lip`), then a lateral velocity jump
+    U(-max_push, +max_push) m/s (toward either foot), sagittal velocity error U(-0.05, 0.05) m/s
+    and lateral position error U(-0.005, 0.005) m (assumed estimation errors). The references are
+    the nominal cycle's: ``1y = s w/2``, ``2y = -s w/2``, ``x_SL = v T``, ``2xd`` the steady
+    velocity, ``3yd`` the cycle's velocity at step 3, ``dy3 = 0``.
+    """
+    states = []
+    for _ in range(n):
+        com_height = rng.uniform(0.48, 0.53)
+        step_width = rng.uniform(0.135, 0.155)
+        velocity = 0.0 if rng.random() < 0.5 else rng.uniform(0.0, 0.1)
+        side = 1 if rng.random() < 0.5 else -1
+        elapsed = rng.uniform(0.0, 0.8) * step_time
+        push = rng.uniform(-max_push, max_push)
+        sagittal_error = rng.uniform(-0.05, 0.05)
+        lateral_error = rng.uniform(-0.005, 0.005)
+        offset = rng.uniform(-0.05, 0.05)
+
+        foot = "left" if side == 1 else "right"
+        other = "right" if side == 1 else "left"
+        y_start, yd_start = lateral_limit_cycle(step_time, step_width, com_height, foot)
+        y_now, yd_now = propagate(y_start, yd_start, elapsed, com_height)
+        step_length = velocity * step_time
+        x_start, xd_start = sagittal_steady_state(step_time, step_length, com_height)
+        x_now, xd_now = propagate(x_start, xd_start, elapsed, com_height)
+        _, yd3 = lateral_limit_cycle(step_time, step_width, com_height, other)
+        states.append(RegenerationState(
+            com_height=float(com_height),
+            y0=float(y_now + lateral_error),
+            yd0=float(yd_now + push),
+            x0=float(x_now),
+            xd0=float(xd_now + sagittal_error),
+            stance_y=float(side * step_width / 2 + offset),
+            stance_side=side,
+            y1_ref=float(side * step_width / 2),
+            y2_ref=float(-side * step_width / 2),
+            step_length_ref=float(step_length),
+            xd2_ref=float(xd_start),
+            yd3_ref=float(yd3),
+            dy3=0.0,
+            planned_remaining_time=float(step_time - elapsed),
+        ))
+    return states
+
+
+def relative_cost_gap(cost: float, reference_cost: float) -> float:
+    """``(cost - reference) / max(|reference|, COST_FLOOR)``: positive when ``cost`` is worse.
+
+    At optima with cost ~0 (undisturbed states) a pure relative gap divides rounding noise by
+    ~0; there the difference is measured against :data:`COST_FLOOR` (the cost of a 1 um
+    footstep error), so ``gap <= 1e-6`` means ``|cost - reference| <= 1e-15`` there.
+    """
+    return (cost - reference_cost) / max(abs(reference_cost), COST_FLOOR)
+
+
+def benchmark_solvers(optimizer: StepOptimizer, states: Sequence[RegenerationState]) -> dict:
+    """SPEC.md's ``"solver"`` object: both solvers on the same ``states``, each from the same
+    start (the grid start of :meth:`StepOptimizer.initial_guess`, no warm start).
+
+    Times are the solver calls' wall times (``Solution.solve_time_s``; for the fast solver that
+    includes its start search and KKT check), medians and 99th percentiles over the states. All
+    reference solves run first, then all fast ones. ``max_rel_cost_gap`` is the largest
+    :func:`relative_cost_gap` (fast vs reference, positive = fast worse) over the states both
+    solved; ``max_abs_rel_cost_gap`` the largest in either direction. ``fast_failures`` counts
+    every state the fast solver failed on, ``fast_failures_where_reference_succeeded`` those the
+    reference solved; ``reference_failures`` the reference's failures.
+    """
+    reference = [optimizer.solve(state, "ipopt", warm_start=False) for state in states]
+    fast = [optimizer.solve(state, "fast", warm_start=False) for state in states]
+    gaps = [
+        relative_cost_gap(f.cost, r.cost) for f, r in zip(fast, reference) if f.success and r.success
+    ]
+
+    def timing(solutions):
+        times_ms = np.array([s.solve_time_s for s in solutions]) * 1e3
+        return float(np.median(times_ms)), float(np.percentile(times_ms, 99))
+
+    reference_median, reference_p99 = timing(reference)
+    fast_median, fast_p99 = timing(fast)
+    return {
+        "states": len(states),
+        "reference": {"name": "ipopt", "median_ms": reference_median, "p99_ms": reference_p99},
+        "fast": {"name": optimizer.fast_name, "median_ms": fast_median, "p99_ms": fast_p99},
+        "speedup_median": reference_median / fast_median if fast_median > 0 else math.inf,
+        "max_rel_cost_gap": max(gaps) if gaps else None,
+        "max_abs_rel_cost_gap": max(map(abs, gaps)) if gaps else None,
+        "fast_failures": sum(not f.success for f in fast),
+        "fast_failures_where_reference_succeeded": sum(
+            r.success and not f.success for f, r in zip(fast, reference)
+        ),
+        "reference_failures": sum(not r.success for r in reference),
+        "width_limits_m": [
+            x if math.isfinite(x) else None
+            for x in (optimizer.settings.min_width, optimizer.settings.max_width)
+        ],
+    }
