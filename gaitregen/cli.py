@@ -112,7 +112,9 @@ def _parser() -> argparse.ArgumentParser:
 
     bench = commands.add_parser("bench", parents=[common], help="solver and loop benchmarks")
     bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
-    bench.set_defaults(handler=_not_implemented("bench"))
+    bench.add_argument("--only", action="append", choices=("solver", "regeneration", "closed_loop"),
+                       help="run only this part (repeatable; default all)")
+    bench.set_defaults(handler=_bench)
 
     recover = commands.add_parser("recover", parents=[common],
                                   help="rebuild a finished trace from a killed run's trace",
@@ -136,12 +138,23 @@ def _seed(text: str) -> int:
     return seed
 
 
-def _not_implemented(command: str) -> Callable[[argparse.Namespace], int]:
-    def handler(args: argparse.Namespace) -> int:
-        print(f"gaitregen {command}: not implemented yet", file=sys.stderr)
-        return EXIT_INTERNAL_ERROR
+def _bench(args: argparse.Namespace) -> int:
+    """``bench [--json] [--only PART]``: a table, or one JSON object on stdout."""
+    import json
 
-    return handler
+    bench = importlib.import_module("gaitregen.bench")
+    parts = tuple(args.only) if args.only else ("solver", "regeneration", "closed_loop")
+    say = None if args.json else (lambda text: print(f"gaitregen bench: {text} ...",
+                                                     file=sys.stderr))
+    try:
+        result = bench.run_bench(parts, progress=say)
+    except KeyboardInterrupt:
+        print("gaitregen: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as error:  # noqa: BLE001 - the CLI's last resort: report, exit 1
+        return _internal_error(args, error)
+    print(json.dumps(result, indent=2) if args.json else bench.format_table(result))
+    return EXIT_OK
 
 
 def _run(args: argparse.Namespace) -> int:

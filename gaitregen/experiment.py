@@ -28,7 +28,9 @@ from gaitregen.pattern import (
     GaitParameters,
     generate_pattern,
 )
+from gaitregen.preview import PreviewController
 from gaitregen.pushes import body_name, resolve_direction, schedule_pushes
+from gaitregen.regeneration import Regenerator, RunningPattern
 from gaitregen.scenario import Scenario
 from gaitregen.simulation import ClosedLoop, LoopTiming
 from gaitregen.trace import TraceWriter
@@ -42,6 +44,11 @@ _SUPPORT = {SUPPORT_DOUBLE: "double", SUPPORT_LEFT: "left", SUPPORT_RIGHT: "righ
 
 def build_pattern(robot: Robot, scenario: Scenario, pelvis_height: float | None = None):
     """The initial gait pattern of the scenario (paper Sec. II-A) with the multi-body model."""
+    return build_planner(robot, scenario, pelvis_height)[0]
+
+
+def build_planner(robot: Robot, scenario: Scenario, pelvis_height: float | None = None):
+    """(initial pattern, multi-body model, preview controller): what regeneration reuses."""
     g = scenario.gait
     multibody = PinocchioMultiBody(robot)
     standing = robot.standing_qpos()
@@ -56,31 +63,56 @@ def build_pattern(robot: Robot, scenario: Scenario, pelvis_height: float | None 
         double_support_time=g.double_support_time, swing_height=g.swing_height,
         standing_time=g.standing_time, duration=scenario.duration, com_height=float(com[2]),
         ankle_height=ankle_z, pelvis_height=pelvis_z, first_swing_foot=g.first_swing_foot)
-    return generate_pattern(params, dt=scenario.sim.reference_period, multibody=multibody)
+    preview = PreviewController(scenario.sim.reference_period, params.com_height)
+    pattern = generate_pattern(params, dt=scenario.sim.reference_period, multibody=multibody,
+                               preview=preview)
+    return pattern, multibody, preview
+
+
+def build_regenerator(scenario: Scenario, pattern, multibody, preview) -> Regenerator:
+    """The online regenerator of the scenario (paper Sec. II-B), solvers built once."""
+    from gaitregen.optimizer import OptimizerSettings, StepOptimizer
+
+    rc = scenario.regeneration
+
+    def optimizer(min_width, max_width):
+        return StepOptimizer(OptimizerSettings(
+            lower_bounds=rc.lower_bounds, upper_bounds=rc.upper_bounds, weights=rc.weights,
+            t_ref=rc.t_ref, min_width=min_width, max_width=max_width))
+
+    constrained = optimizer(rc.min_step_width, rc.max_step_width)
+    paper = optimizer(-math.inf, math.inf) if rc.when_infeasible == "clamp" else None
+    return Regenerator(pattern.parameters, constrained, rc, multibody, preview, pattern.footsteps,
+                       unconstrained=paper)
 
 
 def _vec(v) -> list[float]:
     return [float(x) for x in v]
 
 
-def run_experiment(scenario: Scenario, out_dir: Path, progress=None) -> dict:
+def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_hook=None) -> dict:
     """Run one scenario; writes out_dir/trace.mcap and out_dir/summary.json, returns the summary.
 
-    progress(sim_time, total) is called about every 0.5 s of simulated time. On KeyboardInterrupt
-    the trace and summary of what was simulated are written, then the interrupt propagates.
+    progress(sim_time, total) is called about every 0.5 s of simulated time, and
+    reference_hook(time, pattern, regenerator, estimate) every reference period (benchmarks).
+    On KeyboardInterrupt the trace and summary of what was simulated are written, then the
+    interrupt propagates.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     wall_start = wallclock.perf_counter()
     robot = Robot.load()
-    if scenario.controller.regeneration:
-        log.warning("online regeneration is not implemented yet: running without it")
-    pattern = build_pattern(robot, scenario)
+    initial, multibody, preview = build_planner(robot, scenario)
+    pattern = RunningPattern(initial)
+    regenerator = (build_regenerator(scenario, initial, multibody, preview)
+                   if scenario.controller.regeneration else None)
+    rc = scenario.regeneration
     timing = LoopTiming(scenario.sim.timestep, scenario.sim.control_period,
                         scenario.sim.reference_period)
     c = scenario.controller
     gains = FeedbackGains(c.com_kp, c.com_kd, c.zmp_ki, c.pelvis_shift_limit)
-    loop = ClosedLoop(robot, pattern, timing, c.feedback, gains, c.velocity_window)
+    loop = ClosedLoop(robot, pattern, timing, c.feedback, gains, c.velocity_window,
+                      swing_foot_feedback=getattr(c, "swing_foot_feedback", False))
     loop.settle()
     falls = FallDetector(robot, scenario.fall.pelvis_min_height, scenario.fall.max_tilt_deg)
     steps = StepDetector()
@@ -114,6 +146,11 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None) -> dict:
                 break
             t = d.time
             for p in pushes:
+                if p.step is not None and not p.started:
+                    # by step and phase: follows the plan as regenerated so far
+                    fs = next((f for f in pattern.footsteps if f.index == p.step), None)
+                    if fs is not None:
+                        p.start = fs.start_time + p.phase * fs.duration
                 if not p.started and t >= p.start - 1e-9:
                     ankles = {s: d.xpos[foot_ids[s]] for s in SIDES}
                     support = _SUPPORT[int(pattern.sample(t).support)]
@@ -149,6 +186,32 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None) -> dict:
                 summary["steps"].append(record.as_dict())
                 trace.write("/step", d.time, record.as_dict())
 
+            reason = (regenerator.due(state.time, est.position_in_world[:2] - ref.com_in_world[:2],
+                                      pattern.pattern)
+                      if regenerator is not None and k % ref_every == 0 and not summary["fell"]
+                      else None)
+            if reason is not None:
+                outcome = regenerator.regenerate(state.time, pattern.pattern,
+                                                 est.position_in_world, est.velocity_in_world,
+                                                 reason, state.zmp_measured)
+                if outcome is not None:
+                    rec = outcome.record
+                    summary["regenerations"].append(rec)
+                    trace.write("/regeneration", state.time, rec)
+                    if outcome.pattern is not None:
+                        pattern.switch(outcome.pattern, state.time + rc.latency, rc.blend_time)
+                        planned.update({fs.index: fs.duration for fs in outcome.pattern.footsteps})
+                    else:
+                        log.warning("regeneration at %.3f s failed (%s): keeping the last pattern",
+                                    state.time, rec["status"])
+                        trace.write("/fault", state.time, {
+                            "kind": "regeneration_failed",
+                            "message": f"{rec['status']}; kept the last good pattern"})
+                        summary.setdefault("faults", []).append(
+                            {"time": rec["time"], "kind": "regeneration_failed",
+                             "message": rec["status"]})
+            if reference_hook is not None and k % ref_every == 0:
+                reference_hook(state.time, pattern.pattern, regenerator, est)
             if k % ref_every == 0:
                 _write_state(trace, state, d, robot, loop, com_true, ankles_true, forces)
                 if not summary["fell"]:
@@ -167,6 +230,7 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None) -> dict:
         summary["planned_steps"] = len(pattern.footsteps)
         summary["ik_unreachable_ticks"] = loop.ik_unreachable_ticks
         summary["foot_bounces"] = steps.bounces
+        summary["lift_off_chatter"] = steps.chatter
         trace.close()
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
@@ -198,3 +262,6 @@ def _write_state(trace, state, d, robot, loop, com_true, ankles_true, forces) ->
     trace.write("/joints", t, {"link_position": _vec(s[robot.link_encoder_adr]),
                                "motor_position": _vec(d.act),
                                "spring_torque": _vec(s[robot.spring_torque_adr])})
+    m = robot.mj_model  # every body but the world, on /tf (foxglove.FrameTransform)
+    bodies = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(1, m.nbody)]
+    trace.write_body_poses(t, bodies, d.xpos[1:], d.xquat[1:])

@@ -8,6 +8,8 @@ laterally from the COM toward the foot that supports the robot then, "swing" the
 
 from __future__ import annotations
 
+import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +28,7 @@ class ActivePush:
     direction: object           # scenario direction
     body: str                   # "pelvis" | "torso"
     step: int | None
+    phase: float | None = None  # [-] fraction of the step's planned duration (step pushes)
     force_in_world: np.ndarray | None = None   # [N] (3,), resolved at start
     started: bool = False
     ended: bool = False
@@ -44,10 +47,16 @@ def schedule_pushes(pushes, footsteps) -> list[ActivePush]:
     for i, p in enumerate(pushes):
         if p.time is not None:
             start, step = p.time, None
-        else:
+        elif p.step <= len(footsteps):
             footstep = footsteps[p.step - 1]
             start, step = footstep.start_time + p.phase * footstep.duration, p.step
-        out.append(ActivePush(i, float(start), p.duration, p.force, p.direction, p.body, step))
+        else:   # the plan has fewer steps (the scenario check is an estimate): never happens
+            logging.getLogger("gaitregen").warning(
+                "push %d: step %d is not in the plan (%d steps): it is not applied",
+                i, p.step, len(footsteps))
+            start, step = math.inf, p.step
+        out.append(ActivePush(i, float(start), p.duration, p.force, p.direction, p.body, step,
+                              p.phase))
     return out
 
 

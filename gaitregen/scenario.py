@@ -238,6 +238,30 @@ class RegenerationConfig:
         "and triggers on the lateral COM error only (paper IV-B: 'all references in sagittal "
         "direction are kept equal to initial value', stepping in place)",
     )
+    pivot: str = _param(
+        "ankle", "",
+        "point the present step's LIP pivots about: 'ankle' (paper eqs. 8-13) or 'cop', the "
+        "measured centre of pressure clamped to the sole (ours; see experiments/README.md)",
+        choices=("ankle", "cop"),
+    )
+    when_infeasible: str = _param(
+        "keep", "",
+        "when the width limits leave no solution: 'clamp' uses the paper's unconstrained "
+        "optimum with its footsteps clamped to the limits, 'keep' keeps the last pattern "
+        "(assumed)",
+        choices=("clamp", "keep"),
+    )
+    continuation: bool = _param(
+        True, "",
+        "re-planning the same step starts the solver from that step's last plan (no grid), so "
+        "successive plans stay in one basin of the cost (ours)",
+    )
+    wait_for_blend: bool = _param(
+        True, "",
+        "no new trigger until the last new pattern is fully in effect (latency + blend_time); "
+        "the COM error against a half-blended reference is no deviation from any plan (ours; "
+        "re-planning every 40 ms measured harmful, experiments/README.md)",
+    )
     fallback_to_ipopt: bool = _param(
         True, "",
         "when the fast solver fails, try IPOPT (the paper's solver, Sec. II-B) before giving "

@@ -247,11 +247,23 @@ def test_library_warnings_reach_stderr(workdir, experiment, capsys):
     assert "gaitregen: WARNING: something odd" in err
 
 
-@pytest.mark.parametrize("argv", [["bench", "--json"]])  # view/plot: tests/test_view.py, test_plot.py
-def test_later_commands_are_stubs(workdir, capsys, argv):
-    code, _, err = run_main(capsys, *argv)
-    assert code == 1
-    assert err == f"gaitregen {argv[0]}: not implemented yet\n"
+def test_bench_json_is_one_object_on_stdout(workdir, capsys, monkeypatch):
+    import json
+
+    import gaitregen.bench
+
+    calls = []
+
+    def fake_run_bench(parts, progress=None):
+        calls.append((parts, progress))
+        return {"closed_loop": {"scenario": "push_stepping", "realtime_factor": 4.0}}
+
+    monkeypatch.setattr(gaitregen.bench, "run_bench", fake_run_bench)
+    code, out, err = run_main(capsys, "bench", "--json", "--only", "closed_loop")
+    assert code == 0 and err == ""
+    assert json.loads(out) == {"closed_loop": {"scenario": "push_stepping",
+                                               "realtime_factor": 4.0}}
+    assert calls == [(("closed_loop",), None)]
 
 
 @pytest.mark.parametrize("argv", [[], ["fly"], ["run"], ["run", "a.toml", "--bogus"]])

@@ -1,0 +1,146 @@
+"""``gaitregen bench``: solver, regeneration and closed-loop benchmarks (SPEC.md, "Benchmarks").
+
+* ``solver``: the paper's problem (eqs. 1-14) from states sampled from real pushed runs
+  (``push_stepping`` and ``push_walking`` with regeneration on: every reference tick at which a
+  regeneration could start), solved by IPOPT (the paper's solver) and the fast solver in one run.
+* ``regeneration``: the whole regeneration (optimisation, footsteps, ZMP reference, preview control
+  with the multi-body model, the new pattern) from a subset of those states.
+* ``closed_loop``: ``push_stepping`` closed loop, then the bare physics of the same model
+  (``mj_step`` with constant controls) for the same simulated time, in the same process.
+
+Wall times are host-dependent; the numbers are what this machine measured, not assertions.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from gaitregen.experiment import run_experiment
+from gaitregen.model import Robot
+from gaitregen.optimizer import benchmark_solvers
+from gaitregen.scenario import load_scenario
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+STATE_SCENARIOS = ("push_stepping.toml", "push_walking.toml")
+MIN_STATES = 2000          # SPEC / issue: at least 2000 sampled states
+REGENERATION_SAMPLES = 200  # whole regenerations timed (each builds a pattern)
+
+
+def sample_run_states(min_states: int = MIN_STATES):
+    """(states, snapshots): optimisation inputs from pushed runs, and what a regeneration needs."""
+    states, snapshots = [], []
+
+    def hook(t, pattern, regenerator, estimate):
+        if regenerator is None:
+            return
+        pos, vel = estimate.position_in_world.copy(), estimate.velocity_in_world.copy()
+        state = regenerator.problem_state(t, pattern, pos, vel)
+        if state is not None and all(math.isfinite(v) for v in state.parameters()):
+            states.append(state)
+            snapshots.append((regenerator, t, pattern, pos, vel))
+
+    for name in STATE_SCENARIOS:
+        scenario = load_scenario(EXPERIMENTS / name, ["controller.regeneration=true"])
+        with tempfile.TemporaryDirectory() as out:
+            run_experiment(scenario, Path(out), reference_hook=hook)
+    rounds = 0
+    while len(states) < min_states and rounds < 4:   # more pushed runs, other seeds/phases
+        rounds += 1
+        scenario = load_scenario(EXPERIMENTS / STATE_SCENARIOS[0], [
+            "controller.regeneration=true", f"push.0.phase={0.1 + 0.2 * rounds:.2f}",
+            f"push.1.phase={0.1 + 0.2 * rounds:.2f}"])
+        with tempfile.TemporaryDirectory() as out:
+            run_experiment(scenario, Path(out), reference_hook=hook)
+    return states, snapshots
+
+
+def bench_regeneration(snapshots, count: int = REGENERATION_SAMPLES) -> dict:
+    picks = np.linspace(0, len(snapshots) - 1, min(count, len(snapshots))).astype(int)
+    times, ok = [], 0
+    for i in picks:
+        regenerator, t, pattern, pos, vel = snapshots[i]
+        regenerator.last_time = -math.inf
+        started = time.perf_counter()
+        outcome = regenerator.regenerate(t, pattern, pos, vel)
+        times.append((time.perf_counter() - started) * 1e3)
+        ok += outcome is not None and outcome.pattern is not None
+    times = np.array(times)
+    return {"samples": len(picks), "succeeded": ok, "median_ms": float(np.median(times)),
+            "p99_ms": float(np.percentile(times, 99))}
+
+
+def bench_closed_loop(name: str = "push_stepping") -> dict:
+    scenario = load_scenario(EXPERIMENTS / f"{name}.toml")
+    with tempfile.TemporaryDirectory() as out:
+        started = time.perf_counter()
+        summary = run_experiment(scenario, Path(out))
+        loop_wall = time.perf_counter() - started
+    sim_time = summary["sim_time"]
+    robot = Robot.load()
+    m = robot.mj_model
+    m.opt.timestep = scenario.sim.timestep
+    d = mujoco.MjData(m)
+    d.qpos[:] = robot.standing_qpos()
+    d.ctrl[:] = d.qpos[robot.actuator_qpos_adr]
+    d.act[:] = d.ctrl
+    steps = round(sim_time / m.opt.timestep)
+    started = time.perf_counter()
+    for _ in range(steps):
+        mujoco.mj_step(m, d)
+    physics_wall = time.perf_counter() - started
+    return {"scenario": name, "sim_time": sim_time, "wall_time": loop_wall,
+            "realtime_factor": sim_time / loop_wall,
+            "physics_only_realtime_factor": sim_time / physics_wall,
+            "overhead_ratio": loop_wall / physics_wall, "fell": summary["fell"]}
+
+
+def run_bench(parts=("solver", "regeneration", "closed_loop"), progress=None) -> dict:
+    result = {}
+    if "solver" in parts or "regeneration" in parts:
+        if progress:
+            progress("sampling states from pushed runs")
+        states, snapshots = sample_run_states()
+        if "solver" in parts:
+            if progress:
+                progress(f"solving {len(states)} states with both solvers")
+            optimizer = snapshots[0][0].optimizer
+            result["solver"] = benchmark_solvers(optimizer, states)
+        if "regeneration" in parts:
+            if progress:
+                progress("timing whole regenerations")
+            result["regeneration"] = bench_regeneration(snapshots)
+    if "closed_loop" in parts:
+        if progress:
+            progress("closed loop vs bare physics")
+        result["closed_loop"] = bench_closed_loop()
+    return result
+
+
+def format_table(result: dict) -> str:
+    lines = []
+    s = result.get("solver")
+    if s:
+        lines += [f"solver ({s['states']} states from pushed runs)",
+                  f"  reference {s['reference']['name']:>14}: median {s['reference']['median_ms']:.3f} ms,"
+                  f" p99 {s['reference']['p99_ms']:.3f} ms, failures {s.get('reference_failures')}",
+                  f"  fast {s['fast']['name']:>19}: median {s['fast']['median_ms']:.4f} ms,"
+                  f" p99 {s['fast']['p99_ms']:.4f} ms, failures {s['fast_failures']}",
+                  f"  speedup (median) {s['speedup_median']:.1f}x, max relative cost gap "
+                  f"{s['max_rel_cost_gap']:.2e}"]
+    r = result.get("regeneration")
+    if r:
+        lines.append(f"regeneration ({r['samples']} samples): median {r['median_ms']:.2f} ms, "
+                     f"p99 {r['p99_ms']:.2f} ms")
+    c = result.get("closed_loop")
+    if c:
+        lines.append(f"closed loop {c['scenario']} ({c['sim_time']:.1f} s simulated): "
+                     f"{c['realtime_factor']:.1f}x real time; physics alone "
+                     f"{c['physics_only_realtime_factor']:.1f}x; overhead ratio "
+                     f"{c['overhead_ratio']:.2f}")
+    return "\n".join(lines)

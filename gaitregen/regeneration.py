@@ -1,0 +1,564 @@
+"""Online gait regeneration (Kryczka et al., IROS 2015, Sec. II-B).
+
+When the estimated COM leaves the pattern by more than a threshold, the regenerator
+
+1. takes the estimated COM state relative to the present stance ankle and the references of the
+   running pattern (COM relative to the next two supports at the foot exchanges, present step
+   length, forward velocity at the start of the second step, lateral velocity after two steps);
+2. solves eqs. (1)-(14) (:mod:`gaitregen.optimizer`) for the remaining time of the present step
+   ``T0``, the next two step times ``T1``, ``T2`` and the present step length ``x_SL``, which also
+   fix the next two lateral footsteps by eq. (7);
+3. re-plans the footsteps from now on: the present swing lands at ``(x_stance + x_SL, foot1_y)``
+   after ``T0``, the next one at ``foot2_y`` (sagittally one commanded step length further, which
+   keeps the terminal velocity of the optimisation), then the remaining steps of the commanded gait
+   at ``T_ref`` and their commanded lateral positions, ending standing (the paper's safety rule);
+4. rebuilds the ZMP reference for the new timing and runs the preview control with the multi-body
+   model in the loop, initialised from the estimated COM (paper Sec. II-B);
+5. hands the new pattern to :class:`RunningPattern`, which switches to it after the compute
+   latency and blends old into new over ``blend_time`` (paper: 150 ms).
+
+Timeline of a step in the LIP sense: step ``i`` runs from the foot exchange in the middle of the
+double support before its lift-off to the exchange in the middle of the double support after its
+touchdown (the convention of :mod:`gaitregen.pattern`). ``T0`` is measured to the next exchange.
+
+No regeneration happens before the first step's exchange, after the last step's touchdown, or
+within ``freeze_time`` before a planned touchdown until the exchange that follows it (the landing
+target and the present timing are frozen then).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time as wallclock
+from dataclasses import dataclass
+
+import numpy as np
+
+from gaitregen.pattern import (
+    SUPPORT_DOUBLE,
+    SUPPORT_LEFT,
+    SUPPORT_RIGHT,
+    Footstep,
+    GaitParameters,
+    GaitPattern,
+    PatternSample,
+    _correct_multibody_zmp,
+    _match_multibody_com,
+)
+from gaitregen.lip import GRAVITY
+from gaitregen.scenario import SOLE_WIDTH
+
+SOLE_HALF_WIDTH = 0.5 * SOLE_WIDTH  # [m] FACTS.md §3: the sole is 0.10 m wide, ankle centred
+
+log = logging.getLogger("gaitregen")
+
+EXTRA_STEPS = 2  # commanded steps planned after the optimised three (paper II-B: "more than 3
+#                  steps with gait ending in standing position"; 2 assumed, the fewest that leave
+#                  a closing step after the optimised ones)
+
+_BLENDED = ("com_in_world", "com_velocity_in_world", "zmp_reference_in_world", "pelvis_in_world",
+            "l_ankle_in_world", "r_ankle_in_world")
+
+
+# ---- the pattern the loop follows ------------------------------------------------------------
+class _Blend:
+    """Old pattern until ``start``, then a smooth blend into ``new`` over ``duration``."""
+
+    __slots__ = ("old", "new", "start", "duration", "footsteps")
+
+    def __init__(self, old, new, start: float, duration: float):
+        self.old, self.new, self.start, self.duration = old, new, start, duration
+        self.footsteps = new.footsteps
+
+    def sample(self, t: float) -> PatternSample:
+        if t < self.start - 1e-9:
+            return self.old.sample(t)
+        new = self.new.sample(t)
+        if self.duration <= 0.0 or t >= self.start + self.duration:
+            return new
+        u = (t - self.start) / self.duration
+        w = u * u * (3.0 - 2.0 * u)   # smoothstep: no velocity jump at either end
+        old = self.old.sample(t)
+        values = {name: (1.0 - w) * getattr(old, name) + w * getattr(new, name)
+                  for name in _BLENDED}
+        return PatternSample(time=float(t), support=new.support, **values)
+
+
+class RunningPattern:
+    """What :class:`gaitregen.simulation.ClosedLoop` samples: the latest pattern, blended in.
+
+    ``footsteps`` are those of the latest pattern (what the plan is now); ``pattern`` is it.
+    """
+
+    def __init__(self, pattern: GaitPattern):
+        self._node = pattern
+        self.pattern = pattern
+
+    @property
+    def footsteps(self):
+        return self.pattern.footsteps
+
+    @property
+    def parameters(self):
+        return self.pattern.parameters
+
+    def switch(self, new: GaitPattern, effective_time: float, blend_time: float) -> None:
+        """Follow ``new`` from ``effective_time`` [s], blended over ``blend_time`` [s]."""
+        self._node = _Blend(self._node, new, effective_time, blend_time)
+        self.pattern = new
+
+    def sample(self, t: float) -> PatternSample:
+        node = self._node
+        if isinstance(node, _Blend) and t >= node.start + node.duration:
+            self._node = node = node.new   # blend over: drop the chain
+        return node.sample(t)
+
+
+# ---- step phase bookkeeping ------------------------------------------------------------------
+def exchange_times(pattern: GaitPattern) -> list[tuple[float, float]]:
+    """(start, end) of every footstep's LIP step: mid double support before and after it."""
+    t_ds = pattern.parameters.double_support_time
+    return [(fs.start_time - 0.5 * t_ds, fs.touchdown_time + 0.5 * t_ds)
+            for fs in pattern.footsteps]
+
+
+@dataclass(frozen=True)
+class PresentStep:
+    """Where in the plan the robot is at time ``t``."""
+
+    position: int            # index into pattern.footsteps of the present (LIP) step
+    footstep: Footstep
+    exchange_start: float    # [s] LIP step start (mid double support before lift-off)
+    exchange_end: float      # [s] LIP step end (mid double support after touchdown)
+
+
+def present_step(pattern: GaitPattern, t: float) -> PresentStep | None:
+    for i, (start, end) in enumerate(exchange_times(pattern)):
+        if start <= t < end:
+            return PresentStep(i, pattern.footsteps[i], start, end)
+    return None
+
+
+def frozen_reason(pattern: GaitPattern, t: float, freeze_time: float,
+                  min_remaining: float = 0.0) -> str | None:
+    """Why no regeneration may start at ``t`` (None if it may).
+
+    ``freeze_time`` [s] before the planned touchdown the landing target is frozen;
+    ``min_remaining`` [s] is the lower bound of ``T0`` (eq. 4): closer to the exchange than that,
+    the optimisation could only lengthen the present step, so the plan is kept until the exchange.
+    """
+    present = present_step(pattern, t)
+    if present is None:
+        return "not stepping"
+    if present.position + 1 >= len(pattern.footsteps):
+        return "last step"
+    if t > present.footstep.touchdown_time - freeze_time:
+        return "touchdown freeze"
+    if present.exchange_end - t < min_remaining:
+        return "remaining time below the T0 bound"
+    return None
+
+
+# ---- the regenerator -------------------------------------------------------------------------
+@dataclass
+class RegenerationOutcome:
+    """One regeneration: the record for the trace and summary, and the new pattern (or None)."""
+
+    record: dict
+    pattern: GaitPattern | None
+
+
+class Regenerator:
+    """Builds new patterns from the estimated COM state (paper Sec. II-B).
+
+    Args:
+        params: the commanded gait (the initial pattern's parameters).
+        optimizer: a :class:`gaitregen.optimizer.StepOptimizer`, built once.
+        config: the scenario's ``[regeneration]`` table (RegenerationConfig).
+        multibody: the multi-body model of the initial pattern.
+        preview: the preview controller of the initial pattern (same dt and COM height).
+    """
+
+    def __init__(self, params: GaitParameters, optimizer, config, multibody, preview,
+                 commanded_steps, multibody_passes: int = 2, unconstrained=None):
+        self.params = params
+        self.commanded = {fs.index: fs for fs in commanded_steps}
+        self.last_commanded = max(self.commanded, default=0)
+        self.extra_steps = getattr(config, "extra_steps", EXTRA_STEPS)
+        self.sagittal = getattr(config, "sagittal", True)
+        self.pivot = getattr(config, "pivot", "ankle")
+        self.unconstrained = unconstrained   # paper's problem without width limits, or None
+        self.continuation = getattr(config, "continuation", True)
+        self.wait_for_blend = getattr(config, "wait_for_blend", True)
+        self.last_success = None     # [s] trigger time of the last regeneration that succeeded
+        self._previous = None        # (step index, v, time) of the last successful plan
+        self._present_index = None
+        self._now = 0.0
+        self.optimizer = optimizer
+        self.config = config
+        self.multibody = multibody
+        self.preview = preview
+        self.multibody_passes = multibody_passes
+        self.last_time = -math.inf
+        self.solver = config.solver
+        self.fallback = getattr(config, "fallback_to_ipopt", True)
+
+    # -- trigger
+    def due(self, t: float, com_error_xy, pattern: GaitPattern) -> str | None:
+        """Why a regeneration is due at ``t`` (None if none is).
+
+        ``"com_error"``: the COM error (estimate - reference, x and y [m]; only y without
+        sagittal re-planning) is above the threshold (paper Sec. II-A), at most once
+        per ``min_period``. ``"horizon"``: a regenerated plan is truncated (the safety rule) and
+        fewer than ``extra_steps`` steps remain after the present one while the commanded gait
+        goes on, so the plan is extended from the estimated state.
+        """
+        if t - self.last_time < self.config.min_period - 1e-9:
+            return None
+        if (self.wait_for_blend and self.last_success is not None
+                and t < self.last_success + self.config.latency + self.config.blend_time - 1e-9):
+            return None   # the last new pattern is not fully in effect yet
+        com_error = (math.hypot(com_error_xy[0], com_error_xy[1]) if self.sagittal
+                     else abs(com_error_xy[1]))
+        if com_error > self.config.com_error_threshold:
+            return "com_error"
+        present = present_step(pattern, t)
+        if present is not None and pattern.footsteps:
+            planned_last = pattern.footsteps[-1].index
+            if (planned_last < self.last_commanded
+                    and planned_last - present.footstep.index < self.extra_steps):
+                return "horizon"
+        return None
+
+    # -- one regeneration
+    def regenerate(self, t: float, pattern: GaitPattern, com_position: np.ndarray,
+                   com_velocity: np.ndarray, reason: str = "com_error", zmp=None
+                   ) -> RegenerationOutcome | None:
+        """Re-plan from the estimated COM at ``t``; None when the plan is frozen at ``t``.
+
+        ``pattern`` is the latest plan (references and footsteps come from it), ``com_*`` the
+        estimate in the world frame [m], [m/s]. Never raises on a solver failure: the outcome
+        then has no pattern and its record says why.
+        """
+        if frozen_reason(pattern, t, getattr(self.config, "freeze_time", 0.1),
+                         self.config.lower_bounds[0]) is not None:
+            return None
+        self.last_time = t
+        wall_start = wallclock.perf_counter()
+        present = present_step(pattern, t)
+        state, stance = self._state(t, pattern, present, com_position, com_velocity, zmp)
+        self._present_index, self._now = present.footstep.index, t
+        solution = self._solve(state)
+        if solution.success and self.continuation:
+            self._previous = (present.footstep.index, solution.v, t)
+        if solution.success:
+            self.last_success = t
+        record = {
+            "time": round(t, 6), "reason": reason, "com_position": [float(v) for v in com_position[:2]],
+            "com_velocity": [float(v) for v in com_velocity[:2]],
+            "step": present.footstep.index,
+            "state": {"y0": state.y0, "yd0": state.yd0, "x0": state.x0, "xd0": state.xd0,
+                      "stance_y": state.stance_y, "stance_side": state.stance_side},
+            "T": [float(v) for v in solution.T], "step_length": float(solution.step_length),
+            "lip_footsteps_y": [float(solution.foot1_y), float(solution.foot2_y)],
+            "status": solution.status, "iterations": solution.iterations,
+            "solver": solution.solver, "cost": float(solution.cost),
+            "solve_time_ms": round(solution.solve_time_s * 1e3, 4),
+        }
+        new = None
+        if solution.success:
+            side = 1.0 if present.footstep.stance_foot == "left" else -1.0
+            feet_y = self.planned_footsteps_y(solution, float(stance[1]), side)
+            record["footsteps_y"] = list(feet_y)
+            try:
+                new = self._pattern(t, pattern, present, stance, solution, feet_y, com_position,
+                                    com_velocity)
+            except Exception as error:   # never crash the loop: keep the last good pattern
+                log.warning("regeneration at %.3f s: pattern build failed: %s", t, error)
+                record["status"] = f"pattern build failed: {error}"
+        record["total_time_ms"] = round((wallclock.perf_counter() - wall_start) * 1e3, 4)
+        return RegenerationOutcome(record, new)
+
+    def problem_state(self, t: float, pattern: GaitPattern, com_position, com_velocity, zmp=None):
+        """The optimisation's input a regeneration at ``t`` would use (None when frozen)."""
+        if frozen_reason(pattern, t, getattr(self.config, "freeze_time", 0.1),
+                         self.config.lower_bounds[0]) is not None:
+            return None
+        return self._state(t, pattern, present_step(pattern, t), com_position, com_velocity,
+                           zmp)[0]
+
+    def _solve(self, state):
+        """Constrained (feet apart) solve, IPOPT if the fast one fails; when the width limits
+        leave no solution, optionally the paper's unconstrained optimum (feet then clamped)."""
+        solution = None
+        previous = self._previous
+        if previous is not None and previous[0] == self._present_index:
+            # the same step re-planned: continue from its last plan (one basin of the cost, so
+            # successive plans do not jump between local optima), shifted by the time elapsed
+            T0 = previous[1][0] - (self._now - previous[2])
+            start = (min(max(T0, self.config.lower_bounds[0]), self.config.upper_bounds[0]),
+                     *previous[1][1:])
+            solution = self.optimizer.solve(state, solver=self.solver, x0=start)
+            if not solution.success:
+                solution = None
+        if solution is None:
+            solution = self.optimizer.solve(state, solver=self.solver)
+        if not solution.success and self.fallback and self.solver != "ipopt":
+            retry = self.optimizer.solve(state, solver="ipopt")
+            if retry.success:
+                return retry
+        if not solution.success and self.unconstrained is not None:
+            paper = self.unconstrained.solve(state, solver=self.solver)
+            if not paper.success and self.fallback and self.solver != "ipopt":
+                paper = self.unconstrained.solve(state, solver="ipopt")
+            if paper.success:
+                return dataclasses.replace(
+                    paper, status=f"ok (width limits infeasible: {solution.status}; paper's "
+                                  f"optimum, footsteps clamped)")
+        return solution
+
+    def planned_footsteps_y(self, solution, stance_y: float, side: float) -> tuple[float, float]:
+        """The new lateral footsteps [m]: eq. (7)'s, corrected by the LIP model error of the
+        running pattern, then kept ``min_step_width`` .. ``max_step_width`` from the previous
+        support so the feet never cross (``side`` +1: left stance, the swing lands right)."""
+        lo = getattr(self.config, "min_step_width", 0.12)
+        hi = getattr(self.config, "max_step_width", 0.35)
+        foot1 = solution.foot1_y + self.footstep_offset[0]
+        foot2 = solution.foot2_y + self.footstep_offset[1]
+        foot1 = stance_y - side * min(max(side * (stance_y - foot1), lo), hi)
+        foot2 = foot1 + side * min(max(side * (foot2 - foot1), lo), hi)
+        return float(foot1), float(foot2)
+
+    def _state(self, t, pattern, present, com_position, com_velocity, zmp=None):
+        from gaitregen.optimizer import RegenerationState
+
+        fs = present.footstep
+        steps = pattern.footsteps
+        nxt = steps[present.position + 1]
+        ref = pattern.sample(t)
+        stance = np.array((ref.l_ankle_in_world if fs.stance_foot == "left"
+                           else ref.r_ankle_in_world)[:2], dtype=float)
+        times = exchange_times(pattern)
+        e1 = present.exchange_end
+        e2 = times[present.position + 1][1]
+        e3 = (times[present.position + 2][1] if present.position + 2 < len(steps)
+              else e2 + self.config.t_ref)
+        landing1 = np.array(fs.landing_in_world)
+        landing2 = np.array(nxt.landing_in_world)
+        s1, s3 = pattern.sample(e1), pattern.sample(e3)
+        # The running pattern's own state at t, and its nominal plan from there.
+        own_y, own_yd = float(ref.com_in_world[1] - stance[1]), float(ref.com_velocity_in_world[1])
+        own_x, own_xd = float(ref.com_in_world[0] - stance[0]), float(ref.com_velocity_in_world[0])
+        x0, xd0 = float(com_position[0] - stance[0]), float(com_velocity[0])
+        if not self.sagittal:   # sagittal references kept at their initial values (paper IV-B)
+            own_x = own_xd = x0 = xd0 = 0.0
+        nominal_T = (e1 - t, e2 - e1, e3 - e2)
+        step_length_ref = float(landing1[0] - stance[0])
+        dy3 = float(s3.com_in_world[1] - s1.com_in_world[1])
+        yd3 = float(s3.com_velocity_in_world[1])
+        # References: what eqs. (7)-(13) give for the pattern's own state at the nominal plan,
+        # so that an undisturbed state reproduces the nominal plan (module docstring).
+        y1_ref, y2_ref, xd2_ref = lip_plan(self.params.com_height, own_y, own_yd, own_x, own_xd,
+                                           nominal_T, step_length_ref, dy3, yd3)
+        # Footsteps eq. (7) gives for the pattern's own state at the nominal plan: the offset to
+        # the pattern's real footsteps is the LIP model error, removed from the new footsteps.
+        lip_foot1, lip_foot2 = lip_footsteps(self.params.com_height, float(stance[1]), own_y,
+                                             own_yd, nominal_T, y1_ref, y2_ref)
+        self.footstep_offset = (float(landing1[1] - lip_foot1), float(landing2[1] - lip_foot2))
+        side = 1 if fs.stance_foot == "left" else -1
+        # Pivot of the present step: the stance ankle (paper), or the measured centre of pressure
+        # clamped to the sole ("cop"; the foot is 0.10 m wide, not a point).
+        pivot = float(stance[1])
+        if self.pivot == "cop" and zmp is not None and math.isfinite(zmp[1]):
+            pivot += min(max(float(zmp[1]) - pivot, -SOLE_HALF_WIDTH), SOLE_HALF_WIDTH)
+        state = RegenerationState(
+            com_height=self.params.com_height,
+            y0=float(com_position[1] - pivot), yd0=float(com_velocity[1]),
+            x0=x0, xd0=xd0,
+            stance_y=pivot, stance_side=side,
+            y1_ref=y1_ref, y2_ref=y2_ref, step_length_ref=step_length_ref, xd2_ref=xd2_ref,
+            yd3_ref=yd3, dy3=dy3, planned_remaining_time=nominal_T[0],
+            # widths measured from the stance ankle, for the footsteps really planned
+            inner_width_offset=-side * (self.footstep_offset[0] + pivot - float(stance[1])),
+            next_width_offset=side * (self.footstep_offset[1] - self.footstep_offset[0]),
+        )
+        return state, stance
+
+    # -- the new pattern
+    def _pattern(self, t, pattern, present, stance, solution, feet_y, com_position,
+                 com_velocity):
+        p = self.params
+        t_ds = p.double_support_time
+        half_ds = 0.5 * t_ds
+        old_steps = pattern.footsteps
+        i = present.position
+        fs = present.footstep
+        T0, T1, T2 = solution.T
+        foot1_y, foot2_y = feet_y
+        step_length = (solution.step_length if self.sagittal
+                       else fs.landing_in_world[0] - stance[0])
+        # -- footsteps from now on
+        touchdown0 = t + T0 - half_ds
+        lift0 = min(fs.start_time, touchdown0 - 0.1)
+        new_steps = [Footstep(fs.index, fs.foot, lift0, t + T0 - present.exchange_start,
+                              touchdown0 - lift0,
+                              (float(stance[0] + step_length), foot1_y))]
+        exchange = t + T0
+        # then the commanded gait: T1, T2, then T_ref; at most extra_steps more steps, the last
+        # closing the feet side by side (the paper's safety rule: the plan ends standing)
+        last = min(fs.index + 2 + self.extra_steps, self.last_commanded)
+        for index in range(fs.index + 1, last + 1):
+            command, previous = self.commanded[index], self.commanded[index - 1]
+            duration = (T1 if index == fs.index + 1 else T2 if index == fs.index + 2
+                        else command.duration)
+            advance = command.landing_in_world[0] - previous.landing_in_world[0]
+            if last < self.last_commanded and index == last:
+                advance = 0.0
+            elif last < self.last_commanded and index == last - 1:
+                advance *= 0.5
+            x = new_steps[-1].landing_in_world[0] + advance
+            y = foot2_y if index == fs.index + 1 else command.landing_in_world[1]
+            new_steps.append(Footstep(index, command.foot, exchange + half_ds, duration,
+                                      duration - t_ds, (float(x), float(y))))
+            exchange += duration
+        # -- time grid from t on the pattern's grid
+        dt = pattern.dt
+        end_needed = new_steps[-1].touchdown_time + p.weight_shift_time + p.settle_time
+        end = end_needed
+        count = int(round((end - t) / dt)) + 1
+        time = t + np.arange(count) * dt
+        ref = pattern.sample(t)
+        feet = {"left": np.array(ref.l_ankle_in_world, dtype=float),
+                "right": np.array(ref.r_ankle_in_world, dtype=float)}
+        ankles = _ankles(p, time, feet, new_steps, fs, t)
+        zmp_reference = _zmp(p, time, ref.zmp_reference_in_world, feet, new_steps, fs)
+        support = _support(time, new_steps)
+        # -- COM: preview control from the estimated state (paper Sec. II-B)
+        z = p.com_height
+        accel = (np.asarray(com_position[:2]) - zmp_reference[0]) * GRAVITY / z
+        cart = self.preview.track(zmp_reference, initial_position=np.asarray(com_position[:2]),
+                                  initial_velocity=np.asarray(com_velocity[:2]),
+                                  initial_acceleration=accel)
+        com = np.empty((count, 3))
+        com[:, :2] = cart.position
+        com[:, 2] = z
+        com_vel = np.zeros((count, 3))
+        com_vel[:, :2] = cart.velocity
+        pelvis = np.empty((count, 3))
+        pelvis[:, :2] = cart.position + (np.asarray(ref.pelvis_in_world[:2])
+                                         - np.asarray(ref.com_in_world[:2]))
+        pelvis[:, 2] = p.pelvis_height
+        pelvis, sensitivity = _match_multibody_com(self.multibody, cart.position, pelvis,
+                                                   ankles[0], ankles[1])
+        pelvis, mb_com, mb_zmp = _correct_multibody_zmp(
+            self.multibody, self.preview, zmp_reference, pelvis, ankles[0], ankles[1],
+            sensitivity, self.multibody_passes)
+        return GaitPattern(
+            time=time, com_in_world=com, com_velocity_in_world=com_vel,
+            zmp_reference_in_world=zmp_reference, pelvis_in_world=pelvis,
+            l_ankle_in_world=ankles[0], r_ankle_in_world=ankles[1], support=support,
+            footsteps=tuple(old_steps[:i]) + tuple(new_steps),
+            multibody_zmp_in_world=mb_zmp, multibody_com_in_world=mb_com,
+            steady_lip_com_in_world=np.full((count, 2), np.nan), parameters=p)
+
+
+def lip_plan(com_height, y0, yd0, x0, xd0, T, step_length, dy3, yd3):
+    """``(1y(0), 2y(0), 2x'(0))`` of eqs. (7)-(13) for a state relative to the stance ankle.
+
+    ``T = (T0, T1, T2)`` [s], ``step_length`` [m] = x_SL, ``dy3`` [m] = 3_w y(0) - 1_w y(0),
+    ``yd3`` [m/s] = 3y'(0). Plain floats: the regenerator's reference values.
+    """
+    k = math.sqrt(com_height / GRAVITY)
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = (
+        [math.cosh(x / k) for x in T], [k * math.sinh(x / k) for x in T],
+        [math.sinh(x / k) / k for x in T])
+    yd1 = y0 * c0 + yd0 * a0                                           # eq. (9)
+    m11, m12, m21, m22 = c1 * b2 + a1 - 1.0, a2 - 1.0, c1 * a2, c2     # eq. (7)
+    r1, r2 = dy3 - yd1 * (b1 + a1 * b2), yd3 - yd1 * a1 * a2
+    det = m11 * m22 - m12 * m21
+    y1, y2 = (m22 * r1 - m12 * r2) / det, (m11 * r2 - m21 * r1) / det
+    x_end = x0 * a0 + xd0 * b0                                         # eq. (10)
+    xd1 = x0 * c0 + xd0 * a0                                           # eq. (11)
+    xd2 = (x_end - step_length) * c1 + xd1 * a1                        # eqs. (12), (13)
+    return y1, y2, xd2
+
+
+def lip_footsteps(com_height, stance_y, y0, yd0, T, y1, y2):
+    """World lateral footsteps ``(foot1_y, foot2_y)`` [m] of eq. (7)'s ``1y(0)``, ``2y(0)``."""
+    k = math.sqrt(com_height / GRAVITY)
+    a0, a1 = math.cosh(T[0] / k), math.cosh(T[1] / k)
+    b0, b1 = k * math.sinh(T[0] / k), k * math.sinh(T[1] / k)
+    c0 = math.sinh(T[0] / k) / k
+    com1 = stance_y + y0 * a0 + yd0 * b0                               # eq. (8)
+    yd1 = y0 * c0 + yd0 * a0                                           # eq. (9)
+    foot1 = com1 - y1
+    foot2 = foot1 + y1 * a1 + yd1 * b1 - y2
+    return foot1, foot2
+
+
+def _quintic(u):
+    return u ** 3 * (10.0 - 15.0 * u + 6.0 * u ** 2)
+
+
+def _ankles(p: GaitParameters, time, feet_now, steps, present: Footstep, t0: float):
+    """Left and right ankle trajectories (N, 3) from the ankle references at ``t0``.
+
+    The present swing (if already in the air) continues from where its reference is, re-timed to
+    the new touchdown; later swings use the pattern's quintic/apex profile
+    (:func:`gaitregen.pattern._ankle_trajectories`).
+    """
+    out = {side: np.tile(feet_now[side], (time.shape[0], 1)) for side in ("left", "right")}
+    for k, step in enumerate(steps):
+        ankle = out[step.foot]
+        first, landed = np.searchsorted(time, [step.start_time - 1e-9,
+                                               step.touchdown_time - 1e-9])
+        landing = np.array(step.landing_in_world)
+        if k == 0 and step.start_time < t0:
+            # in the air at t0: phase u0 of the old swing, re-timed to the new touchdown
+            u0 = min(max((t0 - present.start_time) / present.single_support_time, 0.0), 1.0)
+            start_xy = feet_now[step.foot][:2].copy()
+            first = 0
+            span = step.touchdown_time - t0
+            u = u0 + (1.0 - u0) * (time[first:landed] - t0) / span
+            s0 = _quintic(u0)
+            shape = (_quintic(u) - s0) / max(1.0 - s0, 1e-9)
+        else:
+            start_xy = ankle[first, :2].copy()
+            u = (time[first:landed] - step.start_time) / step.single_support_time
+            shape = _quintic(u)
+        ankle[first:landed, :2] = start_xy + shape[:, None] * (landing - start_xy)
+        ankle[first:landed, 2] = p.ankle_height + p.swing_height * 64.0 * (u * (1.0 - u)) ** 3
+        ankle[landed:, :2] = landing
+        ankle[landed:, 2] = p.ankle_height
+    return out["left"], out["right"]
+
+
+def _zmp(p: GaitParameters, time, zmp_now, feet_now, steps, present: Footstep):
+    """Piecewise-linear ZMP reference (N, 2) from its value now through the new footsteps."""
+    feet = {side: np.array(feet_now[side][:2], dtype=float) for side in ("left", "right")}
+    t0 = float(time[0])
+    knots = [(t0, np.array(zmp_now, dtype=float))]
+    first = True
+    for step in steps:
+        stance = feet[step.stance_foot]
+        if first and step.start_time < t0:
+            knots.append((step.touchdown_time, stance))
+        else:
+            knots += [(max(step.start_time, t0 + 1e-6), stance), (step.touchdown_time, stance)]
+        first = False
+        feet[step.foot] = np.array(step.landing_in_world)
+    midpoint = 0.5 * (feet["left"] + feet["right"])
+    knots.append((steps[-1].touchdown_time + p.weight_shift_time, midpoint))
+    knot_time = np.array([k for k, _ in knots])
+    knot_zmp = np.array([z for _, z in knots])
+    return np.stack([np.interp(time, knot_time, knot_zmp[:, a]) for a in range(2)], axis=1)
+
+
+def _support(time, steps) -> np.ndarray:
+    support = np.full(time.shape, SUPPORT_DOUBLE, dtype=np.int8)
+    for step in steps:
+        single = (time >= step.start_time - 1e-9) & (time < step.touchdown_time - 1e-9)
+        support[single] = SUPPORT_LEFT if step.stance_foot == "left" else SUPPORT_RIGHT
+    return support

@@ -1,0 +1,156 @@
+"""The online regenerator (paper Sec. II-B) on the real initial pattern of push_stepping."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gaitregen.experiment import build_planner, build_regenerator
+from gaitregen.model import Robot
+from gaitregen.regeneration import RunningPattern, exchange_times, frozen_reason, present_step
+from gaitregen.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def planner():
+    scenario = load_scenario(ROOT / "experiments" / "push_stepping.toml")
+    robot = Robot.load()
+    pattern, multibody, preview = build_planner(robot, scenario)
+    return scenario, pattern, multibody, preview
+
+
+@pytest.fixture()
+def regenerator(planner):
+    scenario, pattern, multibody, preview = planner
+    return build_regenerator(scenario, pattern, multibody, preview)
+
+
+def _pattern_state(pattern, t):
+    s = pattern.sample(t)
+    return np.array(s.com_in_world), np.array(s.com_velocity_in_world)
+
+
+@pytest.mark.parametrize("t", [2.6, 3.0, 4.7, 5.1])
+def test_undisturbed_state_gives_the_nominal_plan(planner, regenerator, t):
+    _, pattern, _, _ = planner
+    position, velocity = _pattern_state(pattern, t)
+    outcome = regenerator.regenerate(t, pattern, position, velocity)
+    assert outcome is not None and outcome.pattern is not None, outcome and outcome.record
+    present = present_step(pattern, t)
+    T = outcome.record["T"]
+    assert T[0] == pytest.approx(present.exchange_end - t, abs=2e-3)
+    assert T[1] == pytest.approx(1.0, abs=2e-3) and T[2] == pytest.approx(1.0, abs=2e-3)
+    old = {fs.index: fs for fs in pattern.footsteps}
+    for fs in outcome.pattern.footsteps:
+        assert fs.landing_in_world == pytest.approx(old[fs.index].landing_in_world, abs=2e-3)
+        assert fs.touchdown_time == pytest.approx(old[fs.index].touchdown_time, abs=5e-3)
+
+
+def test_new_pattern_starts_where_the_feet_are(planner, regenerator):
+    _, pattern, _, _ = planner
+    t = 5.0   # single support of step 4
+    position, velocity = _pattern_state(pattern, t)
+    velocity[1] += 0.05   # pushed
+    outcome = regenerator.regenerate(t, pattern, position, velocity)
+    new = outcome.pattern
+    old_s, new_s = pattern.sample(t), new.sample(t)
+    for name in ("l_ankle_in_world", "r_ankle_in_world", "zmp_reference_in_world"):
+        assert np.allclose(getattr(old_s, name), getattr(new_s, name), atol=1e-9), name
+    assert np.allclose(new_s.com_in_world[:2], position[:2], atol=1e-9)
+    assert new_s.support == old_s.support
+
+
+def test_push_toward_the_stance_foot_lengthens_the_step_and_keeps_the_feet_apart(
+        planner, regenerator):
+    scenario, pattern, _, _ = planner
+    t = 5.0   # step 4: right foot swinging, left foot supports
+    present = present_step(pattern, t)
+    assert present.footstep.stance_foot == "left"
+    position, velocity = _pattern_state(pattern, t)
+    velocity[1] += 0.05   # toward the left (stance) foot [m/s]
+    outcome = regenerator.regenerate(t, pattern, position, velocity)
+    assert outcome.pattern is not None, outcome.record
+    nominal = present.exchange_end - t
+    assert outcome.record["T"][0] - nominal >= 0.15, outcome.record   # wait for the swing back
+    width = scenario.regeneration.min_step_width
+    feet = {s: np.array([getattr(outcome.pattern.sample(x), f"{s[0]}_ankle_in_world")
+                         for x in outcome.pattern.time]) for s in ("left", "right")}
+    assert np.all(feet["left"][:, 1] - feet["right"][:, 1] >= width - 1e-9)
+
+
+def test_a_strong_push_toward_the_stance_foot_has_no_uncrossed_plan(planner, regenerator):
+    """Point-foot LIP: the nominal capture point at the exchange is ~2 mm inside the stance foot,
+    so a 0.15 m/s inward push needs crossed legs; with the width limits the solve fails and the
+    last pattern is kept (regeneration.when_infeasible = "keep")."""
+    _, pattern, _, _ = planner
+    position, velocity = _pattern_state(pattern, 5.0)
+    velocity[1] += 0.15
+    outcome = regenerator.regenerate(5.0, pattern, position, velocity)
+    assert outcome.pattern is None and not outcome.record["status"].startswith("ok")
+    regenerator.unconstrained = regenerator.optimizer.__class__(
+        dataclasses.replace(regenerator.optimizer.settings, min_width=-math.inf,
+                            max_width=math.inf))
+    regenerator.last_time = -math.inf
+    clamped = regenerator.regenerate(5.0, pattern, position, velocity)   # "clamp"
+    assert clamped.pattern is not None and "clamped" in clamped.record["status"]
+    left, right = clamped.record["footsteps_y"][1], clamped.record["footsteps_y"][0]
+    assert left - right >= 0.12 - 1e-9
+
+
+def test_frozen_before_touchdown_and_outside_stepping(planner, regenerator):
+    scenario, pattern, _, _ = planner
+    fs = pattern.footsteps[2]
+    late = fs.touchdown_time - 0.05
+    assert frozen_reason(pattern, late, scenario.regeneration.freeze_time) == "touchdown freeze"
+    assert frozen_reason(pattern, 0.5, 0.1) == "not stepping"
+    position, velocity = _pattern_state(pattern, late)
+    assert regenerator.regenerate(late, pattern, position, velocity) is None
+    start, end = exchange_times(pattern)[2]
+    assert frozen_reason(pattern, end - 0.2, 0.1, 0.3) is not None   # T0 bound (eq. 4)
+
+
+def test_a_failed_solve_keeps_the_last_pattern(planner, regenerator):
+    _, pattern, _, _ = planner
+    optimizer = regenerator.optimizer
+    real = optimizer.solve
+
+    def failing(state, solver="fast", **kwargs):
+        return dataclasses.replace(real(state, solver=solver), success=False, status="injected")
+
+    regenerator.optimizer = type("Failing", (), {"solve": staticmethod(failing)})()
+    regenerator.unconstrained = regenerator.optimizer
+    position, velocity = _pattern_state(pattern, 3.0)
+    outcome = regenerator.regenerate(3.0, pattern, position, velocity)
+    assert outcome.pattern is None and outcome.record["status"] == "injected"
+
+
+def test_non_finite_estimate_does_not_raise(planner, regenerator):
+    _, pattern, _, _ = planner
+    position, velocity = _pattern_state(pattern, 3.0)
+    velocity[1] = math.nan
+    outcome = regenerator.regenerate(3.0, pattern, position, velocity)
+    assert outcome.pattern is None and "non-finite" in outcome.record["status"]
+
+
+def test_running_pattern_switches_after_the_latency_and_blends(planner, regenerator):
+    _, pattern, _, _ = planner
+    t = 5.0
+    position, velocity = _pattern_state(pattern, t)
+    position[1] -= 0.01   # away from the stance foot
+    new = regenerator.regenerate(t, pattern, position, velocity).pattern
+    running = RunningPattern(pattern)
+    running.switch(new, t + 0.04, 0.15)
+    assert running.footsteps == new.footsteps
+    before = running.sample(t + 0.03)
+    assert np.allclose(before.com_in_world, pattern.sample(t + 0.03).com_in_world)
+    times = np.arange(t + 0.03, t + 0.25, 0.001)
+    com = np.array([running.sample(x).com_in_world for x in times])
+    assert np.max(np.abs(np.diff(com[:, 1]))) < 2e-3   # no jump at the switch [m per ms]
+    after = running.sample(t + 0.2)
+    assert np.allclose(after.com_in_world, new.sample(t + 0.2).com_in_world)
