@@ -7,16 +7,21 @@ temporary directory, four times:
 1. plain: the closed-loop wall time per tick, no instrumentation;
 2. cProfile: the top functions by own time (``tottime``);
 3. timed: every component wrapped in a perf_counter timer (mj_step, estimator, feedback, IK,
-   pattern sample, ZMP measurement, step detection, fall check, trace writing), giving µs/tick for
-   each; the wrapper's own cost, measured on a no-op, is subtracted;
+   pattern sample, ZMP measurement, swing-leg correction, step detection, fall check, sensor
+   guard, regeneration, trace writing), giving µs/tick for each; the wrapper's own cost, measured
+   on a no-op, is subtracted;
 4. bare physics: the controls (and applied forces) of run 3 replayed into ``mj_step`` alone,
    from the state at the start of its window, so the physics does exactly the same work for the
    same simulated time (reported: whether the replay ends in the same state).
 
 The timers are put in by ``unittest.mock.patch`` on names the two modules look up at run time
-(``experiment.ClosedLoop``, ``StepDetector``, ``FallDetector``, ``_write_state``;
-``simulation.legs_ik``, ``simulation.mujoco.mj_step``) and on the loop's ``estimator``,
-``feedback`` and ``pattern`` objects; renaming one of these breaks the timed run, loudly.
+(``experiment.ClosedLoop``, ``StepDetector``, ``FallDetector``, ``Regenerator``,
+``SensorGuard`` when present, ``_write_state``; ``simulation.legs_ik_flat_feet``,
+``simulation.mujoco.mj_step``), on the float-path methods the tick calls (``ClosedLoop._zmp``,
+``_leg_commands``, ``_correct_swing_leg``, ``estimator.update_floats``,
+``feedback.update_floats``) and on the loop's ``pattern``; renaming one of these breaks the
+timed run, loudly. Regeneration (``Regenerator.regenerate``, 25 Hz at most, the optimizer and a
+new pattern) is reported apart from the per-tick glue.
 
 Only the tick loop is measured: timing starts at the first progress callback (after the pattern
 generation and the settle) and the run is stopped from the progress callback once ``--seconds``
@@ -195,17 +200,17 @@ def timed_run(scenario, seconds: float) -> dict:
         record["forces"].append(loop.d.xfrc_applied.copy())
 
     class TimedLoop(base_loop):
-        measured_foot_forces = timers.wrap("measured_foot_forces", base_loop.measured_foot_forces)
-        measured_zmp = timers.wrap("measured_zmp", base_loop.measured_zmp)
-        joint_commands = timers.wrap("joint_commands (IK + ctrl)", base_loop.joint_commands)
+        _zmp = timers.wrap("measured ZMP", base_loop._zmp)
+        _leg_commands = timers.wrap("leg commands (IK + ctrl)", base_loop._leg_commands)
+        _correct_swing_leg = timers.wrap("swing-leg correction", base_loop._correct_swing_leg)
         _timed_tick = timers.wrap("ClosedLoop.tick (total)", base_loop.tick)
         _snapshot = timers.wrap("(profiler bookkeeping)", snapshot)
         _keep_inputs = timers.wrap("(profiler bookkeeping)", keep_inputs)
 
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **kwargs)
-            self.estimator.update = timers.wrap("estimator.update", self.estimator.update)
-            self.feedback.update = timers.wrap("feedback.update", self.feedback.update)
+            self.estimator.update_floats = timers.wrap("estimator", self.estimator.update_floats)
+            self.feedback.update_floats = timers.wrap("feedback", self.feedback.update_floats)
             self.pattern = _PatternProxy(self.pattern, timers.wrap("pattern.sample",
                                                                    self.pattern.sample))
             loops.append(self)
@@ -224,6 +229,10 @@ def timed_run(scenario, seconds: float) -> dict:
     class TimedFalls(experiment.FallDetector):
         check = timers.wrap("FallDetector.check", experiment.FallDetector.check)
 
+    class TimedRegenerator(experiment.Regenerator):
+        due = timers.wrap("Regenerator.due", experiment.Regenerator.due)
+        regenerate = timers.wrap("Regenerator.regenerate", experiment.Regenerator.regenerate)
+
     def start():
         timers.reset()
         record["start"] = None
@@ -233,10 +242,19 @@ def timed_run(scenario, seconds: float) -> dict:
     window = _Window(seconds, on_start=start)
     patches = [(experiment, "ClosedLoop", TimedLoop),
                (experiment, "StepDetector", TimedSteps), (experiment, "FallDetector", TimedFalls),
+               (experiment, "Regenerator", TimedRegenerator),
                (experiment, "_write_state",
                 timers.wrap("trace: _write_state (100 Hz)", experiment._write_state)),
-               (simulation, "legs_ik", timers.wrap("legs_ik", simulation.legs_ik)),
+               (simulation, "legs_ik_flat_feet",
+                timers.wrap("legs IK", simulation.legs_ik_flat_feet)),
                (simulation, "mujoco", _MujocoProxy(timers.wrap("mj_step", mujoco.mj_step)))]
+    guard = getattr(experiment, "SensorGuard", None)
+    if guard is not None:   # the sensor guard (issue 5), where the experiment has one
+
+        class TimedGuard(guard):
+            filter = timers.wrap("SensorGuard.filter", guard.filter)
+
+        patches.append((experiment, "SensorGuard", TimedGuard))
     with ExitStack() as stack:
         for module, name, value in patches:
             stack.enter_context(mock.patch.object(module, name, value))
@@ -298,9 +316,17 @@ def report(scenario_path: str, seconds: float, top: int, profile: bool = True) -
     }
 
 
-_ORDER = ["mj_step", "estimator.update", "feedback.update", "legs_ik", "joint_commands (IK + ctrl)",
-          "pattern.sample", "measured_foot_forces", "measured_zmp", "ClosedLoop.tick (total)",
-          "StepDetector.update", "FallDetector.check", "trace: _write_state (100 Hz)"]
+_ORDER = ["mj_step", "pattern.sample", "estimator", "measured ZMP", "feedback", "legs IK",
+          "leg commands (IK + ctrl)", "swing-leg correction", "ClosedLoop.tick (total)",
+          "SensorGuard.filter", "StepDetector.update", "FallDetector.check", "Regenerator.due",
+          "trace: _write_state (100 Hz)", "Regenerator.regenerate"]
+# Timed inside ClosedLoop.tick, not nested in one another (legs IK is inside the other two).
+_INNER = ["mj_step", "pattern.sample", "estimator", "measured ZMP", "feedback",
+          "leg commands (IK + ctrl)", "swing-leg correction"]
+# Timed in the experiment loop, outside the tick.
+_OUTER = ["ClosedLoop.tick (total)", "SensorGuard.filter", "StepDetector.update",
+          "FallDetector.check", "Regenerator.due", "Regenerator.regenerate",
+          "trace: _write_state (100 Hz)", "(profiler bookkeeping)"]
 
 
 def format_text(result: dict, top: int) -> str:
@@ -316,15 +342,18 @@ def format_text(result: dict, top: int) -> str:
         if name in comps:
             c = comps[name]
             lines.append(f"  {name:32s} {c['us_per_tick']:8.2f}   {c['calls'] / result['ticks']:.2f}")
-    inner = ["mj_step", "estimator.update", "feedback.update", "joint_commands (IK + ctrl)",
-             "pattern.sample", "measured_foot_forces", "measured_zmp"]
-    glue = comps["ClosedLoop.tick (total)"]["us_per_tick"] - sum(comps[n]["us_per_tick"] for n in inner)
-    outer = ["ClosedLoop.tick (total)", "StepDetector.update", "FallDetector.check",
-             "trace: _write_state (100 Hz)", "(profiler bookkeeping)"]
-    experiment_glue = result["timed_run_us_per_tick"] - sum(comps[n]["us_per_tick"] for n in outer)
+
+    def cost(names):
+        return sum(comps[n]["us_per_tick"] for n in names if n in comps)
+
+    glue = comps["ClosedLoop.tick (total)"]["us_per_tick"] - cost(_INNER)
+    experiment_glue = result["timed_run_us_per_tick"] - cost(_OUTER)
+    regeneration = cost(["Regenerator.regenerate"])
     lines += [f"  {'tick glue (rest of tick())':32s} {glue:8.2f}",
               f"  {'experiment loop glue (rest)':32s} {experiment_glue:8.2f}",
-              f"  {'timed run, whole loop':32s} {result['timed_run_us_per_tick']:8.2f}", ""]
+              f"  {'timed run, whole loop':32s} {result['timed_run_us_per_tick']:8.2f}",
+              (f"  {'  of which not regeneration':32s} "
+               f"{result['timed_run_us_per_tick'] - regeneration:8.2f}"), ""]
     cl, bare = result["closed_loop"], result["bare_physics"]
     lines += [(f"closed loop (plain run): {cl['us_per_tick']:.1f} µs/tick, "
                f"{cl['real_time_factor']:.2f}x real time"),

@@ -11,7 +11,7 @@ paper's rule). Velocity: backward difference of the position, then a moving aver
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -23,15 +23,18 @@ from gaitregen.model import SIDES, Robot
 MIN_SUPPORT_FORCE = 15.0
 
 
-@dataclass(frozen=True)
-class ComEstimate:
+class ComEstimate(NamedTuple):
     position_in_world: np.ndarray   # [m] (3,)
     velocity_in_world: np.ndarray   # [m/s] (3,)
 
 
 class ComEstimator:
     """Per tick: one Pinocchio forward-kinematics pass, the rest in plain floats; the only numpy
-    arrays made per tick are the two returned (no numpy arithmetic on 3-vectors)."""
+    arrays made per tick are the two returned by ``update`` (none by ``update_floats``).
+
+    ``ankles_from_pelvis`` keeps the two ankles of the last update's kinematics (see
+    ``kinematics``), for the swing-foot placement of the same tick.
+    """
 
     def __init__(self, robot: Robot, control_period: float, velocity_window: int = 30):
         """control_period: estimator sample time [s] (1 ms); velocity_window: samples (paper: 30)."""
@@ -52,6 +55,7 @@ class ComEstimator:
         self._window_fill = 0
         self._previous_position: tuple[float, float, float] | None = None
         self._weights = (0.5, 0.5)
+        self.ankles_from_pelvis: list[list[float]] | None = None   # [m] (left, right), last update
 
     def _kinematics(self, imu_quat_wxyz, link_positions) -> tuple[list[float], list[list[float]]]:
         """kinematics() as plain lists: COM (3,) and the two ankles (2, 3) [m]."""
@@ -67,9 +71,9 @@ class ComEstimator:
         q[self._qidx] = link_positions
         model, data = self.model, self.data
         com = pin.centerOfMass(model, data, q, False).tolist()   # runs the forward kinematics
-        ankles = [pin.updateFramePlacement(model, data, f).translation.tolist()
-                  for f in self._ankle_frames]
-        return com, ankles
+        left, right = self._ankle_frames
+        return com, [pin.updateFramePlacement(model, data, left).translation.tolist(),
+                     pin.updateFramePlacement(model, data, right).translation.tolist()]
 
     def kinematics(self, imu_quat_wxyz: np.ndarray, link_positions: np.ndarray):
         """COM and both ankles [m] relative to the pelvis origin, axes aligned with the world.
@@ -87,8 +91,23 @@ class ComEstimator:
         foot_vertical_force: measured vertical ground reaction [N], (left, right).
         reference_ankles_in_world: pattern ankle positions [m], shape (2, 3), (left, right).
         """
-        com, ankles = self._kinematics(imu_quat_wxyz, link_positions)
         f_left, f_right = np.asarray(foot_vertical_force, dtype=float).tolist()
+        reference_left, reference_right = np.asarray(reference_ankles_in_world).tolist()
+        position, velocity = self.update_floats(imu_quat_wxyz, link_positions, f_left, f_right,
+                                                reference_left, reference_right)
+        return ComEstimate(np.array(position), np.array(velocity))
+
+    def update_floats(self, imu_quat_wxyz, link_positions: np.ndarray, f_left: float,
+                      f_right: float, reference_left, reference_right):
+        """``update`` on plain floats (the 1 kHz loop): same arithmetic, no arrays made.
+
+        imu_quat_wxyz: 4 floats (or an array); link_positions: joint angles [rad], actuator
+        order (an array); f_left, f_right: vertical ground reactions [N]; reference_left,
+        reference_right: pattern ankle positions [m], 3 floats each.
+        Returns (position (x, y, z) [m], velocity (x, y, z) [m/s]) as tuples of floats.
+        """
+        com, ankles = self._kinematics(imu_quat_wxyz, link_positions)
+        self.ankles_from_pelvis = ankles
         f_left, f_right = max(f_left, 0.0), max(f_right, 0.0)   # as np.maximum: NaN stays NaN
         left_loaded, right_loaded = f_left > MIN_SUPPORT_FORCE, f_right > MIN_SUPPORT_FORCE
         if left_loaded and right_loaded:
@@ -98,7 +117,8 @@ class ComEstimator:
             self._weights = (f_left / f_left, 0.0)
         elif right_loaded:
             self._weights = (0.0, f_right / f_right)
-        (rl, rr), (al, ar) = np.asarray(reference_ankles_in_world).tolist(), ankles
+        rl, rr = reference_left, reference_right
+        al, ar = ankles
         cx, cy, cz = com
         px = py = pz = 0.0
         wl, wr = self._weights
@@ -127,4 +147,4 @@ class ComEstimator:
         window[slot] = derivative
         self._window_index = (slot + 1) % len(window)
         self._window_fill = fill = min(self._window_fill + 1, len(window))
-        return ComEstimate(np.array([px, py, pz]), np.array([sx / fill, sy / fill, sz / fill]))
+        return (px, py, pz), (sx / fill, sy / fill, sz / fill)

@@ -19,6 +19,7 @@ The shift is clamped to +-pelvis_shift_limit.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -31,17 +32,29 @@ class FeedbackGains:
     pelvis_shift_limit: float = 0.05    # [m] assumed: anti-windup, a third of the step width
 
 
-@dataclass(frozen=True)
-class FeedbackOutput:
+class FeedbackOutput(NamedTuple):
     zmp_modified_in_world: np.ndarray   # [m] (2,)
     pelvis_shift: np.ndarray            # [m] (2,) horizontal, world axes
     com_error: np.ndarray               # [m] (2,) estimate - reference
 
 
 class ComFeedback:
+    """The integrator state is the pelvis shift, kept as two floats (``pelvis_shift`` is it as an
+    array)."""
+
     def __init__(self, gains: FeedbackGains):
         self.gains = gains
-        self.pelvis_shift = np.zeros(2)
+        self._shift = (0.0, 0.0)       # [m] (x, y)
+
+    @property
+    def pelvis_shift(self) -> np.ndarray:
+        """The integrated horizontal pelvis shift [m] (2,), world axes (a copy)."""
+        return np.array(self._shift)
+
+    @pelvis_shift.setter
+    def pelvis_shift(self, value) -> None:
+        x, y = np.asarray(value, dtype=float).tolist()
+        self._shift = (x, y)
 
     def update(self, com_reference: np.ndarray, com_velocity_reference: np.ndarray,
                com_estimate: np.ndarray, com_velocity_estimate: np.ndarray,
@@ -51,22 +64,32 @@ class ComFeedback:
         zmp_measured None (no foot loaded) freezes the integrator. Plain-float arithmetic (the
         same operations, in the same order, as on numpy arrays).
         """
+        zmp_modified, shift, com_error = self.update_floats(
+            *_xy(com_reference), *_xy(com_velocity_reference), *_xy(com_estimate),
+            *_xy(com_velocity_estimate), *_xy(zmp_reference),
+            None if zmp_measured is None else _xy(zmp_measured))
+        return FeedbackOutput(np.array(zmp_modified), np.array(shift), np.array(com_error))
+
+    def update_floats(self, cx: float, cy: float, vx: float, vy: float, ex: float, ey: float,
+                      evx: float, evy: float, zx: float, zy: float, zmp_measured):
+        """``update`` on plain floats (the 1 kHz loop): COM reference (cx, cy) [m] and its
+        velocity (vx, vy) [m/s], estimate (ex, ey) and (evx, evy), ZMP reference (zx, zy) [m],
+        zmp_measured (x, y) [m] or None.
+
+        Returns (modified ZMP, pelvis shift, COM error), each an (x, y) tuple of floats.
+        """
         g = self.gains
         kp, kd = g.com_kp, g.com_kd
-        (cx, cy), (vx, vy) = _xy(com_reference), _xy(com_velocity_reference)
-        (ex, ey), (evx, evy) = _xy(com_estimate), _xy(com_velocity_estimate)
         ex, ey = ex - cx, ey - cy
-        zx, zy = _xy(zmp_reference)
         zx = zx + kp * ex + kd * (evx - vx)
         zy = zy + kp * ey + kd * (evy - vy)
         if zmp_measured is not None:
-            mx, my = _xy(zmp_measured)
-            sx, sy = self.pelvis_shift.tolist()
+            mx, my = zmp_measured
+            sx, sy = self._shift
             limit = g.pelvis_shift_limit
-            sx = _clip(sx + g.zmp_ki * (mx - zx), limit)
-            sy = _clip(sy + g.zmp_ki * (my - zy), limit)
-            self.pelvis_shift = np.array([sx, sy])
-        return FeedbackOutput(np.array([zx, zy]), self.pelvis_shift.copy(), np.array([ex, ey]))
+            self._shift = (_clip(sx + g.zmp_ki * (mx - zx), limit),
+                           _clip(sy + g.zmp_ki * (my - zy), limit))
+        return (zx, zy), self._shift, (ex, ey)
 
 
 def _xy(vector) -> list[float]:

@@ -14,8 +14,10 @@ samples at once. ``legs_ik`` with one pose (the 1 kHz loop) takes a scalar path:
 in plain floats and ``math`` functions, the rotation products written out element by element in
 the same order, about 20 times cheaper than numpy on 3-vectors; it agrees with the vectorised path
 to floating-point round-off; with an upright pelvis and flat feet (identity rotations, the
-closed loop's case) it also skips the products by the identity, giving the same floats. Frames: pelvis (Waist) and foot (ankle) orientations as rotation
-matrices, in any common frame (usually the world).
+closed loop's case) it also skips the products by the identity, giving the same floats. The loop
+calls the scalar path without numpy at either end: ``legs_ik_flat_feet`` (both legs) and
+``leg_ik_flat_foot`` (one leg) take and return plain floats. Frames: pelvis (Waist) and foot
+(ankle) orientations as rotation matrices, in any common frame (usually the world).
 """
 
 from __future__ import annotations
@@ -83,76 +85,101 @@ def legs_ik(pelvis_position: np.ndarray, pelvis_rotation: np.ndarray, ankle_posi
             and ankle_positions.shape == (2, 3) and foot_rotations.shape == (2, 3, 3)):
         pelvis_rot, foot_rots = pelvis_rotation.tolist(), foot_rotations.tolist()
         if pelvis_rot == _EYE and foot_rots[0] == _EYE and foot_rots[1] == _EYE:
-            return _solve_upright_flat(pelvis_position.tolist(), ankle_positions.tolist())
-        return _solve_one_pose(pelvis_position.tolist(), pelvis_rot, ankle_positions.tolist(),
-                               foot_rots)
+            angles, reachable = _solve_upright_flat(pelvis_position.tolist(),
+                                                    ankle_positions.tolist())
+        else:
+            angles, reachable = _solve_one_pose(pelvis_position.tolist(), pelvis_rot,
+                                                ankle_positions.tolist(), foot_rots)
+        return np.array(angles), np.array(reachable)
     hips = pelvis_position + _HIP_OFFSETS @ pelvis_rotation.T
     return _solve(hips, pelvis_rotation, ankle_positions, foot_rotations)
 
 
+def legs_ik_flat_feet(pelvis_position, ankle_positions, pelvis_rotation=None):
+    """``legs_ik`` of one pose with flat feet, on plain floats (the 1 kHz loop).
+
+    pelvis_position: 3 floats [m]; ankle_positions: (left, right), 3 floats each [m];
+    pelvis_rotation: 3 rows of 3 floats, or None for upright.
+    Returns (angles, reachable): [left 6 angles, right 6 angles] [rad] (lists of floats, order
+    as leg_ik) and [left, right] bools; the same floats as ``legs_ik``.
+    """
+    if pelvis_rotation is None or pelvis_rotation == _EYE:
+        return _solve_upright_flat(pelvis_position, ankle_positions)
+    return _solve_one_pose(pelvis_position, pelvis_rotation, ankle_positions, _FLAT)
+
+
+def leg_ik_flat_foot(side: int, pelvis_position, ankle_position, pelvis_rotation=None):
+    """One leg of ``legs_ik_flat_feet`` (side 0: left, 1: right): (6 angles [rad], reachable),
+    the same floats as that leg's in ``legs_ik_flat_feet`` and ``legs_ik``."""
+    offset = HIP_OFFSET_Y if side == 0 else -HIP_OFFSET_Y
+    if pelvis_rotation is None or pelvis_rotation == _EYE:
+        return _upright_flat_leg(offset, pelvis_position, ankle_position)
+    return _one_pose_leg(offset, pelvis_position, pelvis_rotation, ankle_position, _EYE)
+
+
 _A, _B = THIGH_LENGTH, SHANK_LENGTH
+_A_SQ, _B_SQ, _TWO_AB, _MINUS_A = _A * _A, _B * _B, 2.0 * _A * _B, -_A   # the formulas' products
 _TWO_PI = 2.0 * math.pi
 _EYE = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-
-
-def _clip_unit(value: float) -> float:
-    """np.clip(value, -1, 1) for a float (NaN passes through, as in numpy)."""
-    return 1.0 if value > 1.0 else max(value, -1.0)
+_FLAT = [_EYE, _EYE]
 
 
 def _solve_one_pose(pelvis, pelvis_rot, ankles, foot_rots):
-    """Scalar _solve for both legs of one pose; arguments as nested lists (from tolist())."""
+    """Scalar _solve for both legs of one pose; arguments as nested lists (from tolist()).
+    Returns (angles [[6], [6]], reachable [2]) as lists."""
+    left, left_ok = _one_pose_leg(HIP_OFFSET_Y, pelvis, pelvis_rot, ankles[0], foot_rots[0])
+    right, right_ok = _one_pose_leg(-HIP_OFFSET_Y, pelvis, pelvis_rot, ankles[1], foot_rots[1])
+    return [left, right], [left_ok, right_ok]
+
+
+def _one_pose_leg(offset, pelvis, pelvis_rot, ankle, foot):
+    """One leg of _solve_one_pose: hip at ``offset`` [m] along the pelvis y axis."""
     (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = pelvis_rot
-    out = []
-    ok = []
-    for offset, ankle, foot in ((HIP_OFFSET_Y, ankles[0], foot_rots[0]),
-                                (-HIP_OFFSET_Y, ankles[1], foot_rots[1])):
-        # hip centre - ankle, in the world, then in the foot frame (foot^T @ d)
-        d0 = pelvis[0] + offset * p01 - ankle[0]
-        d1 = pelvis[1] + offset * p11 - ankle[1]
-        d2 = pelvis[2] + offset * p21 - ankle[2]
-        (f00, f01, f02), (f10, f11, f12), (f20, f21, f22) = foot
-        rx = f00 * d0 + f10 * d1 + f20 * d2
-        ry = f01 * d0 + f11 * d1 + f21 * d2
-        rz = f02 * d0 + f12 * d1 + f22 * d2
+    # hip centre - ankle, in the world, then in the foot frame (foot^T @ d)
+    d0 = pelvis[0] + offset * p01 - ankle[0]
+    d1 = pelvis[1] + offset * p11 - ankle[1]
+    d2 = pelvis[2] + offset * p21 - ankle[2]
+    (f00, f01, f02), (f10, f11, f12), (f20, f21, f22) = foot
+    rx = f00 * d0 + f10 * d1 + f20 * d2
+    ry = f01 * d0 + f11 * d1 + f21 * d2
+    rz = f02 * d0 + f12 * d1 + f22 * d2
 
-        cos_knee = (rx * rx + ry * ry + rz * rz - _A * _A - _B * _B) / (2.0 * _A * _B)
-        ok.append(cos_knee <= 1.0)
-        knee = math.acos(_clip_unit(cos_knee))
-        ankle_pitch = (math.atan2(rz, rx)
-                       - math.acos(_clip_unit(-_A * math.sin(knee) / math.hypot(rx, rz))))
-        ankle_pitch = (ankle_pitch + math.pi) % _TWO_PI - math.pi   # wrap to [-pi, pi)
-        cp, sp = math.cos(ankle_pitch), math.sin(ankle_pitch)
-        ankle_roll = math.atan2(ry, -sp * rx + cp * rz)
+    cos_knee = (rx * rx + ry * ry + rz * rz - _A_SQ - _B_SQ) / _TWO_AB
+    # np.clip(x, -1, 1) for floats (NaN passes through, as in numpy)
+    knee = math.acos(1.0 if cos_knee > 1.0 else max(cos_knee, -1.0))
+    c = _MINUS_A * math.sin(knee) / math.hypot(rx, rz)
+    ankle_pitch = math.atan2(rz, rx) - math.acos(1.0 if c > 1.0 else max(c, -1.0))
+    ankle_pitch = (ankle_pitch + math.pi) % _TWO_PI - math.pi   # wrap to [-pi, pi)
+    cp, sp = math.cos(ankle_pitch), math.sin(ankle_pitch)
+    ankle_roll = math.atan2(ry, -sp * rx + cp * rz)
 
-        # thigh = pelvis^T @ foot @ Ry(-ankle_pitch) @ Rx(-ankle_roll) @ Ry(-knee), left to right
-        m00 = p00 * f00 + p10 * f10 + p20 * f20
-        m01 = p00 * f01 + p10 * f11 + p20 * f21
-        m02 = p00 * f02 + p10 * f12 + p20 * f22
-        m10 = p01 * f00 + p11 * f10 + p21 * f20
-        m11 = p01 * f01 + p11 * f11 + p21 * f21
-        m12 = p01 * f02 + p11 * f12 + p21 * f22
-        m20 = p02 * f00 + p12 * f10 + p22 * f20
-        m21 = p02 * f01 + p12 * f11 + p22 * f21
-        m22 = p02 * f02 + p12 * f12 + p22 * f22
-        # @ Ry(-ankle_pitch) = [[cp, 0, -sp], [0, 1, 0], [sp, 0, cp]]
-        a00, a02 = m00 * cp + m02 * sp, m02 * cp - m00 * sp
-        a10, a12 = m10 * cp + m12 * sp, m12 * cp - m10 * sp
-        a20, a22 = m20 * cp + m22 * sp, m22 * cp - m20 * sp
-        # @ Rx(-ankle_roll) = [[1, 0, 0], [0, cr, sr], [0, -sr, cr]]
-        cr, sr = math.cos(ankle_roll), math.sin(ankle_roll)
-        b02 = m01 * sr + a02 * cr
-        b11, b12 = m11 * cr - a12 * sr, m11 * sr + a12 * cr
-        b22 = m21 * sr + a22 * cr
-        # @ Ry(-knee) = [[ck, 0, -sk], [0, 1, 0], [sk, 0, ck]]; columns 0 and 2 of rows 0-2
-        ck, sk = math.cos(knee), math.sin(knee)
-        t02 = b02 * ck - a00 * sk
-        t10 = a10 * ck + b12 * sk
-        t12 = b12 * ck - a10 * sk
-        t22 = b22 * ck - a20 * sk
-        out.append([math.atan2(t02, t22), math.asin(_clip_unit(-t12)), math.atan2(t10, b11),
-                    knee, ankle_roll, ankle_pitch])
-    return np.array(out), np.array(ok)
+    # thigh = pelvis^T @ foot @ Ry(-ankle_pitch) @ Rx(-ankle_roll) @ Ry(-knee), left to right
+    m00 = p00 * f00 + p10 * f10 + p20 * f20
+    m01 = p00 * f01 + p10 * f11 + p20 * f21
+    m02 = p00 * f02 + p10 * f12 + p20 * f22
+    m10 = p01 * f00 + p11 * f10 + p21 * f20
+    m11 = p01 * f01 + p11 * f11 + p21 * f21
+    m12 = p01 * f02 + p11 * f12 + p21 * f22
+    m20 = p02 * f00 + p12 * f10 + p22 * f20
+    m21 = p02 * f01 + p12 * f11 + p22 * f21
+    m22 = p02 * f02 + p12 * f12 + p22 * f22
+    # @ Ry(-ankle_pitch) = [[cp, 0, -sp], [0, 1, 0], [sp, 0, cp]]
+    a00, a02 = m00 * cp + m02 * sp, m02 * cp - m00 * sp
+    a10, a12 = m10 * cp + m12 * sp, m12 * cp - m10 * sp
+    a20, a22 = m20 * cp + m22 * sp, m22 * cp - m20 * sp
+    # @ Rx(-ankle_roll) = [[1, 0, 0], [0, cr, sr], [0, -sr, cr]]
+    cr, sr = math.cos(ankle_roll), math.sin(ankle_roll)
+    b02 = m01 * sr + a02 * cr
+    b11, b12 = m11 * cr - a12 * sr, m11 * sr + a12 * cr
+    b22 = m21 * sr + a22 * cr
+    # @ Ry(-knee) = [[ck, 0, -sk], [0, 1, 0], [sk, 0, ck]]; columns 0 and 2 of rows 0-2
+    ck, sk = math.cos(knee), math.sin(knee)
+    t02 = b02 * ck - a00 * sk
+    t10 = a10 * ck + b12 * sk
+    t12 = -(b12 * ck - a10 * sk)
+    return [math.atan2(t02, b22 * ck - a20 * sk),
+            math.asin(1.0 if t12 > 1.0 else max(t12, -1.0)),
+            math.atan2(t10, b11), knee, ankle_roll, ankle_pitch], cos_knee <= 1.0
 
 
 def _solve(hip, pelvis_rotation, ankle_position, foot_rotation):
@@ -186,26 +213,28 @@ def _solve_upright_flat(pelvis, ankles):
     """_solve_one_pose with identity pelvis and foot rotations (the closed loop's case): the same
     operations with the products by the identity's ones and zeros left out, so the same floats
     (up to the sign of an exact zero)."""
-    out = []
-    ok = []
-    for offset, ankle in ((HIP_OFFSET_Y, ankles[0]), (-HIP_OFFSET_Y, ankles[1])):
-        rx = pelvis[0] - ankle[0]
-        ry = pelvis[1] + offset - ankle[1]
-        rz = pelvis[2] - ankle[2]
-        cos_knee = (rx * rx + ry * ry + rz * rz - _A * _A - _B * _B) / (2.0 * _A * _B)
-        ok.append(cos_knee <= 1.0)
-        knee = math.acos(_clip_unit(cos_knee))
-        ankle_pitch = (math.atan2(rz, rx)
-                       - math.acos(_clip_unit(-_A * math.sin(knee) / math.hypot(rx, rz))))
-        ankle_pitch = (ankle_pitch + math.pi) % _TWO_PI - math.pi   # wrap to [-pi, pi)
-        cp, sp = math.cos(ankle_pitch), math.sin(ankle_pitch)
-        ankle_roll = math.atan2(ry, -sp * rx + cp * rz)
-        # thigh = Ry(-ankle_pitch) @ Rx(-ankle_roll) @ Ry(-knee): rows 0-2 of columns 0 and 2
-        cr, sr = math.cos(ankle_roll), math.sin(ankle_roll)
-        ck, sk = math.cos(knee), math.sin(knee)
-        t02 = -sp * cr * ck - cp * sk
-        t22 = cp * cr * ck - sp * sk
-        out.append([math.atan2(t02, t22), math.asin(_clip_unit(-(sr * ck))),
-                    math.atan2(sr * sk, cr), knee, ankle_roll, ankle_pitch])
-    return np.array(out), np.array(ok)
+    left, left_ok = _upright_flat_leg(HIP_OFFSET_Y, pelvis, ankles[0])
+    right, right_ok = _upright_flat_leg(-HIP_OFFSET_Y, pelvis, ankles[1])
+    return [left, right], [left_ok, right_ok]
 
+
+def _upright_flat_leg(offset, pelvis, ankle):
+    """One leg of _solve_upright_flat: hip at ``offset`` [m] along the pelvis y axis."""
+    rx = pelvis[0] - ankle[0]
+    ry = pelvis[1] + offset - ankle[1]
+    rz = pelvis[2] - ankle[2]
+    cos_knee = (rx * rx + ry * ry + rz * rz - _A_SQ - _B_SQ) / _TWO_AB
+    # np.clip(x, -1, 1) for floats (NaN passes through, as in numpy)
+    knee = math.acos(1.0 if cos_knee > 1.0 else max(cos_knee, -1.0))
+    c = _MINUS_A * math.sin(knee) / math.hypot(rx, rz)
+    ankle_pitch = math.atan2(rz, rx) - math.acos(1.0 if c > 1.0 else max(c, -1.0))
+    ankle_pitch = (ankle_pitch + math.pi) % _TWO_PI - math.pi   # wrap to [-pi, pi)
+    cp, sp = math.cos(ankle_pitch), math.sin(ankle_pitch)
+    ankle_roll = math.atan2(ry, -sp * rx + cp * rz)
+    # thigh = Ry(-ankle_pitch) @ Rx(-ankle_roll) @ Ry(-knee): rows 0-2 of columns 0 and 2
+    cr, sr = math.cos(ankle_roll), math.sin(ankle_roll)
+    ck, sk = math.cos(knee), math.sin(knee)
+    t12 = -(sr * ck)
+    return [math.atan2(-sp * cr * ck - cp * sk, cp * cr * ck - sp * sk),
+            math.asin(1.0 if t12 > 1.0 else max(t12, -1.0)),
+            math.atan2(sr * sk, cr), knee, ankle_roll, ankle_pitch], cos_knee <= 1.0

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -166,18 +166,21 @@ class MultiBodyModel(Protocol):
         ...
 
 
-@dataclass(frozen=True, eq=False)
-class PatternSample:
-    """Every pattern quantity at one time, linearly interpolated (see :class:`GaitPattern`)."""
+class PatternSample(NamedTuple):
+    """Every pattern quantity at one time, linearly interpolated (see :class:`GaitPattern`).
 
-    time: float
-    com_in_world: np.ndarray
-    com_velocity_in_world: np.ndarray
-    zmp_reference_in_world: np.ndarray
-    pelvis_in_world: np.ndarray
-    l_ankle_in_world: np.ndarray
-    r_ankle_in_world: np.ndarray
-    support: int
+    A named tuple (immutable, built positionally or by keyword, cheap enough for the 1 kHz loop).
+    The arrays are the sample's own: views of one fresh row per sample, never of the pattern.
+    """
+
+    time: float                          # [s]
+    com_in_world: np.ndarray             # [m] (3,)
+    com_velocity_in_world: np.ndarray    # [m/s] (3,)
+    zmp_reference_in_world: np.ndarray   # [m] (2,)
+    pelvis_in_world: np.ndarray          # [m] (3,)
+    l_ankle_in_world: np.ndarray         # [m] (3,)
+    r_ankle_in_world: np.ndarray         # [m] (3,)
+    support: int                         # SUPPORT_DOUBLE, SUPPORT_LEFT or SUPPORT_RIGHT
 
 
 # name and width of the interpolated columns of GaitPattern, in PatternSample order
@@ -224,6 +227,8 @@ class GaitPattern:
     _columns: np.ndarray = field(init=False, repr=False)
     _start_time: float = field(init=False, repr=False)
     _samples_per_second: float = field(init=False, repr=False)
+    _last_index: int = field(init=False, repr=False)
+    _interval: tuple = field(init=False, repr=False, compare=False)   # sample()'s cache
 
     def __post_init__(self):
         time = _frozen_copy(self.time, float)
@@ -253,6 +258,8 @@ class GaitPattern:
         object.__setattr__(self, "_columns", columns)
         object.__setattr__(self, "_start_time", float(time[0]))
         object.__setattr__(self, "_samples_per_second", float(1.0 / dt))
+        object.__setattr__(self, "_last_index", count - 1)
+        object.__setattr__(self, "_interval", (-1,))
 
     @property
     def dt(self) -> float:
@@ -268,22 +275,31 @@ class GaitPattern:
         """All interpolated quantities at ``time`` [s], held constant outside the grid.
 
         Linear interpolation between the two neighbouring samples; ``support`` is the earlier
-        sample's. Cheap enough for every tick of a 1 kHz loop (index arithmetic, one small row).
+        sample's. Cheap enough for every tick of a 1 kHz loop: the grid interval of the last call
+        (its lower row, the difference to the next row and its support) is kept, so the ten
+        ticks of a 10 ms interval compute one small row each, ``below + weight * difference``,
+        the same floats as without the cache.
         """
-        last = self._columns.shape[0] - 1
         position = (time - self._start_time) * self._samples_per_second
+        last = self._last_index
         # the 1e-9 sample makes a time on a grid point (up to rounding) select that point
-        index = min(int(position + 1e-9), last) if position > 0.0 else 0
-        support = int(self.support[index])
-        if index == last:
-            index -= 1
+        grid = min(int(position + 1e-9), last) if position > 0.0 else 0
+        interval = self._interval
+        if interval[0] != grid:
+            interval = self._load_interval(grid)
+        _, index, support, below, difference = interval
         weight = min(max(position - index, 0.0), 1.0)
+        row = below + weight * difference
+        return PatternSample(float(time), row[0:3], row[3:6], row[6:8], row[8:11], row[11:14],
+                             row[14:17], support)
+
+    def _load_interval(self, grid: int) -> tuple:
+        """(grid index, lower row index, support, lower row, next row - lower row), kept."""
+        index = grid - 1 if grid == self._last_index else grid
         below = self._columns[index]
-        row = below + weight * (self._columns[index + 1] - below)
-        return PatternSample(time=float(time), com_in_world=row[0:3],
-                             com_velocity_in_world=row[3:6], zmp_reference_in_world=row[6:8],
-                             pelvis_in_world=row[8:11], l_ankle_in_world=row[11:14],
-                             r_ankle_in_world=row[14:17], support=support)
+        interval = (grid, index, int(self.support[grid]), below, self._columns[index + 1] - below)
+        object.__setattr__(self, "_interval", interval)
+        return interval
 
 
 def plan_footsteps(params: GaitParameters) -> tuple[Footstep, ...]:

@@ -17,17 +17,15 @@ the start of the previous physics step: the loop has one physics step (1 ms) of 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
 
 from gaitregen.estimator import MIN_SUPPORT_FORCE, ComEstimate, ComEstimator
 from gaitregen.feedback import ComFeedback, FeedbackGains, FeedbackOutput
-from gaitregen.ik import legs_ik
+from gaitregen.ik import leg_ik_flat_foot, legs_ik_flat_feet
 from gaitregen.model import SIDES, Robot
-
-_FLAT = np.stack([np.eye(3), np.eye(3)])
-_UPRIGHT = np.eye(3)
 
 
 @dataclass(frozen=True)
@@ -57,9 +55,8 @@ class LoopTiming:
         return round(self.reference_period / self.control_period)
 
 
-@dataclass
-class TickState:
-    """What one tick saw and decided (for the recorder)."""
+class TickState(NamedTuple):
+    """What one tick saw and decided (for the recorder); the arrays are its own."""
 
     time: float
     reference: object                    # pattern sample
@@ -72,7 +69,14 @@ class TickState:
 
 
 class ClosedLoop:
-    """Owns the MuJoCo data, the estimator and the feedback; steps the closed loop."""
+    """Owns the MuJoCo data, the estimator and the feedback; steps the closed loop.
+
+    The tick works on plain floats (one ``tolist`` of the sensor data, the pattern sample's
+    vectors as lists, the estimator's, feedback's and IK's float paths): the same arithmetic, in
+    the same order, as on numpy arrays, so the same floats; numpy is used where its result is not
+    an element-wise one (the 3x3 products, which OpenBLAS evaluates with its own rounding), and
+    for the arrays of the returned TickState.
+    """
 
     def __init__(self, robot: Robot, pattern, timing: LoopTiming, feedback_enabled: bool,
                  gains: FeedbackGains, velocity_window: int = 30,
@@ -87,12 +91,30 @@ class ClosedLoop:
         self.estimator = ComEstimator(robot, timing.control_period, velocity_window)
         self.feedback = ComFeedback(gains)
         self.nominal_joints = np.zeros(self.m.nu)      # waist and arms [rad], actuator order
-        self._leg_act = np.concatenate([robot.leg_actuator_index[s] for s in SIDES])
-        self._enc = robot.link_encoder_adr
-        self._quat = robot.imu_quat_slice
-        self._wrench = [robot.foot_wrench_slice[s] for s in SIDES]
-        self._foot_ids = [robot.foot_body_id[s] for s in SIDES]
+        self._leg_act = [robot.leg_actuator_index[s].tolist() for s in SIDES]
+        # each leg's actuators as a slice of the actuator order where they are contiguous
+        self._leg_slices = [slice(a[0], a[-1] + 1) if a == list(range(a[0], a[-1] + 1)) else None
+                            for a in self._leg_act]
         self.ik_unreachable_ticks = 0
+        self._substeps = timing.substeps
+        # Sensor addresses, and views of the MuJoCo buffers they are read from (MjData's arrays
+        # keep their memory for its lifetime, so a view made here is read afresh every tick).
+        self._quat_adr = int(robot.imu_quat_slice.start)
+        self._enc = np.asarray(robot.link_encoder_adr)
+        sensordata = self.d.sensordata
+        first, count = int(self._enc[0]), self._enc.size
+        self._encoders = (sensordata[first:first + count]     # a view where contiguous
+                          if np.array_equal(self._enc, np.arange(first, first + count)) else None)
+        wrench = [robot.foot_wrench_slice[s] for s in SIDES]
+        self._force_adr = [int(w.start) + 3 for w in wrench]   # vertical force [N]
+        self._cop_adr = [int(w.start) + 7 for w in wrench]     # centre of pressure x, y, z [m]
+        self._cop_in_world = [sensordata[a:a + 3] for a in self._cop_adr]
+        feet = [robot.foot_body_id[s] for s in SIDES]
+        self._foot_in_world = [self.d.xpos[i] for i in feet]
+        self._world_to_foot = [self.d.xmat[i].reshape(3, 3).T for i in feet]   # R^T, a view
+        self._imu_to_pelvis = robot.imu_in_pelvis.T   # the IMU frame's rotation, transposed
+        self._imu_rotation = np.empty((3, 3))           # filled by _correct_swing_leg
+        self._imu_rotation_rows = self._imu_rotation.reshape(9)
         # Swing-foot placement from the measured pelvis orientation (see tick()).
         self.swing_foot_feedback = swing_foot_feedback
         self.swing_blend_time = swing_blend_time   # [s] ramp in after lift-off, out after touchdown
@@ -104,11 +126,22 @@ class ClosedLoop:
     # ---- set-up ------------------------------------------------------------------------------
     def joint_commands(self, pelvis_in_world: np.ndarray, ankles_in_world: np.ndarray) -> np.ndarray:
         """Motor position commands [rad], actuator order, for upright pelvis and flat feet."""
-        angles, reachable = legs_ik(pelvis_in_world, _UPRIGHT, ankles_in_world, _FLAT)
-        if not reachable.all():
+        left, right = np.asarray(ankles_in_world, dtype=float).tolist()
+        pelvis = np.asarray(pelvis_in_world, dtype=float).tolist()
+        return np.array(self._leg_commands(pelvis, left, right))
+
+    def _leg_commands(self, pelvis: list[float], left: list[float], right: list[float]):
+        """joint_commands on floats: pelvis [m], left and right ankles [m], 3 floats each."""
+        angles, reachable = legs_ik_flat_feet(pelvis, (left, right))
+        if not (reachable[0] and reachable[1]):
             self.ik_unreachable_ticks += 1
-        ctrl = self.nominal_joints.copy()
-        ctrl[self._leg_act] = angles.reshape(-1)
+        ctrl = self.nominal_joints.tolist()
+        for leg, where, leg_angles in zip(self._leg_act, self._leg_slices, angles):
+            if where is not None:
+                ctrl[where] = leg_angles
+            else:
+                for index, angle in zip(leg, leg_angles):
+                    ctrl[index] = angle
         return ctrl
 
     def settle(self, duration: float = 1.5, damping_scale: float = 20.0) -> None:
@@ -143,8 +176,9 @@ class ClosedLoop:
 
     # ---- the tick ----------------------------------------------------------------------------
     def measured_foot_forces(self) -> np.ndarray:
+        """Vertical ground reaction [N] on each foot, (left, right)."""
         s = self.d.sensordata
-        return np.array([s[w.start + 3] for w in self._wrench])
+        return np.array([s[a] for a in self._force_adr])
 
     def measured_zmp(self, foot_force: np.ndarray, reference_ankles_in_world: np.ndarray):
         """Measured ZMP [m] (x, y) in the estimator's frame, and in the simulator's world.
@@ -155,24 +189,33 @@ class ClosedLoop:
         instead would mix frames as soon as the real feet drift from their references.
         Returns (None, None) when no foot is loaded.
         """
-        d = self.d
-        s = d.sensordata
-        total = 0.0
-        zmp = np.zeros(2)
-        zmp_world = np.zeros(2)
-        for i, (w, f) in enumerate(zip(self._wrench, foot_force)):
+        f_left, f_right = np.asarray(foot_force, dtype=float).tolist()
+        left, right = np.asarray(reference_ankles_in_world, dtype=float).tolist()
+        zmp, zmp_in_world = self._zmp(f_left, f_right, left, right, self.d.sensordata.tolist())
+        if zmp is None:
+            return None, None
+        return np.array(zmp), np.array(zmp_in_world)
+
+    def _zmp(self, f_left, f_right, left, right, sensors):
+        """measured_zmp on floats: forces [N], reference ankles [m] and the sensor data as a
+        list; returns ((x, y), (x, y)) or (None, None)."""
+        total = zx = zy = wx = wy = 0.0
+        for i, f, reference in ((0, f_left, left), (1, f_right, right)):
             if f > MIN_SUPPORT_FORCE:
-                cop_world = s[w.start + 7:w.start + 10]
-                foot = self._foot_ids[i]
-                cop_in_foot = d.xmat[foot].reshape(3, 3).T @ (cop_world - d.xpos[foot])
-                zmp += f * (reference_ankles_in_world[i, :2] + cop_in_foot[:2])
-                zmp_world += f * cop_world[:2]
+                # centre of pressure in the foot frame: foot rotation^T (cop - foot origin)
+                cx, cy, _ = (self._world_to_foot[i]
+                             @ (self._cop_in_world[i] - self._foot_in_world[i])).tolist()
+                zx += f * (reference[0] + cx)
+                zy += f * (reference[1] + cy)
+                adr = self._cop_adr[i]
+                wx += f * sensors[adr]
+                wy += f * sensors[adr + 1]
                 total += f
         if total == 0.0:
             return None, None
-        return zmp / total, zmp_world / total
+        return (zx / total, zy / total), (wx / total, wy / total)
 
-    def _correct_swing_leg(self, t, support, ctrl, ankles_ref, s) -> None:
+    def _correct_swing_leg(self, t, support, ctrl, ankles_ref, imu_quat_wxyz) -> None:
         """Place the swing foot relative to the stance foot as the pattern says, in the world.
 
         The plain loop (paper Fig. 2) solves the IK for an upright pelvis. On the compliant robot
@@ -184,6 +227,10 @@ class ClosedLoop:
         ``swing_ref - stance_ref`` relative to the real stance ankle, sole level. The correction
         ramps in over ``swing_blend_time`` after lift-off and out over the same time after
         touchdown (the foot is then on the ground: only the spring loads change).
+
+        ctrl: this tick's commands (a list, changed in place); ankles_ref: the reference ankles,
+        (left, right) 3 floats each [m]; imu_quat_wxyz: 4 floats. The ankles relative to the
+        pelvis are the estimator's of this tick (the same sensor data).
         """
         if support != self._support:
             if support != 0:                      # lift-off: the other leg swings
@@ -203,41 +250,56 @@ class ClosedLoop:
             if weight <= 0.0:
                 self._swing_side = None
                 return
-        _, ankles = self.estimator.kinematics(s[self._quat], s[self._enc])
+        ankles = self.estimator.ankles_from_pelvis
         stance = 1 - side
-        w, x, y, z = s[self._quat]
-        imu = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-        pelvis_rotation = imu @ self.robot.imu_in_pelvis.T
+        w, x, y, z = imu_quat_wxyz
+        # the IMU's rotation matrix, row by row, then the pelvis's: numpy's product (OpenBLAS)
+        self._imu_rotation_rows[:] = (
+            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y))
+        pelvis_rotation = (self._imu_rotation @ self._imu_to_pelvis).tolist()
         # pelvis placed so that the measured stance ankle sits on its reference
-        pelvis = ankles_ref[stance] - ankles[stance]
-        angles, reachable = legs_ik(pelvis, pelvis_rotation, ankles_ref, _FLAT)
-        if not reachable[side]:
+        reference, measured = ankles_ref[stance], ankles[stance]
+        pelvis = [reference[0] - measured[0], reference[1] - measured[1],
+                  reference[2] - measured[2]]
+        angles, reachable = leg_ik_flat_foot(side, pelvis, ankles_ref[side], pelvis_rotation)
+        if not reachable:
             return
-        index = self.robot.leg_actuator_index[SIDES[side]]
-        ctrl[index] = (1.0 - weight) * ctrl[index] + weight * angles[side]
+        keep = 1.0 - weight
+        for index, angle in zip(self._leg_act[side], angles):
+            ctrl[index] = keep * ctrl[index] + weight * angle
 
     def tick(self) -> TickState:
         d = self.d
         t = d.time
         ref = self.pattern.sample(t)
-        s = d.sensordata
-        foot_force = self.measured_foot_forces()
-        ankles_ref = np.stack([ref.l_ankle_in_world, ref.r_ankle_in_world])
-        estimate = self.estimator.update(s[self._quat], s[self._enc], foot_force, ankles_ref)
-        zmp_measured, zmp_measured_in_world = self.measured_zmp(foot_force, ankles_ref)
-        pelvis = np.array(ref.pelvis_in_world, dtype=float)
+        sensors = d.sensordata
+        values = sensors.tolist()
+        f_left, f_right = values[self._force_adr[0]], values[self._force_adr[1]]
+        quat = values[self._quat_adr:self._quat_adr + 4]
+        left, right = ref.l_ankle_in_world.tolist(), ref.r_ankle_in_world.tolist()
+        encoders = self._encoders if self._encoders is not None else sensors[self._enc]
+        position, velocity = self.estimator.update_floats(quat, encoders, f_left, f_right,
+                                                          left, right)
+        zmp, zmp_in_world = self._zmp(f_left, f_right, left, right, values)
+        px, py, pz = ref.pelvis_in_world.tolist()
         fb = None
         if self.feedback_enabled:
-            fb = self.feedback.update(ref.com_in_world, ref.com_velocity_in_world,
-                                      estimate.position_in_world, estimate.velocity_in_world,
-                                      ref.zmp_reference_in_world, zmp_measured)
-            pelvis[:2] += fb.pelvis_shift
-        ctrl = self.joint_commands(pelvis, ankles_ref)
+            (cx, cy, _), (vx, vy, _) = ref.com_in_world.tolist(), ref.com_velocity_in_world.tolist()
+            zx, zy = ref.zmp_reference_in_world.tolist()
+            modified, shift, error = self.feedback.update_floats(
+                cx, cy, vx, vy, position[0], position[1], velocity[0], velocity[1], zx, zy, zmp)
+            fb = FeedbackOutput(np.array(modified), np.array(shift), np.array(error))
+            px += shift[0]
+            py += shift[1]
+        ctrl = self._leg_commands([px, py, pz], left, right)
         if self.swing_foot_feedback:
-            self._correct_swing_leg(t, ref.support, ctrl, ankles_ref, s)
+            self._correct_swing_leg(t, ref.support, ctrl, (left, right), quat)
         d.ctrl[:] = ctrl
-        for _ in range(self.timing.substeps):
+        for _ in range(self._substeps):
             mujoco.mj_step(self.m, d)
-        return TickState(t, ref, estimate, fb, zmp_measured, zmp_measured_in_world, foot_force, pelvis)
+        return TickState(t, ref, ComEstimate(np.array(position), np.array(velocity)), fb,
+                         None if zmp is None else np.array(zmp),
+                         None if zmp_in_world is None else np.array(zmp_in_world),
+                         np.array([f_left, f_right]), np.array([px, py, pz]))

@@ -20,12 +20,16 @@ Encodings. Rerun imports JSON channels only as raw blobs, Foxglove's well-known 
 natively and any other protobuf message as reflected, typed fields; Foxglove plots and shows all
 of them. So every topic is protobuf:
 
-- ``/tf``: ``foxglove.FrameTransform`` (``write_body_poses``), parent frame ``"world"``, child
-  frame = body name, one message per body per call, all on one topic. Rerun 0.41 turns each
-  into a ``Transform3D`` with ``parent_frame``/``child_frame`` (verified): a relation between
-  named frames, like a ROS TF buffer, not the transform of the entity path it is logged on. One
-  topic per body would give the same frame graph spread over 24 entities; one ``/tf`` is the
-  usual ROS/Foxglove layout.
+- ``/tf``: ``foxglove.FrameTransforms`` (``write_body_poses``), one message per call holding one
+  ``FrameTransform`` per body: parent frame ``"world"``, child frame = body name. Rerun 0.41
+  turns each transform into a ``Transform3D`` row with ``parent_frame``/``child_frame``
+  (verified, the same rows as one ``FrameTransform`` message per body): a relation between named
+  frames, like a ROS TF buffer, not the transform of the entity path it is logged on. One
+  message per frame instead of one per body costs one MCAP record instead of 24; ``read_trace``
+  still returns one pose per body. One topic per body would give the same frame graph spread
+  over 24 entities; one ``/tf`` is the usual ROS/Foxglove layout. The message is encoded here
+  (``_FrameTransformsEncoder``), every field written, which any protobuf reader parses as the
+  library's own encoding (checked by the tests).
 - the state and event topics: messages ``gaitregen.<Name>`` generated at import from the JSON
   Schemas in ``TOPIC_SCHEMAS`` (proto3, built with ``google.protobuf.descriptor_pb2``, no
   protoc): number -> ``optional double``, integer -> ``optional int64``, string ->
@@ -47,6 +51,13 @@ diverging simulation neither crashes the writer nor loses what it diverged to. `
 returns None for all of these, as for the JSON traces written before.
 
 The file holds no wall-clock time: the same messages give a byte-identical file.
+
+Speed: the file is written by ``_McapWriter``, the parts of ``mcap.writer.Writer`` a trace uses
+with a message path of one ``struct.pack`` (``Writer.add_message`` costs about 4 us a message in
+pure Python, a third of the 1 kHz loop's trace cost); the records and their order are those of
+``Writer`` (ZSTD chunks, message indexes, CRCs, schemas and channels repeated in the summary,
+statistics, summary offsets), byte for byte when its chunks are closed at the same points
+(checked by the tests).
 """
 
 from __future__ import annotations
@@ -57,18 +68,36 @@ import math
 import operator
 import os
 import signal
+import struct
+import zlib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Self
 
 import numpy as np
+import zstandard
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.descriptor import FieldDescriptor
 from google.protobuf.message import DecodeError
+from mcap.data_stream import RecordBuilder
 from mcap.exceptions import McapError
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
+from mcap.records import (
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from gaitregen import __version__
@@ -85,7 +114,7 @@ period between two state frames, plus the 1 ms control tick by which a frame's t
 ``d.time``): 0.08 + 0.011 < 0.1 s."""
 
 TF_TOPIC = "/tf"
-"""Topic of the body poses (``foxglove.FrameTransform``)."""
+"""Topic of the body poses (``foxglove.FrameTransforms``, one ``FrameTransform`` per body)."""
 
 WORLD_FRAME = "world"
 """Parent frame of every body pose."""
@@ -300,7 +329,7 @@ _RENAMED: dict[str, dict[str, str]] = {
     for schema_name, schema in TOPIC_SCHEMAS.values()
 }
 """schema name -> {message key: protobuf field name} where they differ."""
-_FRAME_TRANSFORM_SCHEMA = build_file_descriptor_set(FrameTransform).SerializeToString(
+_FRAME_TRANSFORMS_SCHEMA = build_file_descriptor_set(FrameTransforms).SerializeToString(
     deterministic=True
 )
 
@@ -351,23 +380,19 @@ class TraceWriter:
         )
         self._stream = open(path, "wb")  # noqa: SIM115 - owned until close()
         self._closed = False
-        self._chunk_bytes = 0  # message records in the open chunk [bytes]
         self._latest_ns: int | None = None  # latest log time written
         self._on_disk_ns: int | None = None  # latest log time handed to the OS (or the first)
         self._body_names: tuple[str, ...] = ()
-        self._body_poses: list[FrameTransform] = []  # one per body, reused (names pre-set)
+        self._tf_encoder: _FrameTransformsEncoder | None = None
         try:
-            self._writer = Writer(
-                self._stream, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD
-            )
-            self._writer.start(profile="", library=f"gaitregen {__version__}")
+            self._writer = _McapWriter(self._stream, profile="", library=f"gaitregen {__version__}")
             for name, record in metadata.items():
                 self._writer.add_metadata(name, dict(record))
             self._channels = self._register_channels()
             self._tf_channel = self._writer.register_channel(
                 TF_TOPIC, "protobuf",
                 self._writer.register_schema(
-                    FrameTransform.DESCRIPTOR.full_name, "protobuf", _FRAME_TRANSFORM_SCHEMA
+                    FrameTransforms.DESCRIPTOR.full_name, "protobuf", _FRAME_TRANSFORMS_SCHEMA
                 ),
             )
             self._tf_sequence = 0
@@ -400,8 +425,8 @@ class TraceWriter:
         """Write one message at simulated time ``time_s`` [s].
 
         ``message`` holds the schema's fields except ``t``, which is added here. Numpy arrays
-        and scalars are accepted; None and non-finite floats as described in the module
-        docstring.
+        and scalars are accepted (lists of floats are the fastest); None and non-finite floats
+        as described in the module docstring.
 
         Raises:
             KeyError: unknown topic. ValueError: fields missing or not in the schema, time
@@ -413,15 +438,22 @@ class TraceWriter:
             raise KeyError(f"unknown trace topic {topic!r}; known: {', '.join(TOPIC_SCHEMAS)}")
         log_time_ns = self._check_time(topic, time_s)
         keys = message.keys()
-        missing = channel.required - keys
-        unexpected = keys & {"t", EXTRA_FIELD} if channel.open_ended else keys - channel.known
-        if missing or unexpected:
-            raise ValueError(
-                f"{topic}: message does not match the schema: missing {sorted(missing)}, "
-                f"unexpected {sorted(unexpected)} ('t' is added by the writer)"
-            )
+        if channel.open_ended:
+            if not channel.required <= keys or "t" in keys or EXTRA_FIELD in keys:
+                self._mismatch(channel, keys)
+        elif keys != channel.known and not (channel.required <= keys <= channel.known):
+            self._mismatch(channel, keys)
         self._add(channel.id, channel.sequence, log_time_ns, _encode(channel, time_s, message))
         channel.sequence += 1
+
+    @staticmethod
+    def _mismatch(channel: _Channel, keys) -> None:
+        missing = channel.required - keys
+        unexpected = keys & {"t", EXTRA_FIELD} if channel.open_ended else keys - channel.known
+        raise ValueError(
+            f"{channel.topic}: message does not match the schema: missing {sorted(missing)}, "
+            f"unexpected {sorted(unexpected)} ('t' is added by the writer)"
+        )
 
     def write_body_poses(
         self,
@@ -432,12 +464,12 @@ class TraceWriter:
     ) -> None:
         """Write the pose of each body in the world frame at simulated time ``time_s`` [s].
 
-        One ``foxglove.FrameTransform`` per body on ``/tf``: parent frame ``"world"``, child
-        frame = the body's name.
+        One ``foxglove.FrameTransforms`` message on ``/tf`` with one ``FrameTransform`` per
+        body: parent frame ``"world"``, child frame = the body's name.
 
         Args:
-            names: body names, one per row of ``positions``; the messages for a list of names are
-                built once and reused while the same names come back.
+            names: body names, one per row of ``positions``; the encoding for a list of names is
+                prepared once and reused while the same names come back.
             positions: (n, 3) body origins in world [m] (e.g. MuJoCo ``d.xpos[1:]``).
             quaternions_wxyz: (n, 4) body orientations in world, unit quaternions in MuJoCo's
                 (w, x, y, z) order (``d.xquat[1:]``); written in Foxglove's (x, y, z, w) order.
@@ -446,12 +478,9 @@ class TraceWriter:
             ValueError: shapes do not match the names, bad time, or the writer is closed.
         """
         log_time_ns = self._check_time(TF_TOPIC, time_s)
-        if tuple(names) != self._body_names:
+        if self._tf_encoder is None or tuple(names) != self._body_names:
             self._body_names = tuple(names)
-            self._body_poses = [
-                FrameTransform(parent_frame_id=WORLD_FRAME, child_frame_id=name)
-                for name in self._body_names
-            ]
+            self._tf_encoder = _FrameTransformsEncoder(WORLD_FRAME, self._body_names)
         positions = np.asarray(positions, dtype=float)
         quaternions = np.asarray(quaternions_wxyz, dtype=float)
         count = len(self._body_names)
@@ -460,18 +489,9 @@ class TraceWriter:
                 f"{TF_TOPIC}: {count} names need positions of shape ({count}, 3) and "
                 f"quaternions of shape ({count}, 4), got {positions.shape} and {quaternions.shape}"
             )
-        seconds, nanos = divmod(log_time_ns, 1_000_000_000)
-        for pose, (x, y, z), (qw, qx, qy, qz) in zip(
-            self._body_poses, positions.tolist(), quaternions.tolist(), strict=True
-        ):
-            pose.timestamp.seconds = seconds
-            pose.timestamp.nanos = nanos
-            translation = pose.translation
-            translation.x, translation.y, translation.z = x, y, z
-            rotation = pose.rotation
-            rotation.x, rotation.y, rotation.z, rotation.w = qx, qy, qz, qw
-            self._add(self._tf_channel, self._tf_sequence, log_time_ns, pose.SerializeToString())
-            self._tf_sequence += 1
+        data = self._tf_encoder.encode(log_time_ns, positions, quaternions)
+        self._add(self._tf_channel, self._tf_sequence, log_time_ns, data)
+        self._tf_sequence += 1
 
     def _check_time(self, topic: str, time_s: float) -> int:
         """``time_s`` [s] as log time [ns], after checking the writer is open and the time valid."""
@@ -482,13 +502,11 @@ class TraceWriter:
         return round(time_s * 1e9)
 
     def _add(self, channel_id: int, sequence: int, log_time_ns: int, data: bytes) -> None:
-        size = _MESSAGE_RECORD_OVERHEAD + len(data)
-        if self._chunk_bytes and self._chunk_bytes + size > CHUNK_SIZE:
+        writer = self._writer
+        if writer.chunk_messages and writer.chunk_bytes + _MESSAGE_RECORD_OVERHEAD + len(data) \
+                > CHUNK_SIZE:
             self._write_out_chunk()
-        self._writer.add_message(
-            channel_id, log_time=log_time_ns, publish_time=log_time_ns, sequence=sequence, data=data
-        )
-        self._chunk_bytes += size
+        writer.add_message(channel_id, log_time_ns, sequence, data)
         if self._latest_ns is None or log_time_ns > self._latest_ns:
             self._latest_ns = log_time_ns
         if self._on_disk_ns is None:
@@ -500,7 +518,6 @@ class TraceWriter:
         """Close the open chunk and hand it (and everything before it) to the OS."""
         with _signals_held():
             self._writer.flush()
-            self._chunk_bytes = 0
             self._on_disk_ns = self._latest_ns
 
     def close(self) -> None:
@@ -519,6 +536,250 @@ class TraceWriter:
 
     def __exit__(self, *exc_info: object) -> None:
         self.close()
+
+
+_MAGIC = b"\x89MCAP0\r\n"
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")
+"""MCAP Message record up to its data: opcode, record length, channel id, sequence, log time,
+publish time."""
+assert _MESSAGE_RECORD.size == _MESSAGE_RECORD_OVERHEAD
+
+
+class _McapWriter:
+    """What ``TraceWriter`` needs of ``mcap.writer.Writer``, with a fast ``add_message``.
+
+    The records, their contents and their order are those of ``Writer(stream,
+    chunk_size=<never reached>, compression=ZSTD)`` with its defaults (all indexes, CRCs but no
+    data-section CRC, schemas and channels repeated in the summary, statistics, summary offsets)
+    whose chunks are closed by ``flush()`` at the same points: the same bytes (tests). Schemas
+    and channels go into the open chunk, as ``Writer`` puts them. Chunks are closed only by
+    ``flush()`` and ``finish()``; the caller decides when.
+    """
+
+    def __init__(self, stream, profile: str, library: str):
+        self._stream = stream
+        self._schemas: list[Schema] = []
+        self._channels: list[Channel] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk = bytearray()       # records of the open chunk
+        self._message_indexes: dict[int, list[tuple[int, int]]] = {}   # of the open chunk
+        self.chunk_messages = 0
+        self._chunk_start_ns = self._chunk_end_ns = 0
+        self._message_counts: dict[int, int] = {}   # per channel, in order of first message
+        self._message_count = 0
+        self._start_ns = self._end_ns = 0
+        stream.write(_MAGIC)
+        self._write_record(Header(profile, library))
+
+    @property
+    def chunk_bytes(self) -> int:
+        """[bytes] of the records in the open chunk (uncompressed)."""
+        return len(self._chunk)
+
+    def _write_record(self, record) -> int:
+        """Write one record to the file; returns its length [bytes]."""
+        builder = RecordBuilder()
+        record.write(builder)
+        data = builder.end()
+        self._stream.write(data)
+        return len(data)
+
+    @staticmethod
+    def _record_bytes(record) -> bytes:
+        builder = RecordBuilder()
+        record.write(builder)
+        return builder.end()
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        offset = self._stream.tell()
+        length = self._write_record(Metadata(name=name, metadata=data))
+        self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        schema = Schema(id=len(self._schemas) + 1, data=data, encoding=encoding, name=name)
+        self._schemas.append(schema)
+        self._chunk += self._record_bytes(schema)
+        return schema.id
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+        channel = Channel(id=len(self._channels) + 1, topic=topic,
+                          message_encoding=message_encoding, schema_id=schema_id, metadata={})
+        self._channels.append(channel)
+        self._chunk += self._record_bytes(channel)
+        return channel.id
+
+    def add_message(self, channel_id: int, log_time_ns: int, sequence: int, data: bytes) -> None:
+        """One Message record (publish time = log time) into the open chunk."""
+        chunk = self._chunk
+        self._chunk_start_ns = (min(self._chunk_start_ns, log_time_ns) if self.chunk_messages
+                                else log_time_ns)
+        self._chunk_end_ns = max(self._chunk_end_ns, log_time_ns)
+        index = self._message_indexes.get(channel_id)
+        if index is None:
+            index = self._message_indexes[channel_id] = []
+        index.append((log_time_ns, len(chunk)))
+        chunk += _MESSAGE_RECORD.pack(Opcode.MESSAGE, 22 + len(data), channel_id, sequence,
+                                      log_time_ns, log_time_ns)
+        chunk += data
+        self.chunk_messages += 1
+        self._start_ns = min(self._start_ns, log_time_ns) if self._message_count else log_time_ns
+        self._end_ns = max(self._end_ns, log_time_ns)
+        self._message_counts[channel_id] = self._message_counts.get(channel_id, 0) + 1
+        self._message_count += 1
+
+    def flush(self) -> None:
+        """Close the open chunk (if it holds a message) and flush the stream."""
+        self._write_chunk()
+        self._stream.flush()
+
+    def _write_chunk(self) -> None:
+        if not self.chunk_messages:
+            return
+        chunk_data = bytes(self._chunk)
+        compressed = zstandard.compress(chunk_data)
+        chunk = Chunk(compression="zstd", data=compressed,
+                      message_start_time=self._chunk_start_ns,
+                      message_end_time=self._chunk_end_ns,
+                      uncompressed_crc=zlib.crc32(chunk_data), uncompressed_size=len(chunk_data))
+        stream = self._stream
+        chunk_start = stream.tell()
+        chunk_length = self._write_record(chunk)
+        index_start = stream.tell()
+        builder = RecordBuilder()
+        offsets = {}
+        for channel_id, records in self._message_indexes.items():
+            offsets[channel_id] = index_start + builder.count
+            builder.write(_message_index_record(channel_id, records))
+        index_length = builder.count
+        stream.write(builder.end())
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
+            chunk_start_offset=chunk_start, chunk_length=chunk_length,
+            message_index_offsets=offsets, message_index_length=index_length,
+            compression=chunk.compression, compressed_size=len(compressed),
+            uncompressed_size=chunk.uncompressed_size))
+        self._chunk = bytearray()
+        self._message_indexes = {}
+        self.chunk_messages = 0
+        self._chunk_start_ns = self._chunk_end_ns = 0
+
+    def finish(self) -> None:
+        """Close the open chunk, write the summary and the footer (``Writer.finish``)."""
+        self._write_chunk()
+        stream = self._stream
+        self._write_record(DataEnd(0))
+        summary_start = stream.tell()
+        summary = RecordBuilder()
+        offsets = []
+
+        def group(opcode, records) -> None:
+            start = summary.count
+            for record in records:
+                record.write(summary)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
+                                         group_length=summary.count - start))
+
+        group(Opcode.SCHEMA, self._schemas)
+        group(Opcode.CHANNEL, self._channels)
+        group(Opcode.STATISTICS, [Statistics(
+            attachment_count=0, channel_count=len(self._channels),
+            channel_message_counts=self._message_counts, chunk_count=len(self._chunk_indexes),
+            message_count=self._message_count, message_end_time=self._end_ns,
+            message_start_time=self._start_ns, metadata_count=len(self._metadata_indexes),
+            schema_count=len(self._schemas))])
+        group(Opcode.CHUNK_INDEX, self._chunk_indexes)
+        group(Opcode.ATTACHMENT_INDEX, [])
+        group(Opcode.METADATA_INDEX, self._metadata_indexes)
+        summary_offset_start = summary_start + summary.count
+        for offset in offsets:
+            offset.write(summary)
+        summary_data = summary.end()
+        summary_crc = zlib.crc32(summary_data)
+        summary_crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4,
+                                             0 if not summary_data else summary_start,
+                                             summary_offset_start), summary_crc)
+        stream.write(summary_data)
+        self._write_record(Footer(summary_start=0 if not summary_data else summary_start,
+                                  summary_offset_start=summary_offset_start,
+                                  summary_crc=summary_crc))
+        stream.write(_MAGIC)
+
+
+def _message_index_record(channel_id: int, records: list[tuple[int, int]]) -> bytes:
+    """MCAP MessageIndex record: (log time, offset in the chunk) of each message of a channel."""
+    flat = [value for record in records for value in record]
+    return struct.pack(f"<BQHI{len(flat)}Q", Opcode.MESSAGE_INDEX, 2 + 4 + 8 * len(flat),
+                       channel_id, 8 * len(flat), *flat)
+
+
+class _FrameTransformsEncoder:
+    """Protobuf bytes of a ``foxglove.FrameTransforms`` with one ``FrameTransform`` per body.
+
+    For a fixed list of names, every transform has the same layout but its timestamp (whose
+    varints change length with the time): ``transforms`` (field 1) = {timestamp (1),
+    parent_frame_id (2), child_frame_id (3), translation (4) = {x, y, z}, rotation (5) =
+    {x, y, z, w}}, the doubles as fixed64. One ``struct.pack`` per message, its format made
+    once per timestamp length. Every double is written, zeros included (the library leaves
+    zeros out; a reader gets the same message).
+    """
+
+    _TRANSLATION = b"\x22\x1b\x09"   # field 4, 27 bytes; x (field 1, fixed64)
+    _ROTATION = b"\x2a\x24\x09"      # field 5, 36 bytes; x (field 1, fixed64)
+    _FIELDS_PER_BODY = 16
+
+    def __init__(self, parent: str, names: Sequence[str]):
+        parent_field = _length_delimited(2, parent.encode())
+        self._names = [parent_field + _length_delimited(3, name.encode()) for name in names]
+        self._count = len(self._names)
+        self._layouts: dict[int, tuple[struct.Struct, list]] = {}
+
+    def _layout(self, timestamp_length: int) -> tuple[struct.Struct, list]:
+        fixed = len(self._TRANSLATION) + 3 * 8 + 2 + len(self._ROTATION) + 4 * 8 + 3
+        formats, arguments = ["<"], []
+        for names in self._names:
+            head = b"\x0a" + _varint(timestamp_length + len(names) + fixed)
+            formats.append(f"{len(head)}s{timestamp_length}s{len(names) + 3}sd1sd1sd3sd1sd1sd1sd")
+            arguments += [head, None, names + self._TRANSLATION, 0.0, b"\x11", 0.0, b"\x19", 0.0,
+                          self._ROTATION, 0.0, b"\x11", 0.0, b"\x19", 0.0, b"\x21", 0.0]
+        layout = struct.Struct("".join(formats)), arguments
+        self._layouts[timestamp_length] = layout
+        return layout
+
+    def encode(self, time_ns: int, positions: np.ndarray, quaternions_wxyz: np.ndarray) -> bytes:
+        """positions (n, 3) [m], quaternions (n, 4) (w, x, y, z), float arrays; time [ns] >= 0."""
+        seconds, nanos = divmod(time_ns, 1_000_000_000)
+        timestamp = ((b"\x08" + _varint(seconds) if seconds else b"")
+                     + (b"\x10" + _varint(nanos) if nanos else b""))
+        timestamp = b"\x0a" + _varint(len(timestamp)) + timestamp
+        layout = self._layouts.get(len(timestamp))
+        packer, arguments = layout if layout is not None else self._layout(len(timestamp))
+        step = self._FIELDS_PER_BODY
+        x, y, z = positions.T.tolist()
+        qw, qx, qy, qz = quaternions_wxyz.T.tolist()
+        arguments[1::step] = [timestamp] * self._count
+        arguments[3::step] = x
+        arguments[5::step] = y
+        arguments[7::step] = z
+        arguments[9::step] = qx
+        arguments[11::step] = qy
+        arguments[13::step] = qz
+        arguments[15::step] = qw
+        return packer.pack(*arguments)
+
+
+def _varint(value: int) -> bytes:
+    """Protobuf base-128 varint of a non-negative integer."""
+    out = bytearray()
+    while value > 0x7F:
+        out.append((value & 0x7F) | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
+
+
+def _length_delimited(field_number: int, data: bytes) -> bytes:
+    return _varint(field_number << 3 | 2) + _varint(len(data)) + data
 
 
 def _encode(channel: _Channel, time_s: float, message: Mapping[str, Any]) -> bytes:
@@ -596,10 +857,12 @@ def _signals_held() -> Iterator[None]:
 
 # --- reading -------------------------------------------------------------------------------------
 
-def _decoder(path: Any, topic: str, schema: Any, message_encoding: str) -> Callable[[bytes], Any]:
-    """bytes -> dict for one channel of a trace."""
+def _decoder(path: Any, topic: str, schema: Any,
+             message_encoding: str) -> tuple[Callable[[bytes], Any], bool]:
+    """(bytes -> dict, False) for one channel of a trace, or (bytes -> list of dicts, True) for
+    one whose messages each hold several records (``/tf``: one per body)."""
     if message_encoding == "json":  # traces written before protobuf
-        return json.loads
+        return json.loads, False
     if message_encoding != "protobuf" or schema is None or schema.encoding != "protobuf":
         encoding = schema.encoding if schema is not None else "none"
         raise TraceError(f"{path}: {topic}: cannot decode message encoding "
@@ -608,8 +871,11 @@ def _decoder(path: Any, topic: str, schema: Any, message_encoding: str) -> Calla
     for file in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
         pool.Add(file)
     message_class = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
-    if schema.name == FrameTransform.DESCRIPTOR.full_name:
-        return lambda data: _frame_transform_dict(message_class.FromString(data))
+    if schema.name == FrameTransform.DESCRIPTOR.full_name:   # traces written one per body
+        return (lambda data: _frame_transform_dict(message_class.FromString(data))), False
+    if schema.name == FrameTransforms.DESCRIPTOR.full_name:
+        return (lambda data: [_frame_transform_dict(transform)
+                              for transform in message_class.FromString(data).transforms]), True
     keys = {field: key for key, field in _RENAMED.get(schema.name, {}).items()}
     fields = [(f.name, keys.get(f.name, f.name), _is_repeated(f), f.has_presence,
                f.type == FieldDescriptor.TYPE_DOUBLE) for f in message_class.DESCRIPTOR.fields]
@@ -635,7 +901,7 @@ def _decoder(path: Any, topic: str, schema: Any, message_encoding: str) -> Calla
             record.update(extra)
         return record
 
-    return decode
+    return decode, False
 
 
 def _is_repeated(field: FieldDescriptor) -> bool:
@@ -667,9 +933,11 @@ def read_trace(path: str | os.PathLike[str]) -> dict[str, list[tuple[float, dict
     order. Every channel of the file is present, empty if it has no messages.
 
     State and event messages decode to their schema's fields (lists of floats, floats, ints,
-    strings; None where a number was None or not finite) plus ``t``; ``/tf`` messages to
-    ``{"parent_frame_id": "world", "child_frame_id": <body>, "translation": [x, y, z],
-    "rotation": [x, y, z, w]}`` (world frame [m], unit quaternion in Foxglove's x, y, z, w order).
+    strings; None where a number was None or not finite) plus ``t``; ``/tf`` to one entry per
+    body per frame (each ``FrameTransform`` of a ``FrameTransforms`` message, in body order, or
+    each ``FrameTransform`` message of traces written one per body), ``{"parent_frame_id":
+    "world", "child_frame_id": <body>, "translation": [x, y, z], "rotation": [x, y, z, w]}``
+    (world frame [m], unit quaternion in Foxglove's x, y, z, w order).
 
     Raises:
         TraceError: not a finished MCAP file (a killed run: see ``gaitregen recover``), or a
@@ -681,16 +949,20 @@ def read_trace(path: str | os.PathLike[str]) -> dict[str, list[tuple[float, dict
         topics: dict[str, list[tuple[float, dict[str, Any]]]] = {
             channel.topic: [] for channel in (summary.channels.values() if summary else ())
         }
-        decoders: dict[int, Callable[[bytes], Any]] = {}
+        decoders: dict[int, tuple[Callable[[bytes], Any], bool]] = {}
         for schema, channel, message in reader.iter_messages(log_time_order=False):
-            decode = decoders.get(channel.id)
-            if decode is None:
-                decode = decoders[channel.id] = _decoder(
+            decoder = decoders.get(channel.id)
+            if decoder is None:
+                decoder = decoders[channel.id] = _decoder(
                     path, channel.topic, schema, channel.message_encoding
                 )
-            topics.setdefault(channel.topic, []).append(
-                (message.log_time / 1e9, decode(message.data))
-            )
+            decode, many = decoder
+            messages = topics.setdefault(channel.topic, [])
+            time_s = message.log_time / 1e9
+            if many:
+                messages.extend((time_s, record) for record in decode(message.data))
+            else:
+                messages.append((time_s, decode(message.data)))
     for messages in topics.values():  # file order is nearly time order: a cheap, stable sort
         messages.sort(key=operator.itemgetter(0))  # that keeps the bodies of a frame in order
     return topics

@@ -54,3 +54,31 @@ def test_no_measured_zmp_freezes_the_integrator():
     out = fb.update(np.zeros(3), np.zeros(3), np.array([0.1, 0, 0]), np.zeros(3), np.zeros(2), None)
     assert out.pelvis_shift == pytest.approx([0.0, 0.0])
     assert out.zmp_modified_in_world[0] == pytest.approx(0.3)
+
+
+def test_float_path_is_the_array_path():
+    """update_floats (the 1 kHz loop) and update give the same floats, tick after tick."""
+    rng = np.random.default_rng(6)
+    by_arrays, by_floats = ComFeedback(FeedbackGains()), ComFeedback(FeedbackGains())
+    for k in range(500):
+        com_ref, vel_ref, com, vel = (rng.normal(size=3) * 0.05 for _ in range(4))
+        zmp_ref = rng.normal(size=2) * 0.05
+        zmp = None if k % 7 == 0 else rng.normal(size=2) * 0.05
+        out = by_arrays.update(com_ref, vel_ref, com, vel, zmp_ref, zmp)
+        modified, shift, error = by_floats.update_floats(
+            *com_ref[:2].tolist(), *vel_ref[:2].tolist(), *com[:2].tolist(), *vel[:2].tolist(),
+            *zmp_ref.tolist(), None if zmp is None else tuple(zmp.tolist()))
+        assert out.zmp_modified_in_world.tolist() == list(modified)
+        assert out.pelvis_shift.tolist() == list(shift)
+        assert out.com_error.tolist() == list(error)
+    assert by_arrays.pelvis_shift.tolist() == by_floats.pelvis_shift.tolist() != [0.0, 0.0]
+
+
+def test_pelvis_shift_is_a_copy_and_can_be_set():
+    fb = ComFeedback(FeedbackGains())
+    fb.pelvis_shift = np.array([0.01, -0.02])
+    shift = fb.pelvis_shift
+    shift[0] = 1.0                      # a copy: the integrator is not changed
+    np.testing.assert_array_equal(fb.pelvis_shift, [0.01, -0.02])
+    out = fb.update(np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(3), np.zeros(2), None)
+    np.testing.assert_array_equal(out.pelvis_shift, [0.01, -0.02])   # frozen, from the set value

@@ -112,3 +112,31 @@ def test_upright_pelvis_and_flat_feet(robot):
             np.testing.assert_allclose(pd.oMf[robot.pin_ankle_frame[s]].translation, ankles[i],
                                        atol=1e-9)
             np.testing.assert_allclose(pd.oMf[robot.pin_ankle_frame[s]].rotation, eye, atol=1e-9)
+
+
+def test_float_entry_points_of_the_loop(robot):
+    """legs_ik_flat_feet and leg_ik_flat_foot (plain floats in and out, the 1 kHz loop): the
+    same floats as legs_ik, leg by leg, for upright and tilted pelvis; the vectorised path
+    agrees to round-off; an out-of-reach leg is flagged on its own."""
+    from gaitregen.ik import leg_ik_flat_foot, legs_ik_flat_feet
+
+    rng = np.random.default_rng(4)
+    eye = np.eye(3)
+    for k in range(100):
+        pelvis = np.array([0.0, 0.0, 0.42]) + rng.uniform(-0.02, 0.02, size=3)
+        ankles = (np.array([[0.0, 0.0726, 0.09], [0.0, -0.0726, 0.09]])
+                  + rng.uniform([-0.05, -0.03, -0.03], [0.05, 0.03, 0.03], (2, 3)))
+        rotation = eye if k % 2 else pin.rpy.rpyToMatrix(*rng.uniform(-0.15, 0.15, 3))
+        expected, expected_ok = legs_ik(pelvis, rotation, ankles, np.stack([eye, eye]))
+        rows = None if k % 2 else rotation.tolist()
+        angles, ok = legs_ik_flat_feet(pelvis.tolist(), ankles.tolist(), rows)
+        assert angles == expected.tolist() and ok == expected_ok.tolist() == [True, True]
+        for side in (0, 1):
+            one, one_ok = leg_ik_flat_foot(side, pelvis.tolist(), ankles[side].tolist(), rows)
+            assert one == angles[side] and one_ok is True
+            vectorised, _ = leg_ik(SIDES[side], pelvis, rotation, ankles[side], eye)
+            np.testing.assert_allclose(one, vectorised, rtol=1e-12, atol=1e-13)
+    far = [0.0, 0.0726, -0.6]
+    angles, ok = legs_ik_flat_feet([0.0, 0.0, 0.0], [far, [0.0, -0.0726, -0.35]])
+    assert ok == [False, True]
+    assert leg_ik_flat_foot(0, [0.0, 0.0, 0.0], far) == (angles[0], False)

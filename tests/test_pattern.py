@@ -295,3 +295,40 @@ def test_bad_parameters(preview):
         walking_parameters(first_swing_foot="middle")
     with pytest.raises(GaitregenError, match="preview controller"):
         generate_pattern(walking_parameters(com_height=0.6), preview=preview)
+
+
+def test_sample_cache_gives_the_interpolation_in_any_order(walking):
+    """sample() keeps the last grid interval: times in random order, on and off the grid, before
+    and after it, give exactly the interpolation of the two neighbouring rows."""
+    rng = np.random.default_rng(5)
+    times = np.concatenate([rng.uniform(-0.5, walking.time[-1] + 0.5, 300),
+                            walking.time[rng.integers(0, len(walking.time), 50)],
+                            [walking.time[-1], walking.time[-1] - 0.001, 0.0]])
+    names = ("com_in_world", "com_velocity_in_world", "zmp_reference_in_world",
+             "pelvis_in_world", "l_ankle_in_world", "r_ankle_in_world")
+    last = len(walking.time) - 1
+    per_second = 1.0 / ((walking.time[-1] - walking.time[0]) / last)   # as GaitPattern has it
+    for t in np.repeat(times, 2):   # each time twice: once loading the interval, once cached
+        position = (t - walking.time[0]) * per_second
+        grid = min(int(position + 1e-9), last) if position > 0.0 else 0
+        index = min(grid, last - 1)
+        weight = min(max(position - index, 0.0), 1.0)
+        sample = walking.sample(float(t))
+        assert sample.support == walking.support[grid]
+        for name in names:
+            array = getattr(walking, name)
+            expected = array[index] + weight * (array[index + 1] - array[index])
+            np.testing.assert_array_equal(getattr(sample, name), expected)   # the same floats
+
+
+def test_samples_are_immutable_and_own_their_arrays(walking):
+    t = walking.footsteps[1].start_time + 0.003
+    first = walking.sample(t)
+    with pytest.raises(AttributeError):
+        first.com_in_world = np.zeros(3)
+    first.com_in_world[:] = 99.0      # the caller's own array, not the pattern's or the cache's
+    second = walking.sample(t)
+    assert np.all(second.com_in_world != 99.0)
+    np.testing.assert_array_equal(walking.sample(t + 0.001).com_in_world,
+                                  walking.sample(t + 0.001).com_in_world)
+    assert isinstance(second.support, int) and isinstance(second.time, float)

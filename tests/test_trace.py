@@ -7,8 +7,10 @@ import math
 import numpy as np
 import pytest
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
+from mcap_protobuf.schema import build_file_descriptor_set
 
 from gaitregen.trace import (
     CHUNK_SIZE,
@@ -81,10 +83,10 @@ def test_read_back_with_the_mcap_protobuf_decoders(tmp_path):
             assert channel.message_encoding == "protobuf"
             schema = summary.schemas[channel.schema_id]
             assert schema.encoding == "protobuf"
-            expected = ("foxglove.FrameTransform" if channel.topic == TF_TOPIC
+            expected = ("foxglove.FrameTransforms" if channel.topic == TF_TOPIC
                         else TOPIC_SCHEMAS[channel.topic][0])
             assert schema.name == expected
-        assert summary.statistics.message_count == 200 * 3 + 20 * 3 + 3
+        assert summary.statistics.message_count == 200 * 3 + 20 + 3  # one /tf message a frame
         decoded = {}
         for _, channel, message, proto in reader.iter_decoded_messages():
             decoded.setdefault(channel.topic, []).append((message, proto))
@@ -94,7 +96,10 @@ def test_read_back_with_the_mcap_protobuf_decoders(tmp_path):
     assert last.log_time == last.publish_time == 199_000_000  # sim time [ns]
     assert proto.t == pytest.approx(0.199)
     assert list(proto.position) == pytest.approx([0.199, 0.0, 0.5])
-    _, pose = decoded[TF_TOPIC][-1]
+    _, poses = decoded[TF_TOPIC][-1]
+    assert type(poses).DESCRIPTOR.full_name == FrameTransforms.DESCRIPTOR.full_name
+    assert [p.child_frame_id for p in poses.transforms] == BODIES
+    pose = poses.transforms[-1]
     assert type(pose).DESCRIPTOR.full_name == FrameTransform.DESCRIPTOR.full_name
     assert (pose.parent_frame_id, pose.child_frame_id) == ("world", "RFoot")
     assert pose.timestamp.ToNanoseconds() == 190_000_000
@@ -399,3 +404,142 @@ def test_rerun_imports_poses_as_transforms_and_fields_as_numbers(tmp_path):
         for name, prop in schema["properties"].items():
             if prop["type"] == "array":
                 assert message[prop.get("x-protobuf-name", name)] == [1.0, 2.0], (topic, name)
+
+
+# --- the writer's own encodings, against the libraries' ------------------------------------------
+
+def rewrite_with_mcaps_writer(path, out):
+    """``path`` written again through ``mcap.writer.Writer``, record by record: the same header,
+    metadata, schemas, channels and messages, each chunk closed where ``path`` closes it."""
+    from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+    from mcap.writer import CompressionType, Writer
+
+    with open(path, "rb") as source, open(out, "wb") as target:
+        writer = Writer(target, chunk_size=2**40, compression=CompressionType.ZSTD)
+        registered = set()
+
+        def copy(record):
+            if isinstance(record, Schema) and ("schema", record.id) not in registered:
+                assert writer.register_schema(record.name, record.encoding, record.data) == \
+                    record.id
+                registered.add(("schema", record.id))
+            elif isinstance(record, Channel) and ("channel", record.id) not in registered:
+                assert writer.register_channel(record.topic, record.message_encoding,
+                                               record.schema_id, record.metadata) == record.id
+                registered.add(("channel", record.id))
+            elif isinstance(record, Message):
+                writer.add_message(record.channel_id, log_time=record.log_time,
+                                   data=record.data, publish_time=record.publish_time,
+                                   sequence=record.sequence)
+
+        for record in StreamReader(source, emit_chunks=True, validate_crcs=True).records:
+            if isinstance(record, Header):
+                writer.start(profile=record.profile, library=record.library)
+            elif isinstance(record, Metadata):
+                writer.add_metadata(record.name, record.metadata)
+            elif isinstance(record, Chunk):
+                for inner in breakup_chunk(record, validate_crc=True):
+                    copy(inner)
+                writer.flush()
+            elif isinstance(record, Footer):
+                writer.finish()
+            else:   # the summary's schemas and channels: those of a file without messages
+                copy(record)
+
+
+@pytest.mark.parametrize("interval", [math.inf, 0.035])
+def test_the_file_is_byte_for_byte_what_mcaps_own_writer_writes(tmp_path, interval):
+    """The trace's MCAP writer is a fast path of mcap's: same records, same bytes (one chunk, or
+    chunks closed by simulated time)."""
+    path = tmp_path / "trace.mcap"
+    with TraceWriter(path, METADATA, max_chunk_interval=interval) as trace:
+        for i in range(300):
+            t = i * 0.001
+            trace.write("/com/true", t, com(0.001 * i))
+            trace.write("/feet", t, feet())
+            if i % 10 == 0:
+                trace.write_body_poses(t, BODIES, *body_poses(i))
+        trace.write("/regeneration", 0.3, REGENERATION)
+    rewrite_with_mcaps_writer(path, tmp_path / "mcap.mcap")
+    chunks = chunk_indexes(path)
+    assert len(chunks) == (2 if interval == math.inf else 9)   # by size, or by time
+    assert path.read_bytes() == (tmp_path / "mcap.mcap").read_bytes()
+
+
+def test_an_empty_trace_is_what_mcaps_own_writer_writes(tmp_path):
+    path = tmp_path / "trace.mcap"
+    TraceWriter(path, METADATA).close()
+    rewrite_with_mcaps_writer(path, tmp_path / "mcap.mcap")
+    assert path.read_bytes() == (tmp_path / "mcap.mcap").read_bytes()
+    assert read_trace(path)["/com/true"] == [] and read_metadata(path) == METADATA
+
+
+def library_frame_transforms(time_ns, names, positions, quaternions_wxyz):
+    message = FrameTransforms()
+    for name, (x, y, z), (qw, qx, qy, qz) in zip(names, positions, quaternions_wxyz):
+        pose = message.transforms.add(parent_frame_id="world", child_frame_id=name)
+        pose.timestamp.FromNanoseconds(time_ns)
+        pose.translation.x, pose.translation.y, pose.translation.z = x, y, z
+        pose.rotation.x, pose.rotation.y, pose.rotation.z, pose.rotation.w = qx, qy, qz, qw
+    return message
+
+
+def raw_tf_messages(path):
+    with open(path, "rb") as stream:
+        return [m.data for _, _, m in make_reader(stream).iter_messages(topics=[TF_TOPIC])]
+
+
+# times whose varints change length: 0 (fields left out), 1 and 2 byte nanos, whole seconds,
+# 5-byte seconds
+TIMES_NS = [0, 127, 128, 10_000_000, 999_999_999, 1_000_000_000, 20_010_000_000, 2**40 + 7]
+
+
+def test_body_poses_are_the_bytes_the_protobuf_library_writes(tmp_path):
+    """No zero among the values (the library leaves zeros out): the encodings agree byte for
+    byte, over timestamp varints of every length and a 200-character name."""
+    rng = np.random.default_rng(3)
+    names = ["Waist", "LFoot", "x" * 200]
+    path = tmp_path / "trace.mcap"
+    frames = []
+    with TraceWriter(path, {}) as trace:
+        for time_ns in TIMES_NS:
+            positions, quaternions = rng.uniform(0.1, 1.0, (3, 3)), rng.uniform(-1.0, -0.1, (3, 4))
+            trace.write_body_poses(time_ns / 1e9, names, positions, quaternions)
+            frames.append(library_frame_transforms(time_ns, names, positions, quaternions))
+    assert raw_tf_messages(path) == [f.SerializeToString() for f in frames]
+
+
+def test_body_poses_with_zeros_parse_as_the_library_message(tmp_path):
+    positions, quaternions = body_poses(0)   # zeros, and -0.0
+    quaternions[2, 1] = -0.0
+    path = tmp_path / "trace.mcap"
+    with TraceWriter(path, {}) as trace:
+        trace.write_body_poses(0.0, BODIES, positions, quaternions)
+    (data,) = raw_tf_messages(path)
+    assert FrameTransforms.FromString(data) == library_frame_transforms(0, BODIES, positions,
+                                                                        quaternions)
+    (_, waist), *_ = read_trace(path)[TF_TOPIC]
+    assert waist["translation"] == [0.0, 0.0, 0.6] and waist["rotation"] == [0.0, 0.0, 0.0, 1.0]
+
+
+def test_traces_with_one_frame_transform_per_body_still_read(tmp_path):
+    """Traces written before FrameTransforms: one foxglove.FrameTransform message per body."""
+    from mcap.writer import Writer
+    path = tmp_path / "old.mcap"
+    positions, quaternions = body_poses(10)
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start()
+        channel = writer.register_channel(TF_TOPIC, "protobuf", writer.register_schema(
+            FrameTransform.DESCRIPTOR.full_name, "protobuf",
+            build_file_descriptor_set(FrameTransform).SerializeToString()))
+        for pose in library_frame_transforms(10**7, BODIES, positions, quaternions).transforms:
+            writer.add_message(channel, log_time=10**7, publish_time=10**7,
+                               data=pose.SerializeToString())
+        writer.finish()
+    new = tmp_path / "new.mcap"
+    with TraceWriter(new, {}) as trace:
+        trace.write_body_poses(0.01, BODIES, positions, quaternions)
+    assert read_trace(path)[TF_TOPIC] == read_trace(new)[TF_TOPIC]
+    assert [m["child_frame_id"] for _, m in read_trace(path)[TF_TOPIC]] == BODIES
