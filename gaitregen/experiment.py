@@ -3,6 +3,28 @@
 State topics are written every reference period (10 ms, 100 Hz); events (/step, /push, /fault)
 when they happen. The run stops at ``duration``, or ``FALL_GRACE`` after a detected fall (the
 fall itself stays in the trace).
+
+Faults inside the loop (issue 5) never stop a run with an exception; each is logged, written to
+``/fault`` (kind, message) and appended to ``summary["faults"]`` (time, kind, message):
+
+- a failed regeneration (the solver fails, returns NaN, raises, hits ``max_iterations``, or the
+  new pattern is not finite; kinds in :data:`gaitregen.regeneration.FAULT_KINDS`): the last
+  pattern is kept;
+- ``estimator_nan``: a sensor reading is NaN or infinite. :class:`SensorGuard` gives each such
+  sensor its last finite reading before the tick reads it, so the estimator, the feedback and
+  the IK never see it and the motor commands stay finite; ``estimator_nan_end`` when all
+  readings are finite again (``summary["estimator_nan_ticks"]`` counts the ticks). A non-finite
+  COM estimate despite finite input is reported the same way;
+- ``fall``: the fall detector's reason, or "simulation unstable (...)" when MuJoCo reports a
+  bad position, velocity, acceleration or control (it then resets its data, so the run stops at
+  once instead of after ``FALL_GRACE``).
+
+Determinism: the same scenario and seed give the same trace, byte for byte, and the same
+summary.json except for the machine-dependent values, ``WALL_CLOCK_SUMMARY_KEYS`` and the
+regenerations' ``WALL_CLOCK_FIELDS``. None of these is in the trace: /regeneration leaves the two
+wall-clock fields unset. Wall time never changes what is simulated (the regeneration latency is
+simulated); a regeneration that takes longer than that latency on this machine is recorded as a
+``solver_slow`` entry in ``summary["wall_clock_faults"]`` only.
 """
 
 from __future__ import annotations
@@ -30,7 +52,7 @@ from gaitregen.pattern import (
 )
 from gaitregen.preview import PreviewController
 from gaitregen.pushes import body_name, resolve_direction, schedule_pushes
-from gaitregen.regeneration import Regenerator, RunningPattern
+from gaitregen.regeneration import WALL_CLOCK_FIELDS, Regenerator, RunningPattern
 from gaitregen.scenario import Scenario
 from gaitregen.simulation import ClosedLoop, LoopTiming
 from gaitregen.trace import TraceWriter
@@ -40,6 +62,49 @@ log = logging.getLogger("gaitregen")
 FALL_GRACE = 0.5          # [s] simulated after a detected fall, so the trace shows it
 PROGRESS_INTERVAL = 0.5   # [s] of simulated time between progress callbacks
 _SUPPORT = {SUPPORT_DOUBLE: "double", SUPPORT_LEFT: "left", SUPPORT_RIGHT: "right"}
+
+WALL_CLOCK_SUMMARY_KEYS = ("wall_time", "wall_clock_faults")
+"""summary.json keys that depend on the machine, not on the scenario (module docstring)."""
+
+# MuJoCo warnings after which its data are no longer the simulation (it resets them on a bad
+# acceleration, zeroes the controls on a bad control): the run stops as a fall.
+_UNSTABLE_WARNINGS = tuple((int(w), w.name) for w in (
+    mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADCTRL))
+
+
+class SensorGuard:
+    """Keeps NaN and infinite sensor readings out of the closed loop.
+
+    :meth:`filter`, called before each tick, puts each sensor whose reading (in
+    ``d.sensordata``) holds a non-finite number back to its last finite reading; the tick then
+    estimates, feeds back and commands from those. Costs one dot product and one copy of the
+    ~90 readings per tick when all are finite.
+    """
+
+    def __init__(self, m: mujoco.MjModel, d: mujoco.MjData):
+        self._data = d.sensordata              # a view: what ClosedLoop.tick reads
+        self._last = np.array(d.sensordata)    # the last finite readings
+        self._adr = m.sensor_adr.tolist()
+        self._dim = m.sensor_dim.tolist()
+        self._owner = np.empty(m.nsensordata, dtype=int)    # sensordata index -> sensor id
+        for i, (adr, dim) in enumerate(zip(self._adr, self._dim)):
+            self._owner[adr:adr + dim] = i
+        self._names = [m.sensor(i).name or f"sensor {i}" for i in range(m.nsensor)]
+
+    def filter(self) -> tuple[str, ...]:
+        """The names of the sensors whose readings were non-finite and are now held (usually
+        none)."""
+        s = self._data
+        if math.isfinite(np.dot(s, s)):   # NaN or infinity anywhere makes the sum non-finite
+            np.copyto(self._last, s)
+            return ()
+        held = np.unique(self._owner[~np.isfinite(s)]).tolist()
+        for i in held:
+            adr, dim = self._adr[i], self._dim[i]
+            s[adr:adr + dim] = self._last[adr:adr + dim]
+        np.copyto(self._last, s)
+        return tuple(self._names[i] for i in held)
 
 
 def build_pattern(robot: Robot, scenario: Scenario, pelvis_height: float | None = None):
@@ -90,13 +155,15 @@ def _vec(v) -> list[float]:
     return [float(x) for x in v]
 
 
-def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_hook=None) -> dict:
+def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_hook=None,
+                   state_hook=None) -> dict:
     """Run one scenario; writes out_dir/trace.mcap and out_dir/summary.json, returns the summary.
 
-    progress(sim_time, total) is called about every 0.5 s of simulated time, and
-    reference_hook(time, pattern, regenerator, estimate) every reference period (benchmarks).
-    On KeyboardInterrupt the trace and summary of what was simulated are written, then the
-    interrupt propagates.
+    progress(sim_time, total) is called about every 0.5 s of simulated time,
+    reference_hook(time, pattern, regenerator, estimate) and state_hook(tick_state, loop) every
+    reference period (benchmarks). Faults inside the loop are recorded, not raised (module
+    docstring). On KeyboardInterrupt the trace and summary of what was simulated are written,
+    then the interrupt propagates.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -107,6 +174,7 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
     regenerator = (build_regenerator(scenario, initial, multibody, preview)
                    if scenario.controller.regeneration else None)
     rc = scenario.regeneration
+    budget_ms = rc.latency * 1e3   # [ms] wall time a regeneration may take (solver_slow above)
     timing = LoopTiming(scenario.sim.timestep, scenario.sim.control_period,
                         scenario.sim.reference_period)
     c = scenario.controller
@@ -131,7 +199,8 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
     }
     summary = {"scenario": scenario.name, "seed": scenario.seed, "fell": False, "fall_time": None,
                "fall_reason": None, "sim_time": 0.0, "wall_time": 0.0, "steps": [], "pushes": [],
-               "regenerations": [], "max_com_error": 0.0, "max_true_com_error": 0.0}
+               "regenerations": [], "max_com_error": 0.0, "max_true_com_error": 0.0,
+               "faults": [], "wall_clock_faults": [], "estimator_nan_ticks": 0}
     d, m = loop.d, loop.m
     pelvis_id = robot.pelvis_body_id
     foot_ids = robot.foot_body_id
@@ -139,37 +208,46 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
     ref_every = timing.ticks_per_reference
     progress_every = max(1, round(PROGRESS_INTERVAL / timing.control_period))
     stop_tick = n_ticks
+    sensors = SensorGuard(m, d)
+    warnings = d.warning.number            # a view: MuJoCo's warning counters
+    warning_counts = warnings.tolist()
+    nan_since = None                       # [s] start of the present non-finite estimator run
+    sim_end = d.time                       # [s] simulated so far
+    next_push = _refresh_pushes(pushes, pattern.footsteps)
     trace = TraceWriter(out_dir / "trace.mcap", metadata)
+
+    def fault(time: float, kind: str, message: str) -> None:
+        log.warning("%s at %.3f s: %s", kind, time, message)
+        trace.write("/fault", time, {"kind": kind, "message": message})
+        summary["faults"].append({"time": round(time, 6), "kind": kind, "message": message})
+
     try:
         for k in range(n_ticks):
             if k >= stop_tick:
                 break
             t = d.time
-            for p in pushes:
-                if p.step is not None and not p.started:
-                    # by step and phase: follows the plan as regenerated so far
-                    fs = next((f for f in pattern.footsteps if f.index == p.step), None)
-                    if fs is not None:
-                        p.start = fs.start_time + p.phase * fs.duration
-                if not p.started and t >= p.start - 1e-9:
-                    ankles = {s: d.xpos[foot_ids[s]] for s in SIDES}
-                    support = _SUPPORT[int(pattern.sample(t).support)]
-                    stance = support if support != "double" else min(
-                        SIDES, key=lambda s: abs(ankles[s][1] - d.subtree_com[pelvis_id][1]))
-                    p.force_in_world = p.force_magnitude * resolve_direction(
-                        p.direction, stance, d.subtree_com[pelvis_id], ankles)
-                    bid = m.body(body_name(p.body)).id
-                    d.xfrc_applied[bid, :3] = p.force_in_world
-                    p.started = True
-                    trace.write("/push", t, {"event": "start", "force": _vec(p.force_in_world),
-                                             "body": p.body})
-                    summary["pushes"].append(p.as_dict())
-                elif p.started and not p.ended and t >= p.start + p.duration - 1e-9:
-                    d.xfrc_applied[m.body(body_name(p.body)).id, :3] = 0.0
-                    p.ended = True
-                    trace.write("/push", t, {"event": "end", "force": [0.0, 0.0, 0.0], "body": p.body})
+            if t >= next_push - 1e-9:
+                for p in pushes:
+                    _update_push(p, t, d, m, pattern, foot_ids, pelvis_id, trace, summary)
+                next_push = _refresh_pushes(pushes, pattern.footsteps)
 
+            held = sensors.filter()
             state = loop.tick()
+            if warnings.tolist() != warning_counts:   # rare: a MuJoCo warning counter moved
+                counts = warnings.tolist()
+                names = [name for i, name in _UNSTABLE_WARNINGS if counts[i] > warning_counts[i]]
+                if not names:
+                    log.warning("MuJoCo warning at %.3f s (counters %s)", t, counts)
+                warning_counts = counts
+                if names:
+                    # MuJoCo has reset or zeroed what it could not integrate: the state is gone
+                    sim_end = t + timing.control_period
+                    reason = f"simulation unstable (MuJoCo {', '.join(names)})"
+                    if not summary["fell"]:
+                        summary.update(fell=True, fall_time=round(sim_end, 6), fall_reason=reason)
+                    fault(sim_end, "fall", reason)
+                    break
+            sim_end = d.time
             ref, est = state.reference, state.estimate
             com_true = d.subtree_com[pelvis_id]
             err = float(np.hypot(*(est.position_in_world[:2] - ref.com_in_world[:2])))
@@ -177,6 +255,18 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
             if summary["fell"] is False:
                 summary["max_com_error"] = max(summary["max_com_error"], err)
                 summary["max_true_com_error"] = max(summary["max_true_com_error"], true_err)
+            velocity = est.velocity_in_world
+            if held or not math.isfinite(err + velocity[0] + velocity[1]):
+                summary["estimator_nan_ticks"] += 1
+                if nan_since is None:
+                    nan_since = state.time
+                    fault(state.time, "estimator_nan",
+                          f"non-finite readings of {', '.join(held)}: held at their last "
+                          "finite values" if held else "non-finite COM estimate")
+            elif nan_since is not None:
+                fault(state.time, "estimator_nan_end",
+                      f"estimator input and output finite again after {state.time - nan_since:.3f} s")
+                nan_since = None
 
             forces = {s: float(f) for s, f in zip(SIDES, state.foot_force)}
             ankles_true = {s: d.xpos[foot_ids[s]] for s in SIDES}
@@ -197,33 +287,39 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
                 if outcome is not None:
                     rec = outcome.record
                     summary["regenerations"].append(rec)
-                    trace.write("/regeneration", state.time, rec)
+                    # no wall-clock time in the trace (module docstring)
+                    trace.write("/regeneration", state.time,
+                                {**rec, **dict.fromkeys(WALL_CLOCK_FIELDS)})
+                    if rec["total_time_ms"] > budget_ms:
+                        message = (f"regeneration took {rec['total_time_ms']:.1f} ms of wall time "
+                                   f"(solve {rec['solve_time_ms']:.1f} ms), more than the "
+                                   f"{budget_ms:g} ms regeneration.latency it is simulated with; "
+                                   "results unaffected")
+                        log.warning("solver_slow at %.3f s: %s", state.time, message)
+                        summary["wall_clock_faults"].append(
+                            {"time": rec["time"], "kind": "solver_slow", "message": message})
                     if outcome.pattern is not None:
                         pattern.switch(outcome.pattern, state.time + rc.latency, rc.blend_time)
                         planned.update({fs.index: fs.duration for fs in outcome.pattern.footsteps})
+                        next_push = _refresh_pushes(pushes, pattern.footsteps)
                     else:
-                        log.warning("regeneration at %.3f s failed (%s): keeping the last pattern",
-                                    state.time, rec["status"])
-                        trace.write("/fault", state.time, {
-                            "kind": "regeneration_failed",
-                            "message": f"{rec['status']}; kept the last good pattern"})
-                        summary.setdefault("faults", []).append(
-                            {"time": rec["time"], "kind": "regeneration_failed",
-                             "message": rec["status"]})
+                        fault(state.time, *outcome.fault)
             if reference_hook is not None and k % ref_every == 0:
                 reference_hook(state.time, pattern.pattern, regenerator, est)
             if k % ref_every == 0:
+                if state_hook is not None:
+                    state_hook(state, loop)
                 _write_state(trace, state, d, robot, loop, com_true, ankles_true, forces)
                 if not summary["fell"]:
                     reason = falls.check(d)
                     if reason is not None:
                         summary.update(fell=True, fall_time=round(d.time, 6), fall_reason=reason)
-                        trace.write("/fault", d.time, {"kind": "fall", "message": reason})
+                        fault(d.time, "fall", reason)
                         stop_tick = min(n_ticks, k + round(FALL_GRACE / timing.control_period))
             if progress is not None and k % progress_every == 0:
                 progress(d.time, scenario.duration)
     finally:
-        summary["sim_time"] = round(d.time, 6)
+        summary["sim_time"] = round(sim_end, 6)
         summary["wall_time"] = round(wallclock.perf_counter() - wall_start, 3)
         summary["max_com_error"] = round(summary["max_com_error"], 6)
         summary["max_true_com_error"] = round(summary["max_true_com_error"], 6)
@@ -231,9 +327,59 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
         summary["ik_unreachable_ticks"] = loop.ik_unreachable_ticks
         summary["foot_bounces"] = steps.bounces
         summary["lift_off_chatter"] = steps.chatter
+        summary = _json_safe(summary)
         trace.close()
-        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n")
     return summary
+
+
+def _refresh_pushes(pushes, footsteps) -> float:
+    """Start times of the pushes by step from the plan (it changes only when the plan does);
+    returns the next time [s] a push starts or ends (inf: none)."""
+    by_index = {}
+    for fs in footsteps:
+        by_index.setdefault(fs.index, fs)
+    upcoming = math.inf
+    for p in pushes:
+        if not p.started:
+            fs = by_index.get(p.step) if p.step is not None else None
+            if fs is not None:   # by step and phase: follows the plan as regenerated so far
+                p.start = fs.start_time + p.phase * fs.duration
+            upcoming = min(upcoming, p.start)
+        elif not p.ended:
+            upcoming = min(upcoming, p.start + p.duration)
+    return upcoming
+
+
+def _update_push(p, t, d, m, pattern, foot_ids, pelvis_id, trace, summary) -> None:
+    """Start or end push ``p`` if its time has come at ``t`` [s]."""
+    if not p.started and t >= p.start - 1e-9:
+        ankles = {s: d.xpos[foot_ids[s]] for s in SIDES}
+        support = _SUPPORT[int(pattern.sample(t).support)]
+        stance = support if support != "double" else min(
+            SIDES, key=lambda s: abs(ankles[s][1] - d.subtree_com[pelvis_id][1]))
+        p.force_in_world = p.force_magnitude * resolve_direction(
+            p.direction, stance, d.subtree_com[pelvis_id], ankles)
+        d.xfrc_applied[m.body(body_name(p.body)).id, :3] = p.force_in_world
+        p.started = True
+        trace.write("/push", t, {"event": "start", "force": _vec(p.force_in_world),
+                                 "body": p.body})
+        summary["pushes"].append(p.as_dict())
+    elif p.started and not p.ended and t >= p.start + p.duration - 1e-9:
+        d.xfrc_applied[m.body(body_name(p.body)).id, :3] = 0.0
+        p.ended = True
+        trace.write("/push", t, {"event": "end", "force": [0.0, 0.0, 0.0], "body": p.body})
+
+
+def _json_safe(value):
+    """``value`` with every non-finite float as None (JSON has no NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: _json_safe(v) for key, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
 
 
 def _write_state(trace, state, d, robot, loop, com_true, ankles_true, forces) -> None:
@@ -243,6 +389,8 @@ def _write_state(trace, state, d, robot, loop, com_true, ankles_true, forces) ->
                                       "velocity": _vec(ref.com_velocity_in_world)})
     trace.write("/com/estimate", t, {"position": _vec(est.position_in_world),
                                      "velocity": _vec(est.velocity_in_world)})
+    # MuJoCo fills subtree_linvel only on demand (no sensor here needs it); it was all zeros
+    mujoco.mj_subtreeVel(robot.mj_model, d)
     trace.write("/com/true", t, {"position": _vec(com_true),
                                  "velocity": _vec(d.subtree_linvel[robot.pelvis_body_id])})
     trace.write("/zmp/reference", t, {"position": _vec(ref.zmp_reference_in_world)})

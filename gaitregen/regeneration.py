@@ -24,10 +24,19 @@ touchdown (the convention of :mod:`gaitregen.pattern`). ``T0`` is measured to th
 No regeneration happens before the first step's exchange, after the last step's touchdown, or
 within ``freeze_time`` before a planned touchdown until the exchange that follows it (the landing
 target and the present timing are frozen then).
+
+Faults (issue 5): :meth:`Regenerator.regenerate` never raises for what the solver or the pattern
+build does. A solver that raises, reports success with non-finite numbers, or uses
+``max_iterations`` iterations or more counts as failed like one that reports failure, and so
+does a new pattern with non-finite samples; the outcome then has no pattern (the loop keeps the
+last one) and names the fault (``RegenerationOutcome.fault``, kinds in ``FAULT_KINDS``). The
+record holds no NaN (JSON ``null`` instead) and its two wall-clock fields, ``solve_time_ms`` and
+``total_time_ms``, are the only values that differ between two runs of the same scenario.
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import logging
 import math
@@ -36,6 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from gaitregen.lip import GRAVITY
 from gaitregen.pattern import (
     SUPPORT_DOUBLE,
     SUPPORT_LEFT,
@@ -47,7 +57,6 @@ from gaitregen.pattern import (
     _correct_multibody_zmp,
     _match_multibody_com,
 )
-from gaitregen.lip import GRAVITY
 from gaitregen.scenario import SOLE_WIDTH
 
 SOLE_HALF_WIDTH = 0.5 * SOLE_WIDTH  # [m] FACTS.md §3: the sole is 0.10 m wide, ankle centred
@@ -66,7 +75,7 @@ _BLENDED = ("com_in_world", "com_velocity_in_world", "zmp_reference_in_world", "
 class _Blend:
     """Old pattern until ``start``, then a smooth blend into ``new`` over ``duration``."""
 
-    __slots__ = ("old", "new", "start", "duration", "footsteps")
+    __slots__ = ("duration", "footsteps", "new", "old", "start")
 
     def __init__(self, old, new, start: float, duration: float):
         self.old, self.new, self.start, self.duration = old, new, start, duration
@@ -135,9 +144,20 @@ class PresentStep:
 
 
 def present_step(pattern: GaitPattern, t: float) -> PresentStep | None:
-    for i, (start, end) in enumerate(exchange_times(pattern)):
+    """The LIP step ``t`` [s] lies in, or None (before the first, after the last).
+
+    Bisection: the steps of a plan follow one another, so their starts and ends both increase;
+    the first step ending after ``t`` is then the only candidate (O(log n): called every
+    reference period, and an hour's plan has 3600 steps).
+    """
+    steps = pattern.footsteps
+    half = 0.5 * pattern.parameters.double_support_time
+    i = bisect.bisect_right(steps, t, key=lambda fs: fs.touchdown_time + half)
+    if i < len(steps):
+        fs = steps[i]
+        start, end = fs.start_time - half, fs.touchdown_time + half
         if start <= t < end:
-            return PresentStep(i, pattern.footsteps[i], start, end)
+            return PresentStep(i, fs, start, end)
     return None
 
 
@@ -162,12 +182,41 @@ def frozen_reason(pattern: GaitPattern, t: float, freeze_time: float,
 
 
 # ---- the regenerator -------------------------------------------------------------------------
+WALL_CLOCK_FIELDS = ("solve_time_ms", "total_time_ms")
+"""The record's wall-clock fields [ms]: machine-dependent, kept out of the trace."""
+
+FAULT_KINDS = {
+    "solver_failed": "the solver reported failure (status says why)",
+    "solver_nan": "the solver returned non-finite numbers",
+    "solver_input_nan": "the optimisation's input (the COM estimate) was not finite",
+    "solver_exception": "the solver raised an exception",
+    "solver_iteration_limit": "the solver used regeneration.max_iterations iterations or more",
+    "pattern_failed": "the new pattern could not be built or is not finite",
+}
+"""/fault kinds of a failed regeneration -> meaning; the last pattern is kept for all."""
+
+# status prefix -> kind (statuses written here and by gaitregen.optimizer); first match wins
+_STATUS_KINDS = (("solver raised", "solver_exception"), ("non-finite input", "solver_input_nan"),
+                 ("non-finite", "solver_nan"), ("iteration limit", "solver_iteration_limit"),
+                 ("pattern build failed", "pattern_failed"))
+
+
+def fault_kind(status: str) -> str:
+    """The ``FAULT_KINDS`` key of a failed regeneration's status."""
+    return next((kind for prefix, kind in _STATUS_KINDS if status.startswith(prefix)),
+                "solver_failed")
+
+
 @dataclass
 class RegenerationOutcome:
-    """One regeneration: the record for the trace and summary, and the new pattern (or None)."""
+    """One regeneration: the record for the trace and summary, and the new pattern (or None).
+
+    ``fault``: ``(kind, message)`` when no new pattern came out (kind in ``FAULT_KINDS``).
+    """
 
     record: dict
     pattern: GaitPattern | None
+    fault: tuple[str, str] | None = None
 
 
 class Regenerator:
@@ -204,6 +253,7 @@ class Regenerator:
         self.last_time = -math.inf
         self.solver = config.solver
         self.fallback = getattr(config, "fallback_to_ipopt", True)
+        self.max_iterations = getattr(config, "max_iterations", None)   # [iterations] or None
 
     # -- trigger
     def due(self, t: float, com_error_xy, pattern: GaitPattern) -> str | None:
@@ -239,8 +289,9 @@ class Regenerator:
         """Re-plan from the estimated COM at ``t``; None when the plan is frozen at ``t``.
 
         ``pattern`` is the latest plan (references and footsteps come from it), ``com_*`` the
-        estimate in the world frame [m], [m/s]. Never raises on a solver failure: the outcome
-        then has no pattern and its record says why.
+        estimate in the world frame [m], [m/s]. Never raises for a failed, non-finite, raising
+        or over-long solve or pattern build (module docstring): the outcome then has no pattern,
+        its record's status says why and ``fault`` names the kind.
         """
         if frozen_reason(pattern, t, getattr(self.config, "freeze_time", 0.1),
                          self.config.lower_bounds[0]) is not None:
@@ -253,18 +304,17 @@ class Regenerator:
         solution = self._solve(state)
         if solution.success and self.continuation:
             self._previous = (present.footstep.index, solution.v, t)
-        if solution.success:
-            self.last_success = t
         record = {
-            "time": round(t, 6), "reason": reason, "com_position": [float(v) for v in com_position[:2]],
-            "com_velocity": [float(v) for v in com_velocity[:2]],
+            "time": round(t, 6), "reason": reason, "com_position": _numbers(com_position[:2]),
+            "com_velocity": _numbers(com_velocity[:2]),
             "step": present.footstep.index,
-            "state": {"y0": state.y0, "yd0": state.yd0, "x0": state.x0, "xd0": state.xd0,
-                      "stance_y": state.stance_y, "stance_side": state.stance_side},
-            "T": [float(v) for v in solution.T], "step_length": float(solution.step_length),
-            "lip_footsteps_y": [float(solution.foot1_y), float(solution.foot2_y)],
+            "state": {"y0": _number(state.y0), "yd0": _number(state.yd0),
+                      "x0": _number(state.x0), "xd0": _number(state.xd0),
+                      "stance_y": _number(state.stance_y), "stance_side": state.stance_side},
+            "T": _numbers(solution.T), "step_length": _number(solution.step_length),
+            "lip_footsteps_y": _numbers((solution.foot1_y, solution.foot2_y)),
             "status": solution.status, "iterations": solution.iterations,
-            "solver": solution.solver, "cost": float(solution.cost),
+            "solver": solution.solver, "cost": _number(solution.cost),
             "solve_time_ms": round(solution.solve_time_s * 1e3, 4),
         }
         new = None
@@ -275,11 +325,22 @@ class Regenerator:
             try:
                 new = self._pattern(t, pattern, present, stance, solution, feet_y, com_position,
                                     com_velocity)
-            except Exception as error:   # never crash the loop: keep the last good pattern
+            except Exception as error:   # noqa: BLE001 - never crash the loop: keep the last one
                 log.warning("regeneration at %.3f s: pattern build failed: %s", t, error)
-                record["status"] = f"pattern build failed: {error}"
+                record["status"] = f"pattern build failed: {type(error).__name__}: {error}"
+            else:
+                bad = _non_finite_field(new)
+                if bad is not None:
+                    record["status"] = f"pattern build failed: non-finite values in {bad}"
+                    new = None
+        fault = None
+        if new is not None:
+            self.last_success = t   # a new pattern is on its way (wait_for_blend)
+        else:
+            fault = (fault_kind(record["status"]),
+                     f"{record['status']}; solver {record['solver']}; kept the last pattern")
         record["total_time_ms"] = round((wallclock.perf_counter() - wall_start) * 1e3, 4)
-        return RegenerationOutcome(record, new)
+        return RegenerationOutcome(record, new, fault)
 
     def problem_state(self, t: float, pattern: GaitPattern, com_position, com_velocity, zmp=None):
         """The optimisation's input a regeneration at ``t`` would use (None when frozen)."""
@@ -300,23 +361,54 @@ class Regenerator:
             T0 = previous[1][0] - (self._now - previous[2])
             start = (min(max(T0, self.config.lower_bounds[0]), self.config.upper_bounds[0]),
                      *previous[1][1:])
-            solution = self.optimizer.solve(state, solver=self.solver, x0=start)
+            solution = self._checked(self.optimizer, state, self.solver, x0=start)
             if not solution.success:
                 solution = None
         if solution is None:
-            solution = self.optimizer.solve(state, solver=self.solver)
+            solution = self._checked(self.optimizer, state, self.solver)
         if not solution.success and self.fallback and self.solver != "ipopt":
-            retry = self.optimizer.solve(state, solver="ipopt")
+            retry = self._checked(self.optimizer, state, "ipopt")
             if retry.success:
                 return retry
         if not solution.success and self.unconstrained is not None:
-            paper = self.unconstrained.solve(state, solver=self.solver)
+            paper = self._checked(self.unconstrained, state, self.solver)
             if not paper.success and self.fallback and self.solver != "ipopt":
-                paper = self.unconstrained.solve(state, solver="ipopt")
+                paper = self._checked(self.unconstrained, state, "ipopt")
             if paper.success:
                 return dataclasses.replace(
                     paper, status=f"ok (width limits infeasible: {solution.status}; paper's "
                                   f"optimum, footsteps clamped)")
+        return solution
+
+    def _checked(self, optimizer, state, solver: str, **options):
+        """``optimizer.solve``, never raising; a solution counts as successful only when the
+        solver says so, every number the new pattern uses is finite, and it took fewer than
+        ``max_iterations`` iterations (where the solver reports them)."""
+        from gaitregen.optimizer import Solution
+
+        try:
+            solution = optimizer.solve(state, solver=solver, **options)
+        except Exception as error:   # noqa: BLE001 - a solver bug must not stop the closed loop
+            log.warning("solver %s raised %s: %s", solver, type(error).__name__, error)
+            nan = math.nan
+            return Solution(T=(nan, nan, nan), step_length=nan, y1=nan, y2=nan, foot1_y=nan,
+                            foot2_y=nan, xd2=nan, cost=nan, success=False, iterations=None,
+                            status=f"solver raised {type(error).__name__}: {error}",
+                            solve_time_s=0.0, solver=solver)
+        if not solution.success:
+            return solution
+        used = (*solution.T, solution.step_length, solution.foot1_y, solution.foot2_y)
+        if not all(math.isfinite(float(v)) for v in used):
+            return dataclasses.replace(
+                solution, success=False,
+                status=f"non-finite solution reported as {solution.status!r}: "
+                       f"T = {_numbers(solution.T)}, x_SL = {_number(solution.step_length)}")
+        limit = self.max_iterations
+        if limit is not None and solution.iterations is not None and solution.iterations >= limit:
+            return dataclasses.replace(
+                solution, success=False,
+                status=f"iteration limit: {solution.iterations} iterations, "
+                       f"regeneration.max_iterations = {limit}")
         return solution
 
     def planned_footsteps_y(self, solution, stance_y: float, side: float) -> tuple[float, float]:
@@ -340,11 +432,11 @@ class Regenerator:
         ref = pattern.sample(t)
         stance = np.array((ref.l_ankle_in_world if fs.stance_foot == "left"
                            else ref.r_ankle_in_world)[:2], dtype=float)
-        times = exchange_times(pattern)
+        half = 0.5 * pattern.parameters.double_support_time   # exchange_times(), for two steps
         e1 = present.exchange_end
-        e2 = times[present.position + 1][1]
-        e3 = (times[present.position + 2][1] if present.position + 2 < len(steps)
-              else e2 + self.config.t_ref)
+        e2 = nxt.touchdown_time + half
+        e3 = (steps[present.position + 2].touchdown_time + half
+              if present.position + 2 < len(steps) else e2 + self.config.t_ref)
         landing1 = np.array(fs.landing_in_world)
         landing2 = np.array(nxt.landing_in_world)
         s1, s3 = pattern.sample(e1), pattern.sample(e3)
@@ -427,7 +519,7 @@ class Regenerator:
         dt = pattern.dt
         end_needed = new_steps[-1].touchdown_time + p.weight_shift_time + p.settle_time
         end = end_needed
-        count = int(round((end - t) / dt)) + 1
+        count = round((end - t) / dt) + 1
         time = t + np.arange(count) * dt
         ref = pattern.sample(t)
         feet = {"left": np.array(ref.l_ankle_in_world, dtype=float),
@@ -462,6 +554,22 @@ class Regenerator:
             footsteps=tuple(old_steps[:i]) + tuple(new_steps),
             multibody_zmp_in_world=mb_zmp, multibody_com_in_world=mb_com,
             steady_lip_com_in_world=np.full((count, 2), np.nan), parameters=p)
+
+
+def _number(value) -> float | None:
+    """A float for the record, None (JSON null) if not finite."""
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _numbers(values) -> list[float | None]:
+    return [_number(v) for v in values]
+
+
+def _non_finite_field(pattern: GaitPattern) -> str | None:
+    """The first array the loop follows that holds a non-finite value, or None."""
+    return next((name for name in _BLENDED
+                 if not np.isfinite(getattr(pattern, name)).all()), None)
 
 
 def lip_plan(com_height, y0, yd0, x0, xd0, T, step_length, dy3, yd3):

@@ -1,0 +1,60 @@
+"""Determinism with regeneration and a push (issue 5 item 2): the same scenario and seed give a
+byte-identical trace and summary.json, wall-clock values aside.
+
+push_stepping cut to 7 s with its push in step 3 (so it is not the last step, where the plan is
+frozen): regenerations that fail and ones that succeed and switch the pattern, ~1.5 s per run.
+The run without regeneration is tests/test_experiments.py::test_same_scenario_same_trace.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+
+from gaitregen.experiment import WALL_CLOCK_SUMMARY_KEYS, run_experiment
+from gaitregen.regeneration import WALL_CLOCK_FIELDS
+from gaitregen.scenario import load_scenario
+from gaitregen.trace import read_trace
+
+# the machine-dependent values of summary.json (json.dumps(indent=2) layout): numbers, and the
+# wall_clock_faults list, empty or not
+_MASKS = [re.compile(rf'("{key}": )-?[0-9.eE+-]+')
+          for key in ("wall_time", *WALL_CLOCK_FIELDS)]
+_MASKS.append(re.compile(r'("wall_clock_faults": )\[(\]|.*?\n  \])', re.DOTALL))
+
+
+def _masked(text: str) -> str:
+    for mask in _MASKS:
+        text = mask.sub(r"\1<wall clock>", text)
+    return text
+
+
+def test_masks_cover_the_wall_clock_keys():
+    assert set(WALL_CLOCK_SUMMARY_KEYS) == {"wall_time", "wall_clock_faults"}
+    text = ('{\n  "wall_time": 1.25,\n  "regenerations": [\n    {\n      "solve_time_ms": 0.1,\n'
+            '      "total_time_ms": 12.5,\n      "cost": 3.0\n    }\n  ],\n'
+            '  "wall_clock_faults": [\n    {\n      "time": 4.0\n    }\n  ],\n  "fell": false\n}')
+    assert _masked(text) == (
+        '{\n  "wall_time": <wall clock>,\n  "regenerations": [\n    {\n'
+        '      "solve_time_ms": <wall clock>,\n      "total_time_ms": <wall clock>,\n'
+        '      "cost": 3.0\n    }\n  ],\n  "wall_clock_faults": <wall clock>,\n  "fell": false\n}')
+
+
+def test_same_pushed_scenario_with_regeneration_same_trace_and_summary(tmp_path):
+    scenario = load_scenario("experiments/push_stepping.toml", ["push.0.step=3"])
+    scenario = dataclasses.replace(scenario, duration=7.0, pushes=scenario.pushes[:1])
+    a, b = tmp_path / "a", tmp_path / "b"
+    summary = run_experiment(scenario, a)
+    run_experiment(scenario, b)
+
+    statuses = [r["status"] for r in summary["regenerations"]]
+    assert any(s.startswith("ok") for s in statuses), statuses        # patterns switched
+    assert any(not s.startswith("ok") for s in statuses), statuses    # and some were kept
+    text_a, text_b = ((d / "summary.json").read_text() for d in (a, b))
+    assert _masked(text_a) == _masked(text_b)
+    assert (a / "trace.mcap").read_bytes() == (b / "trace.mcap").read_bytes()
+    # the trace holds no wall-clock value: the regenerations' timings are unset there
+    regenerations = read_trace(a / "trace.mcap")["/regeneration"]
+    assert len(regenerations) == len(statuses)
+    assert all(m[key] is None for _, m in regenerations for key in WALL_CLOCK_FIELDS)
+    assert all(r[key] is not None for r in summary["regenerations"] for key in WALL_CLOCK_FIELDS)
