@@ -305,8 +305,24 @@ class TraceData:
 
     @property
     def regenerations(self) -> list[tuple[float, dict[str, Any]]]:
-        """``/regeneration`` messages as (log time [s], message)."""
-        return list(self.topics.get("/regeneration", []))
+        """``/regeneration`` messages as (log time [s], message).
+
+        The trace leaves the wall-clock fields (``solve_time_ms``, ``total_time_ms``) unset so
+        that it is deterministic; they are filled from the run's ``summary.json`` beside it when
+        that has the same regenerations.
+        """
+        messages = [(t, dict(m)) for t, m in self.topics.get("/regeneration", [])]
+        summary_path = self.path.with_name("summary.json")
+        try:
+            records = json.loads(summary_path.read_text()).get("regenerations", [])
+        except (OSError, ValueError, AttributeError):
+            return messages
+        if len(records) == len(messages):
+            for (_, m), record in zip(messages, records):
+                for key in ("solve_time_ms", "total_time_ms"):
+                    if m.get(key) is None and isinstance(record.get(key), (int, float)):
+                        m[key] = record[key]
+        return messages
 
     @cached_property
     def pushes(self) -> list[Push]:

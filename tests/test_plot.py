@@ -292,3 +292,21 @@ def test_trace_error_is_raised_for_a_truncated_file(trace_path, tmp_path):
     truncated.write_bytes(trace_path.read_bytes()[:20000])
     with pytest.raises(TraceError, match="truncated.mcap"):
         TraceData.load(truncated)
+
+
+def test_regeneration_wall_times_come_from_the_summary_beside_the_trace(tmp_path):
+    import json
+
+    # gaitregen run leaves the wall-clock fields out of /regeneration (determinism)
+    topics = {"/regeneration": [(0.35, {"time": 0.35, "status": "ok"}),
+                                (0.75, {"time": 0.75, "status": "ok"})]}
+    records = [{"time": 0.35, "solve_time_ms": 0.03, "total_time_ms": 20.0},
+               {"time": 0.75, "solve_time_ms": 0.04, "total_time_ms": 21.0}]
+    (tmp_path / "summary.json").write_text(json.dumps({"regenerations": records}))
+    filled = TraceData(tmp_path / "trace.mcap", topics, {}).regenerations
+    assert [(m["solve_time_ms"], m["total_time_ms"]) for _, m in filled] == [(0.03, 20.0),
+                                                                              (0.04, 21.0)]
+    # the summary of another run (a different count) is not used
+    (tmp_path / "summary.json").write_text(json.dumps({"regenerations": records[:1]}))
+    assert all("solve_time_ms" not in m
+               for _, m in TraceData(tmp_path / "trace.mcap", topics, {}).regenerations)
