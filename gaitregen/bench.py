@@ -126,13 +126,16 @@ def format_table(result: dict) -> str:
     lines = []
     s = result.get("solver")
     if s:
-        lines += [f"solver ({s['states']} states from pushed runs)",
-                  f"  reference {s['reference']['name']:>14}: median {s['reference']['median_ms']:.3f} ms,"
-                  f" p99 {s['reference']['p99_ms']:.3f} ms, failures {s.get('reference_failures')}",
-                  f"  fast {s['fast']['name']:>19}: median {s['fast']['median_ms']:.4f} ms,"
-                  f" p99 {s['fast']['p99_ms']:.4f} ms, failures {s['fast_failures']}",
-                  f"  speedup (median) {s['speedup_median']:.1f}x, max relative cost gap "
-                  f"{s['max_rel_cost_gap']:.2e}"]
+        ref, fast = s["reference"], s["fast"]
+        lines += [
+            f"solver ({s['states']} states from pushed runs)",
+            (f"  reference {ref['name']:>14}: median {ref['median_ms']:.3f} ms, "
+             f"p99 {ref['p99_ms']:.3f} ms, failures {s.get('reference_failures')}"),
+            (f"  fast {fast['name']:>19}: median {fast['median_ms']:.4f} ms, "
+             f"p99 {fast['p99_ms']:.4f} ms, failures {s['fast_failures']}"),
+            (f"  speedup (median) {s['speedup_median']:.1f}x, max relative cost gap "
+             f"{s['max_rel_cost_gap']:.2e}"),
+        ]
     r = result.get("regeneration")
     if r:
         lines.append(f"regeneration ({r['samples']} samples): median {r['median_ms']:.2f} ms, "

@@ -276,3 +276,20 @@ def test_usage_errors_exit_2_in_one_line(workdir, capsys, argv):
 def test_help_exits_0(capsys):
     code, out, _ = run_main(capsys, "run", "--help")
     assert code == 0 and "--set KEY=VALUE" in out
+
+
+def test_bench_table_shows_every_part():
+    from gaitregen.bench import format_table
+
+    text = format_table({
+        "solver": {"states": 2000, "reference": {"name": "ipopt", "median_ms": 2.5, "p99_ms": 6.0},
+                   "fast": {"name": "sqp", "median_ms": 0.03, "p99_ms": 0.4},
+                   "speedup_median": 85.0, "max_rel_cost_gap": 1e-12, "fast_failures": 3,
+                   "reference_failures": 3},
+        "regeneration": {"samples": 200, "median_ms": 25.0, "p99_ms": 28.0},
+        "closed_loop": {"scenario": "push_stepping", "sim_time": 14.9, "realtime_factor": 6.7,
+                        "physics_only_realtime_factor": 43.0, "overhead_ratio": 6.5}})
+    for needle in ("2000 states", "median 2.500 ms", "median 0.0300 ms", "85.0x",
+                   "regeneration (200 samples): median 25.00 ms", "6.7x real time",
+                   "overhead ratio 6.50"):
+        assert needle in text, needle

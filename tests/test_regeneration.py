@@ -111,7 +111,7 @@ def test_frozen_before_touchdown_and_outside_stepping(planner, regenerator):
     assert frozen_reason(pattern, 0.5, 0.1) == "not stepping"
     position, velocity = _pattern_state(pattern, late)
     assert regenerator.regenerate(late, pattern, position, velocity) is None
-    start, end = exchange_times(pattern)[2]
+    _, end = exchange_times(pattern)[2]
     assert frozen_reason(pattern, end - 0.2, 0.1, 0.3) is not None   # T0 bound (eq. 4)
 
 
