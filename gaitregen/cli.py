@@ -16,6 +16,7 @@ import datetime
 import importlib
 import logging
 import math
+import os
 import sys
 import time
 import traceback
@@ -75,6 +76,9 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, metavar="DIR",
                      help="output directory, new or empty (default: runs/<name>-<UTC time>)")
     run.add_argument("--seed", type=_seed, metavar="N", help="override the scenario's seed")
+    run.add_argument("--viewer", action="store_true",
+                     help="run in real time in MuJoCo's passive viewer; mouse pushes (Ctrl + "
+                     "right-drag on a body) are recorded on /push")
     run.set_defaults(handler=_run)
 
     view = commands.add_parser("view", parents=[common], help="show a trace in Rerun",
@@ -171,15 +175,28 @@ def _run(args: argparse.Namespace) -> int:
             return _bad_input(f"--out {out_dir}: directory is not empty; remove it or choose "
                               "another (runs are never overwritten)")
 
+    if getattr(args, "viewer", False) and sys.platform.startswith("linux") and not (
+            os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        return _bad_input("--viewer: no display (DISPLAY is not set); run without --viewer "
+                          "and look at the trace with gaitregen view / render")
+
     progress = _Progress(enabled=sys.stderr.isatty())
     wall_start = time.monotonic()
     try:
         try:
             run_experiment = importlib.import_module("gaitregen.experiment").run_experiment
+            live = None
+            if getattr(args, "viewer", False):
+                live = importlib.import_module("gaitregen.live").LiveViewer()
             out_dir.mkdir(parents=True, exist_ok=True)
-            summary = run_experiment(scenario, out_dir, progress=progress)
+            if live is None:
+                summary = run_experiment(scenario, out_dir, progress=progress)
+            else:
+                summary = run_experiment(scenario, out_dir, progress=progress, state_hook=live)
         finally:
             progress.finish()
+            if live is not None:
+                live.close()
     except KeyboardInterrupt:
         trace = out_dir / "trace.mcap"
         kept = f"the trace of what was simulated is in {trace}" if trace.exists() else \

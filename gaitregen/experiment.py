@@ -161,8 +161,9 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
 
     progress(sim_time, total) is called about every 0.5 s of simulated time,
     reference_hook(time, pattern, regenerator, estimate) and state_hook(tick_state, loop) every
-    reference period (benchmarks). Faults inside the loop are recorded, not raised (module
-    docstring). On KeyboardInterrupt the trace and summary of what was simulated are written,
+    reference period (benchmarks, the live viewer). state_hook may return (event, force [N] (3,),
+    body) tuples for pushes it applied itself ("start"/"end"); they go to /push and the
+    summary's pushes. Faults inside the loop are recorded, not raised (module docstring). On KeyboardInterrupt the trace and summary of what was simulated are written,
     then the interrupt propagates.
     """
     out_dir = Path(out_dir)
@@ -308,7 +309,15 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
                 reference_hook(state.time, pattern.pattern, regenerator, est)
             if k % ref_every == 0:
                 if state_hook is not None:
-                    state_hook(state, loop)
+                    # a hook may report external pushes it applied (the live viewer's mouse)
+                    for event, force, body in state_hook(state, loop) or ():
+                        trace.write("/push", state.time, {"event": event, "force": list(force),
+                                                          "body": body})
+                        if event == "start":
+                            summary["pushes"].append({
+                                "start": round(state.time, 6), "duration": None,
+                                "force": [round(float(f), 6) for f in force], "impulse": None,
+                                "step": None, "body": body, "source": "viewer"})
                 _write_state(trace, state, d, robot, loop, com_true, ankles_true, forces)
                 if not summary["fell"]:
                     reason = falls.check(d)
