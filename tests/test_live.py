@@ -50,7 +50,7 @@ def test_a_mouse_push_reaches_the_robot_and_is_recorded(tmp_path):
     quiet = run_experiment(scenario, tmp_path / "quiet")
     pushed_y = read_trace(tmp_path / "run" / "trace.mcap")["/com/true"]
     quiet_y = read_trace(tmp_path / "quiet" / "trace.mcap")["/com/true"]
-    t_after = [i for i, (t, _) in enumerate(pushed_y) if t >= 1.8][0]
+    t_after = next(i for i, (t, _) in enumerate(pushed_y) if t >= 1.8)
     assert pushed_y[t_after][1]["position"][1] - quiet_y[t_after][1]["position"][1] > 0.005
     assert quiet["pushes"] == []
     # paced to simulated time: with a frozen clock it sleeps the simulated time ahead
