@@ -150,15 +150,13 @@ def _bench(args: argparse.Namespace) -> int:
     parts = tuple(args.only) if args.only else ("solver", "regeneration", "closed_loop")
     say = None if args.json else (lambda text: print(f"gaitregen bench: {text} ...",
                                                      file=sys.stderr))
-    try:
+
+    def work() -> int:
         result = bench.run_bench(parts, progress=say)
-    except KeyboardInterrupt:
-        print("gaitregen: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except Exception as error:  # noqa: BLE001 - the CLI's last resort: report, exit 1
-        return _internal_error(args, error)
-    print(json.dumps(result, indent=2) if args.json else bench.format_table(result))
-    return EXIT_OK
+        print(json.dumps(result, indent=2) if args.json else bench.format_table(result))
+        return EXIT_OK
+
+    return _guarded(args, work)
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -245,6 +243,17 @@ def _bad_input(message: str) -> int:
     return EXIT_BAD_INPUT
 
 
+def _guarded(args: argparse.Namespace, work: Callable[[], int]) -> int:
+    """Run a command's work: Ctrl-C exits 130, any other exception is reported (exit 1)."""
+    try:
+        return work()
+    except KeyboardInterrupt:
+        print("gaitregen: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as error:  # noqa: BLE001 - the CLI's last resort: report, exit 1
+        return _internal_error(args, error)
+
+
 def _internal_error(args: argparse.Namespace, error: Exception) -> int:
     if args.debug:
         traceback.print_exc()
@@ -283,7 +292,8 @@ def _view(args: argparse.Namespace) -> int:
     """``view TRACE [--save FILE.rrd]``: exit 2 for a missing or unreadable trace."""
     if args.save is not None and args.save.is_dir():
         return _bad_input(f"--save {args.save}: is a directory; give a FILE.rrd")
-    try:
+
+    def work() -> int:
         trace = importlib.import_module("gaitregen.trace")
         view = importlib.import_module("gaitregen.view")
         try:
@@ -296,12 +306,9 @@ def _view(args: argparse.Namespace) -> int:
         except view.ViewerError as error:
             print(f"gaitregen: error: {error}", file=sys.stderr)
             return EXIT_INTERNAL_ERROR
-    except KeyboardInterrupt:
-        print("gaitregen: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except Exception as error:  # noqa: BLE001 - the CLI's last resort: report, exit 1
-        return _internal_error(args, error)
-    return EXIT_OK
+        return EXIT_OK
+
+    return _guarded(args, work)
 
 
 def _plot(args: argparse.Namespace) -> int:
@@ -313,7 +320,8 @@ def _plot(args: argparse.Namespace) -> int:
                           "trace(s); give one per trace or none")
     if args.out is not None and args.out.exists() and not args.out.is_dir():
         return _bad_input(f"--out {args.out}: exists and is not a directory")
-    try:
+
+    def work() -> int:
         trace = importlib.import_module("gaitregen.trace")
         plot = importlib.import_module("gaitregen.plot")
         try:
@@ -323,12 +331,9 @@ def _plot(args: argparse.Namespace) -> int:
         out_dir = args.out if args.out is not None else traces[0].path.parent
         for path in plot.write_figures(traces, out_dir, args.labels):
             print(path)
-    except KeyboardInterrupt:
-        print("gaitregen: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except Exception as error:  # noqa: BLE001 - the CLI's last resort: report, exit 1
-        return _internal_error(args, error)
-    return EXIT_OK
+        return EXIT_OK
+
+    return _guarded(args, work)
 
 
 def _render(args: argparse.Namespace) -> int:
@@ -340,7 +345,8 @@ def _render(args: argparse.Namespace) -> int:
     if args.overrides and not is_scenario:
         return _bad_input(f"--set: only applies to a scenario (.toml), not to the trace {source}")
     progress = _Progress(enabled=sys.stderr.isatty())
-    try:
+
+    def work() -> int:
         trace = importlib.import_module("gaitregen.trace")
         render = importlib.import_module("gaitregen.render")
         try:
@@ -361,13 +367,10 @@ def _render(args: argparse.Namespace) -> int:
         except render.RenderError as error:
             print(f"gaitregen: error: {error}", file=sys.stderr)
             return EXIT_INTERNAL_ERROR
-    except KeyboardInterrupt:
-        print("gaitregen: interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except Exception as error:  # noqa: BLE001 - the CLI's last resort: report, exit 1
-        return _internal_error(args, error)
-    print(f"{args.out} ({frames} frames at {args.fps:g} fps)")
-    return EXIT_OK
+        print(f"{args.out} ({frames} frames at {args.fps:g} fps)")
+        return EXIT_OK
+
+    return _guarded(args, work)
 
 
 def _default_out_dir(name: str) -> Path:
