@@ -40,6 +40,7 @@ import bisect
 import dataclasses
 import logging
 import math
+import re
 import time as wallclock
 from dataclasses import dataclass
 
@@ -366,7 +367,8 @@ class Regenerator:
                 solution = None
         if solution is None:
             solution = self._checked(self.optimizer, state, self.solver)
-        if not solution.success and self.fallback and self.solver != "ipopt":
+        if (not solution.success and self.fallback and self.solver != "ipopt"
+                and _width_violation(solution.status) < HOPELESS_VIOLATION):
             retry = self._checked(self.optimizer, state, "ipopt")
             if retry.success:
                 return retry
@@ -570,6 +572,22 @@ def _non_finite_field(pattern: GaitPattern) -> str | None:
     """The first array the loop follows that holds a non-finite value, or None."""
     return next((name for name in _BLENDED
                  if not np.isfinite(getattr(pattern, name)).all()), None)
+
+
+HOPELESS_VIOLATION = 1e-3  # [m] the fast solver ended this far outside the width limits: the
+#                          problem has no solution and IPOPT is not tried (measured on the 3125
+#                          states of `gaitregen bench`: IPOPT solved none of the 807 the fast
+#                          solver failed on, all of them with such violations)
+_VIOLATION = re.compile(r"width violation ([0-9.eE+-]+)")
+
+
+def _width_violation(status: str) -> float:
+    """The violation [s or m] in a fast-solver failure status, 0 if it names none."""
+    match = _VIOLATION.search(status or "")
+    try:
+        return float(match.group(1)) if match else 0.0
+    except ValueError:
+        return 0.0
 
 
 def lip_plan(com_height, y0, yd0, x0, xd0, T, step_length, dy3, yd3):
