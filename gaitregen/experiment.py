@@ -60,6 +60,7 @@ from gaitregen.trace import TraceWriter
 log = logging.getLogger("gaitregen")
 
 FALL_GRACE = 0.5          # [s] simulated after a detected fall, so the trace shows it
+MAX_LOGGED_FAULTS = 3     # faults of one kind shown on the console per run (all are recorded)
 PROGRESS_INTERVAL = 0.5   # [s] of simulated time between progress callbacks
 _SUPPORT = {SUPPORT_DOUBLE: "double", SUPPORT_LEFT: "left", SUPPORT_RIGHT: "right"}
 
@@ -217,8 +218,19 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
     next_push = _refresh_pushes(pushes, pattern.footsteps)
     trace = TraceWriter(out_dir / "trace.mcap", metadata)
 
+    logged = {}   # fault kind -> times logged at WARNING
+
     def fault(time: float, kind: str, message: str) -> None:
-        log.warning("%s at %.3f s: %s", kind, time, message)
+        # every fault goes to the trace and the summary; the console gets the first few of
+        # each kind (a pushed run can fail ~40 regenerations in a row), the rest at DEBUG
+        count = logged.get(kind, 0)
+        logged[kind] = count + 1
+        if count < MAX_LOGGED_FAULTS or kind == "fall":
+            log.warning("%s at %.3f s: %s", kind, time, message)
+            if count == MAX_LOGGED_FAULTS - 1 and kind != "fall":
+                log.warning("further %s faults are in the trace and summary.json only", kind)
+        else:
+            log.debug("%s at %.3f s: %s", kind, time, message)
         trace.write("/fault", time, {"kind": kind, "message": message})
         summary["faults"].append({"time": round(time, 6), "kind": kind, "message": message})
 
