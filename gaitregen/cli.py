@@ -395,9 +395,14 @@ def _summary_text(scenario: Scenario, summary: dict[str, Any], out_dir: Path,
     speed = f" ({sim_s / wall_s:.1f}x real time)" if sim_s and wall_s else ""
     steps = len(summary.get("steps", []))
     com_error = _number(summary.get("max_com_error"))
+    regenerations = summary.get("regenerations") or []
+    used = sum(1 for r in regenerations if str(r.get("status", "")).startswith("ok"))
+    faults = [f for f in summary.get("faults") or [] if f.get("kind") != "fall"]
+    extra = (f", regenerations: {used} used of {len(regenerations)}" if regenerations else "") \
+        + (f", faults: {len(faults)}" if faults else "")
     return "\n".join([
         f"{scenario.name} (seed {scenario.seed}): {outcome}",
-        f"  steps: {steps}, max COM error: {com_error} m",
+        f"  steps: {steps}, max COM error: {com_error} m{extra}",
         f"  simulated {_number(sim_s)} s in {_number(wall_s)} s{speed}",
         f"  output: {out_dir}",
     ])
