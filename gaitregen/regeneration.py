@@ -238,6 +238,7 @@ class Regenerator:
         self.last_commanded = max(self.commanded, default=0)
         self.extra_steps = getattr(config, "extra_steps", EXTRA_STEPS)
         self.sagittal = getattr(config, "sagittal", True)
+        self.timing = getattr(config, "timing", True)
         self.pivot = getattr(config, "pivot", "ankle")
         self.unconstrained = unconstrained   # paper's problem without width limits, or None
         self.continuation = getattr(config, "continuation", True)
@@ -351,9 +352,30 @@ class Regenerator:
         return self._state(t, pattern, present_step(pattern, t), com_position, com_velocity,
                            zmp)[0]
 
+    def _position_only(self, state):
+        """The comparison variant without timing: eq. (7)'s footsteps at the nominal step times
+        (T0 = the planned remaining time, T1 = T2 = T_ref) and the reference step length; the
+        footsteps are then kept inside the width limits by planned_footsteps_y."""
+        from gaitregen.optimizer import Solution
+
+        started = wallclock.perf_counter()
+        v = (state.planned_remaining_time, self.config.t_ref, self.config.t_ref,
+             state.step_length_ref)
+        report = self.optimizer.evaluate(state, v)
+        values = (*v, report["foot1_y"], report["foot2_y"])
+        ok = all(math.isfinite(float(x)) for x in values)
+        return Solution(T=tuple(v[:3]), step_length=v[3], y1=report["y1"], y2=report["y2"],
+                        foot1_y=report["foot1_y"], foot2_y=report["foot2_y"],
+                        xd2=report["xd2"], cost=report["cost"],
+                        status="ok (position only)" if ok else "non-finite", success=ok,
+                        iterations=0, solve_time_s=wallclock.perf_counter() - started,
+                        solver="position-only")
+
     def _solve(self, state):
         """Constrained (feet apart) solve, IPOPT if the fast one fails; when the width limits
         leave no solution, optionally the paper's unconstrained optimum (feet then clamped)."""
+        if not self.timing:
+            return self._position_only(state)
         solution = None
         previous = self._previous
         if previous is not None and previous[0] == self._present_index:

@@ -251,6 +251,11 @@ class RegenerationConfig:
         "(assumed)",
         choices=("clamp", "keep"),
     )
+    timing: bool = _param(
+        True, "",
+        "optimise the step times (the paper); false = the position-only comparison: eq. (7)'s "
+        "footsteps at the nominal step times, no optimisation (ours, for experiments/README.md)",
+    )
     continuation: bool = _param(
         True, "",
         "re-planning the same step starts the solver from that step's last plan (no grid), so "

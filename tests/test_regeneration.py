@@ -154,3 +154,19 @@ def test_running_pattern_switches_after_the_latency_and_blends(planner, regenera
     assert np.max(np.abs(np.diff(com[:, 1]))) < 2e-3   # no jump at the switch [m per ms]
     after = running.sample(t + 0.2)
     assert np.allclose(after.com_in_world, new.sample(t + 0.2).com_in_world)
+
+
+def test_position_only_variant_keeps_the_timing_and_moves_the_footsteps(planner):
+    scenario, pattern, multibody, preview = planner
+    variant = dataclasses.replace(scenario, regeneration=dataclasses.replace(
+        scenario.regeneration, timing=False))
+    regenerator = build_regenerator(variant, pattern, multibody, preview)
+    t = 5.0
+    present = present_step(pattern, t)
+    position, velocity = _pattern_state(pattern, t)
+    velocity[1] -= 0.1   # away from the stance foot: a wider step catches it
+    outcome = regenerator.regenerate(t, pattern, position, velocity)
+    assert outcome.pattern is not None and outcome.record["solver"] == "position-only"
+    assert outcome.record["T"] == pytest.approx([present.exchange_end - t, 1.0, 1.0], abs=1e-9)
+    right = outcome.record["footsteps_y"][0]
+    assert right < -0.0725 - 0.01   # the right foot lands further out than planned
