@@ -144,14 +144,7 @@ def _one_pose_leg(offset, pelvis, pelvis_rot, ankle, foot):
     ry = f01 * d0 + f11 * d1 + f21 * d2
     rz = f02 * d0 + f12 * d1 + f22 * d2
 
-    cos_knee = (rx * rx + ry * ry + rz * rz - _A_SQ - _B_SQ) / _TWO_AB
-    # np.clip(x, -1, 1) for floats (NaN passes through, as in numpy)
-    knee = math.acos(1.0 if cos_knee > 1.0 else max(cos_knee, -1.0))
-    c = _MINUS_A * math.sin(knee) / math.hypot(rx, rz)
-    ankle_pitch = math.atan2(rz, rx) - math.acos(1.0 if c > 1.0 else max(c, -1.0))
-    ankle_pitch = (ankle_pitch + math.pi) % _TWO_PI - math.pi   # wrap to [-pi, pi)
-    cp, sp = math.cos(ankle_pitch), math.sin(ankle_pitch)
-    ankle_roll = math.atan2(ry, -sp * rx + cp * rz)
+    cos_knee, knee, ankle_pitch, cp, sp, ankle_roll = _knee_and_ankle(rx, ry, rz)
 
     # thigh = pelvis^T @ foot @ Ry(-ankle_pitch) @ Rx(-ankle_roll) @ Ry(-knee), left to right
     m00 = p00 * f00 + p10 * f10 + p20 * f20
@@ -218,11 +211,10 @@ def _solve_upright_flat(pelvis, ankles):
     return [left, right], [left_ok, right_ok]
 
 
-def _upright_flat_leg(offset, pelvis, ankle):
-    """One leg of _solve_upright_flat: hip at ``offset`` [m] along the pelvis y axis."""
-    rx = pelvis[0] - ankle[0]
-    ry = pelvis[1] + offset - ankle[1]
-    rz = pelvis[2] - ankle[2]
+def _knee_and_ankle(rx, ry, rz):
+    """Steps 1-2 of the module docstring on floats, from r = hip - ankle in the foot frame [m]:
+    ``(cos_knee, knee, ankle_pitch, cos(ankle_pitch), sin(ankle_pitch), ankle_roll)`` [rad];
+    ``cos_knee > 1`` means the ankle is beyond the straight leg (knee clamped to 0)."""
     cos_knee = (rx * rx + ry * ry + rz * rz - _A_SQ - _B_SQ) / _TWO_AB
     # np.clip(x, -1, 1) for floats (NaN passes through, as in numpy)
     knee = math.acos(1.0 if cos_knee > 1.0 else max(cos_knee, -1.0))
@@ -230,7 +222,15 @@ def _upright_flat_leg(offset, pelvis, ankle):
     ankle_pitch = math.atan2(rz, rx) - math.acos(1.0 if c > 1.0 else max(c, -1.0))
     ankle_pitch = (ankle_pitch + math.pi) % _TWO_PI - math.pi   # wrap to [-pi, pi)
     cp, sp = math.cos(ankle_pitch), math.sin(ankle_pitch)
-    ankle_roll = math.atan2(ry, -sp * rx + cp * rz)
+    return cos_knee, knee, ankle_pitch, cp, sp, math.atan2(ry, -sp * rx + cp * rz)
+
+
+def _upright_flat_leg(offset, pelvis, ankle):
+    """One leg of _solve_upright_flat: hip at ``offset`` [m] along the pelvis y axis."""
+    rx = pelvis[0] - ankle[0]
+    ry = pelvis[1] + offset - ankle[1]
+    rz = pelvis[2] - ankle[2]
+    cos_knee, knee, ankle_pitch, cp, sp, ankle_roll = _knee_and_ankle(rx, ry, rz)
     # thigh = Ry(-ankle_pitch) @ Rx(-ankle_roll) @ Ry(-knee): rows 0-2 of columns 0 and 2
     cr, sr = math.cos(ankle_roll), math.sin(ankle_roll)
     ck, sk = math.cos(knee), math.sin(knee)

@@ -236,13 +236,13 @@ class Regenerator:
         self.params = params
         self.commanded = {fs.index: fs for fs in commanded_steps}
         self.last_commanded = max(self.commanded, default=0)
-        self.extra_steps = getattr(config, "extra_steps", EXTRA_STEPS)
-        self.sagittal = getattr(config, "sagittal", True)
-        self.timing = getattr(config, "timing", True)
-        self.pivot = getattr(config, "pivot", "ankle")
+        self.extra_steps = EXTRA_STEPS
+        self.sagittal = config.sagittal
+        self.timing = config.timing
+        self.pivot = config.pivot
         self.unconstrained = unconstrained   # paper's problem without width limits, or None
-        self.continuation = getattr(config, "continuation", True)
-        self.wait_for_blend = getattr(config, "wait_for_blend", True)
+        self.continuation = config.continuation
+        self.wait_for_blend = config.wait_for_blend
         self.last_success = None     # [s] trigger time of the last regeneration that succeeded
         self._previous = None        # (step index, v, time) of the last successful plan
         self._present_index = None
@@ -254,7 +254,7 @@ class Regenerator:
         self.multibody_passes = multibody_passes
         self.last_time = -math.inf
         self.solver = config.solver
-        self.fallback = getattr(config, "fallback_to_ipopt", True)
+        self.fallback = config.fallback_to_ipopt
         self.max_iterations = getattr(config, "max_iterations", None)   # [iterations] or None
 
     # -- trigger
@@ -295,13 +295,14 @@ class Regenerator:
         or over-long solve or pattern build (module docstring): the outcome then has no pattern,
         its record's status says why and ``fault`` names the kind.
         """
-        if frozen_reason(pattern, t, getattr(self.config, "freeze_time", 0.1),
+        if frozen_reason(pattern, t, self.config.freeze_time,
                          self.config.lower_bounds[0]) is not None:
             return None
         self.last_time = t
         wall_start = wallclock.perf_counter()
         present = present_step(pattern, t)
-        state, stance = self._state(t, pattern, present, com_position, com_velocity, zmp)
+        state, stance, offset = self._state(t, pattern, present, com_position, com_velocity,
+                                            zmp)
         self._present_index, self._now = present.footstep.index, t
         solution = self._solve(state)
         if solution.success and self.continuation:
@@ -322,7 +323,7 @@ class Regenerator:
         new = None
         if solution.success:
             side = 1.0 if present.footstep.stance_foot == "left" else -1.0
-            feet_y = self.planned_footsteps_y(solution, float(stance[1]), side)
+            feet_y = self.planned_footsteps_y(solution, float(stance[1]), side, offset)
             record["footsteps_y"] = list(feet_y)
             try:
                 new = self._pattern(t, pattern, present, stance, solution, feet_y, com_position,
@@ -346,7 +347,7 @@ class Regenerator:
 
     def problem_state(self, t: float, pattern: GaitPattern, com_position, com_velocity, zmp=None):
         """The optimisation's input a regeneration at ``t`` would use (None when frozen)."""
-        if frozen_reason(pattern, t, getattr(self.config, "freeze_time", 0.1),
+        if frozen_reason(pattern, t, self.config.freeze_time,
                          self.config.lower_bounds[0]) is not None:
             return None
         return self._state(t, pattern, present_step(pattern, t), com_position, com_velocity,
@@ -435,14 +436,16 @@ class Regenerator:
                        f"regeneration.max_iterations = {limit}")
         return solution
 
-    def planned_footsteps_y(self, solution, stance_y: float, side: float) -> tuple[float, float]:
+    def planned_footsteps_y(self, solution, stance_y: float, side: float,
+                            offset: tuple[float, float]) -> tuple[float, float]:
         """The new lateral footsteps [m]: eq. (7)'s, corrected by the LIP model error of the
         running pattern, then kept ``min_step_width`` .. ``max_step_width`` from the previous
-        support so the feet never cross (``side`` +1: left stance, the swing lands right)."""
-        lo = getattr(self.config, "min_step_width", 0.12)
-        hi = getattr(self.config, "max_step_width", 0.35)
-        foot1 = solution.foot1_y + self.footstep_offset[0]
-        foot2 = solution.foot2_y + self.footstep_offset[1]
+        support so the feet never cross (``side`` +1: left stance, the swing lands right).
+        ``offset`` [m]: the running pattern's two footsteps minus eq. (7)'s for its own state."""
+        lo = self.config.min_step_width
+        hi = self.config.max_step_width
+        foot1 = solution.foot1_y + offset[0]
+        foot2 = solution.foot2_y + offset[1]
         foot1 = stance_y - side * min(max(side * (stance_y - foot1), lo), hi)
         foot2 = foot1 + side * min(max(side * (foot2 - foot1), lo), hi)
         return float(foot1), float(foot2)
@@ -474,16 +477,18 @@ class Regenerator:
         step_length_ref = float(landing1[0] - stance[0])
         dy3 = float(s3.com_in_world[1] - s1.com_in_world[1])
         yd3 = float(s3.com_velocity_in_world[1])
-        # References: what eqs. (7)-(13) give for the pattern's own state at the nominal plan,
-        # so that an undisturbed state reproduces the nominal plan (module docstring).
-        y1_ref, y2_ref, xd2_ref = lip_plan(self.params.com_height, own_y, own_yd, own_x, own_xd,
-                                           nominal_T, step_length_ref, dy3, yd3)
-        # Footsteps eq. (7) gives for the pattern's own state at the nominal plan: the offset to
-        # the pattern's real footsteps is the LIP model error, removed from the new footsteps.
-        lip_foot1, lip_foot2 = lip_footsteps(self.params.com_height, float(stance[1]), own_y,
-                                             own_yd, nominal_T, y1_ref, y2_ref)
-        self.footstep_offset = (float(landing1[1] - lip_foot1), float(landing2[1] - lip_foot2))
         side = 1 if fs.stance_foot == "left" else -1
+        # References: what eqs. (7)-(13) give for the pattern's own state at the nominal plan,
+        # so that an undisturbed state reproduces the nominal plan (module docstring); the same
+        # evaluation gives its eq. (7) footsteps, whose offset to the pattern's real footsteps is
+        # the LIP model error, removed from the new footsteps.
+        own = self.optimizer.evaluate(RegenerationState(
+            com_height=self.params.com_height, y0=own_y, yd0=own_yd, x0=own_x, xd0=own_xd,
+            stance_y=float(stance[1]), stance_side=side, y1_ref=0.0, y2_ref=0.0,
+            step_length_ref=step_length_ref, xd2_ref=0.0, yd3_ref=yd3, dy3=dy3),
+            (*nominal_T, step_length_ref))
+        y1_ref, y2_ref, xd2_ref = own["y1"], own["y2"], own["xd2"]
+        offset = (float(landing1[1] - own["foot1_y"]), float(landing2[1] - own["foot2_y"]))
         # Pivot of the present step: the stance ankle (paper), or the measured centre of pressure
         # clamped to the sole ("cop"; the foot is 0.10 m wide, not a point).
         pivot = float(stance[1])
@@ -497,10 +502,10 @@ class Regenerator:
             y1_ref=y1_ref, y2_ref=y2_ref, step_length_ref=step_length_ref, xd2_ref=xd2_ref,
             yd3_ref=yd3, dy3=dy3, planned_remaining_time=nominal_T[0],
             # widths measured from the stance ankle, for the footsteps really planned
-            inner_width_offset=-side * (self.footstep_offset[0] + pivot - float(stance[1])),
-            next_width_offset=side * (self.footstep_offset[1] - self.footstep_offset[0]),
+            inner_width_offset=-side * (offset[0] + pivot - float(stance[1])),
+            next_width_offset=side * (offset[1] - offset[0]),
         )
-        return state, stance
+        return state, stance, offset
 
     # -- the new pattern
     def _pattern(self, t, pattern, present, stance, solution, feet_y, com_position,
@@ -610,40 +615,6 @@ def _width_violation(status: str) -> float:
         return float(match.group(1)) if match else 0.0
     except ValueError:
         return 0.0
-
-
-def lip_plan(com_height, y0, yd0, x0, xd0, T, step_length, dy3, yd3):
-    """``(1y(0), 2y(0), 2x'(0))`` of eqs. (7)-(13) for a state relative to the stance ankle.
-
-    ``T = (T0, T1, T2)`` [s], ``step_length`` [m] = x_SL, ``dy3`` [m] = 3_w y(0) - 1_w y(0),
-    ``yd3`` [m/s] = 3y'(0). Plain floats: the regenerator's reference values.
-    """
-    k = math.sqrt(com_height / GRAVITY)
-    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = (
-        [math.cosh(x / k) for x in T], [k * math.sinh(x / k) for x in T],
-        [math.sinh(x / k) / k for x in T])
-    yd1 = y0 * c0 + yd0 * a0                                           # eq. (9)
-    m11, m12, m21, m22 = c1 * b2 + a1 - 1.0, a2 - 1.0, c1 * a2, c2     # eq. (7)
-    r1, r2 = dy3 - yd1 * (b1 + a1 * b2), yd3 - yd1 * a1 * a2
-    det = m11 * m22 - m12 * m21
-    y1, y2 = (m22 * r1 - m12 * r2) / det, (m11 * r2 - m21 * r1) / det
-    x_end = x0 * a0 + xd0 * b0                                         # eq. (10)
-    xd1 = x0 * c0 + xd0 * a0                                           # eq. (11)
-    xd2 = (x_end - step_length) * c1 + xd1 * a1                        # eqs. (12), (13)
-    return y1, y2, xd2
-
-
-def lip_footsteps(com_height, stance_y, y0, yd0, T, y1, y2):
-    """World lateral footsteps ``(foot1_y, foot2_y)`` [m] of eq. (7)'s ``1y(0)``, ``2y(0)``."""
-    k = math.sqrt(com_height / GRAVITY)
-    a0, a1 = math.cosh(T[0] / k), math.cosh(T[1] / k)
-    b0, b1 = k * math.sinh(T[0] / k), k * math.sinh(T[1] / k)
-    c0 = math.sinh(T[0] / k) / k
-    com1 = stance_y + y0 * a0 + yd0 * b0                               # eq. (8)
-    yd1 = y0 * c0 + yd0 * a0                                           # eq. (9)
-    foot1 = com1 - y1
-    foot2 = foot1 + y1 * a1 + yd1 * b1 - y2
-    return foot1, foot2
 
 
 def _quintic(u):

@@ -117,7 +117,9 @@ class ClosedLoop:
         self._imu_rotation_rows = self._imu_rotation.reshape(9)
         # Swing-foot placement from the measured pelvis orientation (see tick()).
         self.swing_foot_feedback = swing_foot_feedback
-        self.swing_blend_time = swing_blend_time   # [s] ramp in after lift-off, out after touchdown
+        # [s] ramp in after lift-off, out after touchdown; default 0.1 s assumed: the pattern's
+        # double-support time (gait.double_support_time), so the ramp-out ends by the next lift-off
+        self.swing_blend_time = swing_blend_time
         self._support = None
         self._swing_side = None       # index into SIDES of the leg being corrected
         self._swing_since = 0.0       # [s] lift-off time of that leg

@@ -123,7 +123,8 @@ def test_a_failed_solve_keeps_the_last_pattern(planner, regenerator):
     def failing(state, solver="fast", **kwargs):
         return dataclasses.replace(real(state, solver=solver), success=False, status="injected")
 
-    regenerator.optimizer = type("Failing", (), {"solve": staticmethod(failing)})()
+    regenerator.optimizer = type("Failing", (), {"solve": staticmethod(failing),
+                                                 "evaluate": staticmethod(optimizer.evaluate)})()
     regenerator.unconstrained = regenerator.optimizer
     position, velocity = _pattern_state(pattern, 3.0)
     outcome = regenerator.regenerate(3.0, pattern, position, velocity)
