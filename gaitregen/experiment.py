@@ -39,6 +39,7 @@ import mujoco
 import numpy as np
 
 import gaitregen
+from gaitregen.compiled import make_ticker
 from gaitregen.contacts import FallDetector, StepDetector
 from gaitregen.feedback import FeedbackGains
 from gaitregen.model import ANKLE_HEIGHT, SIDES, Robot, model_hash
@@ -205,6 +206,7 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
                "faults": [], "wall_clock_faults": [], "estimator_nan_ticks": 0}
     d, m = loop.d, loop.m
     pelvis_id = robot.pelvis_body_id
+    bodies = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(1, m.nbody)]
     foot_ids = robot.foot_body_id
     n_ticks = math.floor(scenario.duration / timing.control_period + 1e-9)
     ref_every = timing.ticks_per_reference
@@ -234,18 +236,27 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
         trace.write("/fault", time, {"kind": kind, "message": message})
         summary["faults"].append({"time": round(time, 6), "kind": kind, "message": message})
 
+    ticks = make_ticker(loop, sensors)   # compiled.py: C ticks, or the Python loop's
+    k = 0                                # the next tick's index
     try:
-        for k in range(n_ticks):
-            if k >= stop_tick:
-                break
+        while k < stop_tick:
             t = d.time
             if t >= next_push - 1e-9:
                 for p in pushes:
                     _update_push(p, t, d, m, pattern, foot_ids, pelvis_id, trace, summary)
                 next_push = _refresh_pushes(pushes, pattern.footsteps)
-
-            held = sensors.filter()
-            state = loop.tick()
+            # run to the next tick this loop acts on: a reference or progress tick, the last one
+            # or one with an event (compiled.py); the ticks in between need nothing from here
+            last = min(stop_tick - 1, k + (-k) % ref_every,
+                       k + (-k) % progress_every if progress is not None else stop_tick)
+            ticks.set_checks([steps.in_contact[s] for s in SIDES], not summary["fell"],
+                             nan_since is not None)
+            ran = ticks.advance(last - k + 1, next_push)
+            if ran == 0:
+                continue                   # a push starts or ends first
+            k += ran
+            held, state = ticks.held, ticks.state
+            tick_index, t = k - 1, state.time
             if warnings.tolist() != warning_counts:   # rare: a MuJoCo warning counter moved
                 counts = warnings.tolist()
                 names = [name for i, name in _UNSTABLE_WARNINGS if counts[i] > warning_counts[i]]
@@ -291,7 +302,7 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
 
             reason = (regenerator.due(state.time, est.position_in_world[:2] - ref.com_in_world[:2],
                                       pattern.pattern)
-                      if regenerator is not None and k % ref_every == 0 and not summary["fell"]
+                      if regenerator is not None and tick_index % ref_every == 0 and not summary["fell"]
                       else None)
             if reason is not None:
                 outcome = regenerator.regenerate(state.time, pattern.pattern,
@@ -313,13 +324,14 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
                             {"time": rec["time"], "kind": "solver_slow", "message": message})
                     if outcome.pattern is not None:
                         pattern.switch(outcome.pattern, state.time + rc.latency, rc.blend_time)
+                        ticks.set_pattern(pattern, d.time)
                         planned.update({fs.index: fs.duration for fs in outcome.pattern.footsteps})
                         next_push = _refresh_pushes(pushes, pattern.footsteps)
                     else:
                         fault(state.time, *outcome.fault)
-            if reference_hook is not None and k % ref_every == 0:
+            if reference_hook is not None and tick_index % ref_every == 0:
                 reference_hook(state.time, pattern.pattern, regenerator, est)
-            if k % ref_every == 0:
+            if tick_index % ref_every == 0:
                 if state_hook is not None:
                     # a hook may report external pushes it applied (the live viewer's mouse)
                     for event, force, body in state_hook(state, loop) or ():
@@ -330,22 +342,24 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
                                 "start": round(state.time, 6), "duration": None,
                                 "force": [round(float(f), 6) for f in force], "impulse": None,
                                 "step": None, "body": body, "source": "viewer"})
-                _write_state(trace, state, d, robot, loop, com_true, ankles_true, forces)
+                _write_state(trace, state, d, robot, loop, com_true, ankles_true, forces, bodies)
                 if not summary["fell"]:
                     reason = falls.check(d)
                     if reason is not None:
                         summary.update(fell=True, fall_time=round(d.time, 6), fall_reason=reason)
                         fault(d.time, "fall", reason)
-                        stop_tick = min(n_ticks, k + round(FALL_GRACE / timing.control_period))
-            if progress is not None and k % progress_every == 0:
+                        stop_tick = min(n_ticks, tick_index + round(FALL_GRACE / timing.control_period))
+            if progress is not None and tick_index % progress_every == 0:
                 progress(d.time, scenario.duration)
     finally:
         summary["sim_time"] = round(sim_end, 6)
         summary["wall_time"] = round(wallclock.perf_counter() - wall_start, 3)
-        summary["max_com_error"] = round(summary["max_com_error"], 6)
-        summary["max_true_com_error"] = round(summary["max_true_com_error"], 6)
+        # the compiled ticks track the maxima over the ticks this loop does not see
+        max_err, max_true_err = ticks.maxima
+        summary["max_com_error"] = round(max(summary["max_com_error"], max_err), 6)
+        summary["max_true_com_error"] = round(max(summary["max_true_com_error"], max_true_err), 6)
         summary["planned_steps"] = len(pattern.footsteps)
-        summary["ik_unreachable_ticks"] = loop.ik_unreachable_ticks
+        summary["ik_unreachable_ticks"] = ticks.ik_unreachable_ticks
         summary["foot_bounces"] = steps.bounces
         summary["lift_off_chatter"] = steps.chatter
         summary = _json_safe(summary)
@@ -403,34 +417,34 @@ def _json_safe(value):
     return value
 
 
-def _write_state(trace, state, d, robot, loop, com_true, ankles_true, forces) -> None:
+def _write_state(trace, state, d, robot, loop, com_true, ankles_true, forces, bodies) -> None:
+    """The state topics of one reference tick (arrays go to the trace as they are: the writer
+    takes their floats). ``bodies``: the names of bodies 1.. (every body but the world), on /tf."""
     t = state.time
     ref, est = state.reference, state.estimate
-    trace.write("/com/reference", t, {"position": _vec(ref.com_in_world),
-                                      "velocity": _vec(ref.com_velocity_in_world)})
-    trace.write("/com/estimate", t, {"position": _vec(est.position_in_world),
-                                     "velocity": _vec(est.velocity_in_world)})
+    trace.write("/com/reference", t, {"position": ref.com_in_world,
+                                      "velocity": ref.com_velocity_in_world})
+    trace.write("/com/estimate", t, {"position": est.position_in_world,
+                                     "velocity": est.velocity_in_world})
     # MuJoCo fills subtree_linvel only on demand (no sensor here needs it); it was all zeros
     mujoco.mj_subtreeVel(robot.mj_model, d)
-    trace.write("/com/true", t, {"position": _vec(com_true),
-                                 "velocity": _vec(d.subtree_linvel[robot.pelvis_body_id])})
-    trace.write("/zmp/reference", t, {"position": _vec(ref.zmp_reference_in_world)})
+    trace.write("/com/true", t, {"position": com_true,
+                                 "velocity": d.subtree_linvel[robot.pelvis_body_id]})
+    trace.write("/zmp/reference", t, {"position": ref.zmp_reference_in_world})
     if state.zmp_measured is not None:
-        trace.write("/zmp/measured", t, {"position": _vec(state.zmp_measured)})
+        trace.write("/zmp/measured", t, {"position": state.zmp_measured})
     trace.write("/feet", t, {
-        "left_reference": _vec(ref.l_ankle_in_world), "right_reference": _vec(ref.r_ankle_in_world),
-        "left_measured": _vec(ankles_true["left"]), "right_measured": _vec(ankles_true["right"]),
+        "left_reference": ref.l_ankle_in_world, "right_reference": ref.r_ankle_in_world,
+        "left_measured": ankles_true["left"], "right_measured": ankles_true["right"],
         "support": _SUPPORT[int(ref.support)],
         "left_force": forces["left"], "right_force": forces["right"]})
     fb = state.feedback
     trace.write("/controller", t, {
-        "zmp_modified": _vec(fb.zmp_modified_in_world) if fb else _vec(ref.zmp_reference_in_world),
-        "pelvis_shift": _vec(fb.pelvis_shift) if fb else [0.0, 0.0],
-        "com_error": _vec(fb.com_error) if fb else _vec(est.position_in_world[:2] - ref.com_in_world[:2])})
+        "zmp_modified": fb.zmp_modified_in_world if fb else ref.zmp_reference_in_world,
+        "pelvis_shift": fb.pelvis_shift if fb else [0.0, 0.0],
+        "com_error": fb.com_error if fb else est.position_in_world[:2] - ref.com_in_world[:2]})
     s = d.sensordata
-    trace.write("/joints", t, {"link_position": _vec(s[robot.link_encoder_adr]),
-                               "motor_position": _vec(d.act),
-                               "spring_torque": _vec(s[robot.spring_torque_adr])})
-    m = robot.mj_model  # every body but the world, on /tf (foxglove.FrameTransform)
-    bodies = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(1, m.nbody)]
+    trace.write("/joints", t, {"link_position": s[robot.link_encoder_adr],
+                               "motor_position": d.act,
+                               "spring_torque": s[robot.spring_torque_adr]})
     trace.write_body_poses(t, bodies, d.xpos[1:], d.xquat[1:])

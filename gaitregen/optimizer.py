@@ -77,13 +77,9 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
-import hashlib
 import logging
 import math
-import os
-import shutil
 import subprocess
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -92,6 +88,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from gaitregen import cbuild
 from gaitregen.errors import GaitregenError
 from gaitregen.lip import GRAVITY, lateral_limit_cycle, propagate, sagittal_steady_state
 
@@ -165,7 +162,6 @@ _SQP_OPTIONS = {
     "tol_du": 1e-9,
 }
 _COMPILER_FLAGS = ("-O1", "-shared", "-fPIC")  # -O1: 1 s compile, -O2: 2.7 s for 5 % speed
-_COMPILE_TIMEOUT = 120.0  # [s]
 
 
 @dataclass(frozen=True)
@@ -500,14 +496,6 @@ def _kkt_function(expressions: _Expressions, settings: OptimizerSettings) -> ca.
     )
 
 
-def _cache_directory() -> Path:
-    configured = os.environ.get("GAITREGEN_CACHE_DIR")
-    if configured:
-        return Path(configured)
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "gaitregen"
-
-
 class _VirtualMachineFunction:
     """A one-input, one-output CasADi Function called with numpy (CasADi's VM)."""
 
@@ -566,34 +554,17 @@ class _CompiledFunction:
 
 def _compile(function: ca.Function) -> _CompiledFunction | None:
     """``function`` as generated C, compiled and loaded; ``None`` (logged) without a compiler or
-    when any step fails. Libraries are cached by the hash of their source, compiler and flags."""
-    compiler = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
-    if compiler is None or shutil.which(compiler) is None:
+    when any step fails. Libraries are cached by the hash of their source, compiler and flags
+    (gaitregen.cbuild)."""
+    if cbuild.compiler() is None:
         logger.info("optimizer: no C compiler found; the fast solver runs in CasADi's VM")
         return None
     name = function.name()
     generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     generator.add(function)
-    source = generator.dump()
-    key = hashlib.sha256(
-        "\n".join([source, compiler, *_COMPILER_FLAGS, ca.__version__]).encode()
-    ).hexdigest()[:20]
-    directory = _cache_directory()
-    library = directory / f"{name}_{key}.so"
     try:
-        if not library.exists():
-            started = time.perf_counter()
-            directory.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryDirectory(dir=directory) as scratch:
-                c_file = Path(scratch) / f"{name}.c"
-                c_file.write_text(source)
-                built = Path(scratch) / f"{name}.so"
-                subprocess.run(
-                    [compiler, *_COMPILER_FLAGS, str(c_file), "-o", str(built), "-lm"],
-                    check=True, capture_output=True, timeout=_COMPILE_TIMEOUT,
-                )
-                os.replace(built, library)  # atomic: concurrent builders never see half a file
-            logger.info("optimizer: compiled %s in %.2f s", library, time.perf_counter() - started)
+        library = cbuild.build_library(name, generator.dump(), _COMPILER_FLAGS,
+                                       key_extra=ca.__version__)
         return _CompiledFunction(library, function)
     except (OSError, subprocess.SubprocessError, AttributeError) as error:
         logger.warning("optimizer: C code generation failed (%s); using CasADi's VM", error)

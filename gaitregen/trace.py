@@ -67,6 +67,7 @@ import json
 import math
 import operator
 import os
+import re
 import signal
 import struct
 import zlib
@@ -346,6 +347,7 @@ class _Channel:
     open_ended: bool
     renamed: dict[str, str]
     sequence: int = 0
+    fast: _FixedEncoder | None = None
 
 
 class TraceWriter:
@@ -418,6 +420,8 @@ class TraceWriter:
                 known=frozenset(schema["properties"]) - {"t"},
                 open_ended=schema["additionalProperties"],
                 renamed=_RENAMED[schema_name],
+                fast=(None if schema["additionalProperties"] or _RENAMED[schema_name]
+                      else _FixedEncoder.for_message(message_class)),
             )
         return channels
 
@@ -733,6 +737,8 @@ class _FrameTransformsEncoder:
         self._names = [parent_field + _length_delimited(3, name.encode()) for name in names]
         self._count = len(self._names)
         self._layouts: dict[int, tuple[struct.Struct, list]] = {}
+        self._templates: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._values = np.empty((self._count, 7))   # x y z qx qy qz qw per body, little-endian
 
     def _layout(self, timestamp_length: int) -> tuple[struct.Struct, list]:
         fixed = len(self._TRANSLATION) + 3 * 8 + 2 + len(self._ROTATION) + 4 * 8 + 3
@@ -746,26 +752,45 @@ class _FrameTransformsEncoder:
         self._layouts[timestamp_length] = layout
         return layout
 
+    def _template(self, timestamp_length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(message bytes with zeros for the timestamps and doubles, the byte offsets of the
+        timestamps, those of the doubles in body order x y z qx qy qz qw), made once per
+        timestamp length from the ``struct`` layout."""
+        template = self._templates.get(timestamp_length)
+        if template is not None:
+            return template
+        packer, arguments = self._layouts.get(timestamp_length) or self._layout(timestamp_length)
+        arguments = list(arguments)
+        arguments[1::self._FIELDS_PER_BODY] = [b"\0" * timestamp_length] * self._count
+        data = np.frombuffer(packer.pack(*arguments), dtype=np.uint8).copy()
+        fmt = packer.format if isinstance(packer.format, str) else packer.format.decode()
+        codes = re.findall(r"(\d*)([sd])", fmt[1:])
+        offsets, position = [], 0
+        for repeat, code in codes:
+            offsets.append(position)
+            position += int(repeat or 1) if code == "s" else 8
+        offsets = np.asarray(offsets).reshape(self._count, self._FIELDS_PER_BODY)
+        stamps = (offsets[:, 1:2] + np.arange(timestamp_length)).ravel()
+        doubles = (offsets[:, [3, 5, 7, 9, 11, 13, 15], None] + np.arange(8)).ravel()
+        template = self._templates[timestamp_length] = (data, stamps, doubles)
+        return template
+
     def encode(self, time_ns: int, positions: np.ndarray, quaternions_wxyz: np.ndarray) -> bytes:
-        """positions (n, 3) [m], quaternions (n, 4) (w, x, y, z), float arrays; time [ns] >= 0."""
+        """positions (n, 3) [m], quaternions (n, 4) (w, x, y, z), float arrays; time [ns] >= 0.
+
+        The bytes of the ``struct`` layout, written into a template with two numpy scatters."""
         seconds, nanos = divmod(time_ns, 1_000_000_000)
         timestamp = ((b"\x08" + _varint(seconds) if seconds else b"")
                      + (b"\x10" + _varint(nanos) if nanos else b""))
         timestamp = b"\x0a" + _varint(len(timestamp)) + timestamp
-        layout = self._layouts.get(len(timestamp))
-        packer, arguments = layout if layout is not None else self._layout(len(timestamp))
-        step = self._FIELDS_PER_BODY
-        x, y, z = positions.T.tolist()
-        qw, qx, qy, qz = quaternions_wxyz.T.tolist()
-        arguments[1::step] = [timestamp] * self._count
-        arguments[3::step] = x
-        arguments[5::step] = y
-        arguments[7::step] = z
-        arguments[9::step] = qx
-        arguments[11::step] = qy
-        arguments[13::step] = qz
-        arguments[15::step] = qw
-        return packer.pack(*arguments)
+        data, stamps, doubles = self._template(len(timestamp))
+        values = self._values
+        values[:, :3] = positions
+        values[:, 3:6] = quaternions_wxyz[:, 1:]
+        values[:, 6] = quaternions_wxyz[:, 0]
+        data[stamps] = np.tile(np.frombuffer(timestamp, dtype=np.uint8), self._count)
+        data[doubles] = values.view(np.uint8).ravel()
+        return data.tobytes()
 
 
 def _varint(value: int) -> bytes:
@@ -782,8 +807,79 @@ def _length_delimited(field_number: int, data: bytes) -> bytes:
     return _varint(field_number << 3 | 2) + _varint(len(data)) + data
 
 
+class _FixedEncoder:
+    """Protobuf bytes of a state message, written directly: ``t`` and the other fields in field
+    number order, each optional double or string when it is not None, each repeated double
+    packed when not empty: what ``SerializeToString`` writes for the same values (checked by
+    the tests), at a fifth of the cost of building the message object. Values it cannot write
+    (None inside an array, a wrong type) raise, and ``_encode`` then takes the library's path.
+    """
+
+    _DOUBLE, _REPEATED, _STRING = 0, 1, 2
+
+    def __init__(self, fields: Sequence[tuple[str, int, bytes]]):
+        self._fields = tuple(fields)
+
+    @classmethod
+    def for_message(cls, message_class: type) -> _FixedEncoder | None:
+        """The encoder of a generated state message, or None if a field is of another kind."""
+        from google.protobuf.descriptor import FieldDescriptor as F
+
+        fields = []
+        for field in sorted(message_class.DESCRIPTOR.fields, key=lambda f: f.number):
+            if field.name == "t":
+                if field.number != 1 or field.type != F.TYPE_DOUBLE or not field.has_presence:
+                    return None
+                continue
+            if field.type == F.TYPE_DOUBLE and field.is_repeated and field.is_packed:
+                kind, wire = cls._REPEATED, 2
+            elif field.type == F.TYPE_DOUBLE and field.has_presence:
+                kind, wire = cls._DOUBLE, 1
+            elif field.type == F.TYPE_STRING and field.has_presence:
+                kind, wire = cls._STRING, 2
+            else:
+                return None
+            fields.append((field.name, kind, _varint(field.number << 3 | wire)))
+        return cls(fields)
+
+    def __call__(self, time_s: float, message: Mapping[str, Any]) -> bytes:
+        parts = [_T_FIELD, _DOUBLE.pack(time_s)]
+        get = message.get
+        for name, kind, tag in self._fields:
+            value = get(name)
+            if value is None:
+                continue
+            if kind == 1:
+                if not isinstance(value, list):
+                    value = value.tolist() if isinstance(value, np.ndarray) else list(value)
+                count = len(value)
+                if count:
+                    packer = _PACKED.get(count)
+                    if packer is None:
+                        packer = _PACKED[count] = (_varint(8 * count), struct.Struct(f"<{count}d"))
+                    parts += (tag, packer[0], packer[1].pack(*value))
+            elif kind == 0:
+                if isinstance(value, str):
+                    raise TypeError(name)
+                parts += (tag, _DOUBLE.pack(value))
+            else:
+                data = value.encode()
+                parts += (tag, _varint(len(data)), data)
+        return b"".join(parts)
+
+
+_T_FIELD = b"\x09"              # field 1 (t), fixed64
+_PACKED: dict[int, tuple[bytes, struct.Struct]] = {}   # array length -> (its byte count, packer)
+_DOUBLE = struct.Struct("<d")
+
+
 def _encode(channel: _Channel, time_s: float, message: Mapping[str, Any]) -> bytes:
     """The protobuf bytes of ``message`` (keys already checked) at ``time_s`` [s]."""
+    if channel.fast is not None:
+        try:
+            return channel.fast(time_s, message)
+        except (TypeError, ValueError, AttributeError, struct.error):
+            pass   # the library's path below, which converts or reports it
     fields = message
     extra = None
     if channel.open_ended and not message.keys() <= channel.known:

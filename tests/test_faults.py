@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from gaitregen import simulation
+from gaitregen import experiment
 from gaitregen.cli import main
 from gaitregen.experiment import FALL_GRACE, SensorGuard, run_experiment
 from gaitregen.optimizer import StepOptimizer
@@ -195,17 +195,31 @@ def _without_wall_clock(summary):
     return out
 
 
+@pytest.fixture(params=["compiled", "python"])
+def loop_backend(request, monkeypatch):
+    """Run the test on the compiled ticks and on the Python loop (gaitregen.compiled)."""
+    monkeypatch.setenv("GAITREGEN_LOOP", request.param)
+    return request.param
+
+
 def _corrupt_sensors(monkeypatch, corrupt, start=INJECT_START, end=INJECT_END):
     """After each tick whose end lies in [start, end) [s], ``corrupt(loop)`` the sensor data the
-    next tick reads."""
-    original = simulation.ClosedLoop.tick
+    next tick reads. The run's ticks are taken one at a time so that the corruption lands
+    between the two ticks it names, on either backend."""
+    make_ticker = experiment.make_ticker
 
-    def tick(self):
-        state = original(self)
-        if start - 1e-6 <= self.d.time < end - 1e-6:
-            corrupt(self)
-        return state
-    monkeypatch.setattr(simulation.ClosedLoop, "tick", tick)
+    def corrupting_ticker(loop, guard):
+        ticker = make_ticker(loop, guard)
+        advance = ticker.advance
+
+        def one_tick_then_corrupt(count, next_push):
+            ran = advance(min(count, 1), next_push)
+            if ran and start - 1e-6 <= loop.d.time < end - 1e-6:
+                corrupt(loop)
+            return ran
+        ticker.advance = one_tick_then_corrupt
+        return ticker
+    monkeypatch.setattr(experiment, "make_ticker", corrupting_ticker)
 
 
 def _nan_quaternion(loop):
@@ -219,7 +233,7 @@ def _nan_encoder(loop):
 @pytest.mark.parametrize("corrupt, sensor", [(_nan_quaternion, "imu_quat"),
                                               (_nan_encoder, None)])
 def test_nan_sensor_reading_is_held_out_of_the_loop(scenario_file, tmp_path, monkeypatch,
-                                                    corrupt, sensor):
+                                                    corrupt, sensor, loop_backend):
     _corrupt_sensors(monkeypatch, corrupt)
     out = tmp_path / "run"
     summary = run_experiment(load_scenario(scenario_file), out)
@@ -244,7 +258,9 @@ def test_nan_sensor_reading_is_held_out_of_the_loop(scenario_file, tmp_path, mon
 def test_without_the_guard_the_nan_reaches_mujoco_and_the_run_stops_unstable(
         scenario_file, tmp_path, monkeypatch):
     """The counterfactual of the test above: it is the guard that keeps the run alive; without
-    it the NaN quaternion makes NaN motor commands, which MuJoCo reports (and zeroes)."""
+    it the NaN quaternion makes NaN motor commands, which MuJoCo reports (and zeroes). On the
+    Python loop, whose guard can be taken out."""
+    monkeypatch.setenv("GAITREGEN_LOOP", "python")
     _corrupt_sensors(monkeypatch, _nan_quaternion)
     monkeypatch.setattr(SensorGuard, "filter", lambda self: ())
     summary, trace = _run_cli(scenario_file, tmp_path / "run")
@@ -257,7 +273,8 @@ def test_without_the_guard_the_nan_reaches_mujoco_and_the_run_stops_unstable(
     _faults_agree(summary, trace)
 
 
-def test_unstable_physics_stops_the_run_as_a_fall(scenario_file, tmp_path, monkeypatch):
+def test_unstable_physics_stops_the_run_as_a_fall(scenario_file, tmp_path, monkeypatch,
+                                                  loop_backend):
     # a NaN joint velocity: MuJoCo warns (bad qvel) and resets its data to the model's qpos0
     def break_physics(loop):
         loop.d.qvel[loop.robot.mj_model.nv - 1] = np.nan

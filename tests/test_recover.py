@@ -268,21 +268,27 @@ def test_ctrl_c_finishes_the_trace_and_the_summary(tmp_path):
 
 REPORTING_RUN = textwrap.dedent("""
     # `gaitregen run` that writes the simulated time it has reached, d.time [s], after every
-    # control tick to REPORT (one fixed-width record at offset 0), so the test knows where the
-    # run was when it was killed.
+    # batch of control ticks (at most one reference period, 10 ms) to REPORT (one fixed-width
+    # record at offset 0), so the test knows where the run was when it was killed.
     import os, sys
-    from gaitregen import simulation
+    from gaitregen import experiment
     from gaitregen.cli import main
 
     report = os.open(sys.argv[1], os.O_WRONLY | os.O_CREAT | os.O_TRUNC)
-    tick = simulation.ClosedLoop.tick
+    make_ticker = experiment.make_ticker
 
-    def reporting_tick(self):
-        state = tick(self)
-        os.pwrite(report, f"{self.d.time:20.9f}".encode(), 0)
-        return state
+    def reporting_ticker(loop, guard):
+        ticker = make_ticker(loop, guard)
+        advance = ticker.advance
 
-    simulation.ClosedLoop.tick = reporting_tick
+        def reporting_advance(count, next_push):
+            ran = advance(count, next_push)
+            os.pwrite(report, f"{loop.d.time:20.9f}".encode(), 0)
+            return ran
+        ticker.advance = reporting_advance
+        return ticker
+
+    experiment.make_ticker = reporting_ticker
     sys.exit(main(sys.argv[2:]))
 """)
 

@@ -1,0 +1,688 @@
+/* The 1 kHz closed loop of gaitregen/simulation.py (ClosedLoop.tick) and the per-tick checks of
+ * gaitregen/experiment.py (SensorGuard, the COM-error maxima, the events the Python loop must see),
+ * compiled. Loaded and driven by gaitregen/compiled.py, which documents the layout of the
+ * configuration arrays below and the events; tests/test_compiled.py checks it against the Python
+ * loop. Every formula here is the one of the Python module named in its comment, in the same
+ * order of operations; the COM estimator's forward kinematics (Pinocchio's in estimator.py) is
+ * written out for the model's tree: revolute joints under a free-flyer root.
+ *
+ * Units: SI throughout (m, s, rad, N). Not thread-safe: one loop per MjData.
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include <mujoco/mujoco.h>
+
+#define NSAMPLED 17      /* pattern row: com 3, com velocity 3, zmp reference 2, pelvis 3, ankles 3+3 */
+#define MAX_CHAIN 16     /* patterns in a chain of blends */
+#define MAX_JOINTS 64
+#define MAX_WINDOW 4096
+
+enum { JOINT_RX = 0, JOINT_RY = 1, JOINT_RZ = 2, JOINT_UNALIGNED = 3 };
+
+/* events: why gr_advance returned (bits) */
+enum {
+  EVENT_COUNT = 1,        /* ran the ticks asked for */
+  EVENT_PUSH = 2,         /* the next tick starts at or after next_push: not run */
+  EVENT_HELD = 4,         /* the last tick held non-finite sensor readings */
+  EVENT_WARNING = 8,      /* a MuJoCo warning counter moved in the last tick */
+  EVENT_ESTIMATE = 16,    /* the last tick's estimate was non-finite, or finite again */
+  EVENT_CONTACT = 32,     /* a foot's force crossed the step detector's threshold */
+};
+
+typedef struct {
+  const double* columns;         /* (count, NSAMPLED) row-major */
+  const signed char* support;    /* (count,) */
+  double start_time, samples_per_second;
+  int last_index;
+  double blend_start, blend_duration;   /* this level's blend (levels >= 1 of the chain) */
+} Pattern;
+
+typedef struct {
+  const mjModel* m;
+  mjData* d;
+  int substeps;
+  /* sensors */
+  int quat_adr, force_adr[2], cop_adr[2], foot_body[2], pelvis_body;
+  int n_enc, enc_adr[MAX_JOINTS];
+  double* sensor_last;           /* nsensordata: the last finite readings (SensorGuard) */
+  int* held;                     /* nsensor: ids of the sensors held in the last tick */
+  int n_held;
+  /* kinematic tree, joints 1..nj-1 (1: the free-flyer root, identity placement) */
+  int nj, parent[MAX_JOINTS], type[MAX_JOINTS], enc[MAX_JOINTS];
+  double axis[MAX_JOINTS][3], place_R[MAX_JOINTS][9], place_p[MAX_JOINTS][3];
+  double mass[MAX_JOINTS], lever[MAX_JOINTS][3];
+  int ankle_joint[2];
+  double imu_to_pelvis_q[4];     /* (w, x, y, z) */
+  double imu_to_pelvis_R[9];     /* row-major */
+  /* leg IK (ik.py) */
+  double hip_offset, a_sq, b_sq, two_ab, minus_a;
+  int leg_act[2][6];
+  const double* nominal;         /* nu */
+  int nu;
+  /* estimator (estimator.py) */
+  double dt, min_support_force;
+  int window_len, window_index, window_fill, has_previous;
+  double window[MAX_WINDOW][3], window_sum[3], previous[3], weights[2];
+  double ankles_from_pelvis[2][3];
+  /* feedback (feedback.py) */
+  int feedback_enabled;
+  double kp, kd, ki, shift_limit, shift[2];
+  /* swing-foot placement (simulation.py _correct_swing_leg) */
+  int swing_feedback, support_previous, swing_side, landed;
+  double swing_blend_time, swing_since, landed_at;
+  long ik_unreachable_ticks;
+  /* the pattern: pat[0] plain, pat[k] blended in over pat[k-1] */
+  int chain;
+  Pattern pat[MAX_CHAIN];
+  /* the run's checks (experiment.py) */
+  double liftoff_force, touchdown_force;
+  int in_contact[2], track_max, nan_active;
+  double max_err, max_true_err;
+  int warning_count[mjNWARNING];
+  /* the last tick */
+  double out[64];
+} Loop;
+
+/* out[] layout (compiled.py OUT_*) */
+enum {
+  O_TIME = 0, O_REF = 1, O_SUPPORT = 18, O_POS = 19, O_VEL = 22, O_FB_VALID = 25, O_ZMP_MOD = 26,
+  O_SHIFT = 28, O_COM_ERR = 30, O_ZMP_VALID = 32, O_ZMP = 33, O_ZMP_WORLD = 35, O_FORCE = 37,
+  O_PELVIS = 39, O_N = 42
+};
+
+static const double TWO_PI = 2.0 * M_PI;
+
+/* Python's float % (sign of the divisor) */
+static double pymod(double a, double b) {
+  double mod = fmod(a, b);
+  if (mod != 0.0) {
+    if ((b < 0.0) != (mod < 0.0)) mod += b;
+  } else {
+    mod = copysign(0.0, b);
+  }
+  return mod;
+}
+
+/* np.clip(x, -1, 1) as ik.py writes it: 1.0 if x > 1.0 else max(x, -1.0) (NaN passes) */
+static double clip1(double x) { return x > 1.0 ? 1.0 : (-1.0 > x ? -1.0 : x); }
+
+/* ---- pattern (pattern.py GaitPattern.sample, regeneration.py _Blend / RunningPattern) ------- */
+static void sample_plain(const Pattern* p, double t, double* row, int* support) {
+  double position = (t - p->start_time) * p->samples_per_second;
+  int grid = 0;
+  if (position > 0.0) {
+    int g = (int)(position + 1e-9);
+    grid = g < p->last_index ? g : p->last_index;
+  }
+  int index = grid == p->last_index ? grid - 1 : grid;
+  double weight = position - index;
+  weight = weight > 0.0 ? weight : 0.0;    /* min(max(position - index, 0.0), 1.0) */
+  weight = weight < 1.0 ? weight : 1.0;
+  const double* below = p->columns + (long)index * NSAMPLED;
+  const double* above = below + NSAMPLED;
+  for (int j = 0; j < NSAMPLED; ++j) row[j] = below[j] + weight * (above[j] - below[j]);
+  *support = p->support[grid];
+}
+
+static void sample_level(const Loop* L, int level, double t, double* row, int* support) {
+  if (level == 0) {
+    sample_plain(&L->pat[0], t, row, support);
+    return;
+  }
+  const Pattern* p = &L->pat[level];
+  if (t < p->blend_start - 1e-9) {
+    sample_level(L, level - 1, t, row, support);
+    return;
+  }
+  sample_plain(p, t, row, support);
+  if (p->blend_duration <= 0.0 || t >= p->blend_start + p->blend_duration) return;
+  double u = (t - p->blend_start) / p->blend_duration;
+  double w = u * u * (3.0 - 2.0 * u);
+  double old[NSAMPLED];
+  int old_support;
+  sample_level(L, level - 1, t, old, &old_support);
+  for (int j = 0; j < NSAMPLED; ++j) row[j] = (1.0 - w) * old[j] + w * row[j];
+}
+
+static void sample_pattern(Loop* L, double t, double* row, int* support) {
+  if (L->chain > 0) {
+    const Pattern* top = &L->pat[L->chain];
+    if (t >= top->blend_start + top->blend_duration) {   /* blend over: drop the chain */
+      L->pat[0] = *top;
+      L->chain = 0;
+    }
+  }
+  sample_level(L, L->chain, t, row, support);
+}
+
+/* ---- estimator kinematics (estimator.py ComEstimator._kinematics) --------------------------- */
+static void mat_mul(const double* a, const double* b, double* c) {   /* c = a b, 3x3 row-major */
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j)
+      c[3 * i + j] = a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j];
+}
+
+static void mat_vec(const double* a, const double* v, double* out) {
+  for (int i = 0; i < 3; ++i) out[i] = a[3 * i] * v[0] + a[3 * i + 1] * v[1] + a[3 * i + 2] * v[2];
+}
+
+static void joint_rotation(int type, const double* axis, double angle, double* R) {
+  double c = cos(angle), s = sin(angle);
+  switch (type) {
+    case JOINT_RX: {
+      double r[9] = {1, 0, 0, 0, c, -s, 0, s, c};
+      memcpy(R, r, sizeof r);
+      break;
+    }
+    case JOINT_RY: {
+      double r[9] = {c, 0, s, 0, 1, 0, -s, 0, c};
+      memcpy(R, r, sizeof r);
+      break;
+    }
+    case JOINT_RZ: {
+      double r[9] = {c, -s, 0, s, c, 0, 0, 0, 1};
+      memcpy(R, r, sizeof r);
+      break;
+    }
+    default: {   /* Rodrigues: c I + (1 - c) a a^T + s [a]x */
+      double x = axis[0], y = axis[1], z = axis[2], k = 1.0 - c;
+      double r[9] = {c + k * x * x, k * x * y - s * z, k * x * z + s * y,
+                     k * x * y + s * z, c + k * y * y, k * y * z - s * x,
+                     k * x * z - s * y, k * y * z + s * x, c + k * z * z};
+      memcpy(R, r, sizeof r);
+    }
+  }
+}
+
+/* COM and both ankles relative to the pelvis origin, world axes [m] */
+static void kinematics(Loop* L, const double* quat_wxyz, const double* encoders, double* com) {
+  double w1 = quat_wxyz[0], x1 = quat_wxyz[1], y1 = quat_wxyz[2], z1 = quat_wxyz[3];
+  double w2 = L->imu_to_pelvis_q[0], x2 = L->imu_to_pelvis_q[1], y2 = L->imu_to_pelvis_q[2],
+         z2 = L->imu_to_pelvis_q[3];
+  /* Hamilton product (estimator.py), then the unit quaternion's rotation matrix */
+  double x = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2;
+  double y = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2;
+  double z = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2;
+  double w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2;
+  double tx = 2 * x, ty = 2 * y, tz = 2 * z;
+  double twx = tx * w, twy = ty * w, twz = tz * w, txx = tx * x, txy = ty * x, txz = tz * x;
+  double tyy = ty * y, tyz = tz * y, tzz = tz * z;
+  double oR[MAX_JOINTS][9], op[MAX_JOINTS][3], acc[MAX_JOINTS][3], macc[MAX_JOINTS];
+  double root[9] = {1 - (tyy + tzz), txy - twz, txz + twy,
+                    txy + twz, 1 - (txx + tzz), tyz - twx,
+                    txz - twy, tyz + twx, 1 - (txx + tyy)};
+  memcpy(oR[1], root, sizeof root);
+  op[1][0] = op[1][1] = op[1][2] = 0.0;
+  for (int j = 2; j < L->nj; ++j) {
+    double Rj[9], Rl[9], v[3];
+    joint_rotation(L->type[j], L->axis[j], encoders[L->enc[j]], Rj);
+    mat_mul(L->place_R[j], Rj, Rl);
+    int p = L->parent[j];
+    mat_mul(oR[p], Rl, oR[j]);
+    mat_vec(oR[p], L->place_p[j], v);
+    op[j][0] = op[p][0] + v[0];
+    op[j][1] = op[p][1] + v[1];
+    op[j][2] = op[p][2] + v[2];
+  }
+  for (int j = 1; j < L->nj; ++j) {
+    double v[3];
+    mat_vec(oR[j], L->lever[j], v);
+    for (int i = 0; i < 3; ++i) acc[j][i] = L->mass[j] * (v[i] + op[j][i]);
+    macc[j] = L->mass[j];
+  }
+  for (int j = L->nj - 1; j > 1; --j) {   /* subtree sums, leaves first */
+    int p = L->parent[j];
+    for (int i = 0; i < 3; ++i) acc[p][i] += acc[j][i];
+    macc[p] += macc[j];
+  }
+  for (int i = 0; i < 3; ++i) com[i] = acc[1][i] / macc[1];
+  for (int s = 0; s < 2; ++s) memcpy(L->ankles_from_pelvis[s], op[L->ankle_joint[s]], 3 * sizeof(double));
+}
+
+/* estimator.py ComEstimator.update_floats */
+static void estimate(Loop* L, const double* quat, const double* encoders, double f_left,
+                     double f_right, const double* rl, const double* rr, double* pos, double* vel) {
+  double com[3];
+  kinematics(L, quat, encoders, com);
+  f_left = 0.0 > f_left ? 0.0 : f_left;
+  f_right = 0.0 > f_right ? 0.0 : f_right;
+  int left_loaded = f_left > L->min_support_force, right_loaded = f_right > L->min_support_force;
+  if (left_loaded && right_loaded) {
+    double total = f_left + f_right;
+    L->weights[0] = f_left / total;
+    L->weights[1] = f_right / total;
+  } else if (left_loaded) {
+    L->weights[0] = f_left / f_left;
+    L->weights[1] = 0.0;
+  } else if (right_loaded) {
+    L->weights[0] = 0.0;
+    L->weights[1] = f_right / f_right;
+  }
+  const double* al = L->ankles_from_pelvis[0];
+  const double* ar = L->ankles_from_pelvis[1];
+  double p[3] = {0.0, 0.0, 0.0};
+  double wl = L->weights[0], wr = L->weights[1];
+  if (wl > 0.0)
+    for (int i = 0; i < 3; ++i) p[i] += wl * (rl[i] + com[i] - al[i]);
+  if (wr > 0.0)
+    for (int i = 0; i < 3; ++i) p[i] += wr * (rr[i] + com[i] - ar[i]);
+  double previous[3];
+  if (L->has_previous) memcpy(previous, L->previous, sizeof previous);
+  else memcpy(previous, p, sizeof previous);
+  memcpy(L->previous, p, sizeof p);
+  L->has_previous = 1;
+  double* slot = L->window[L->window_index];
+  for (int i = 0; i < 3; ++i) {
+    double derivative = (p[i] - previous[i]) / L->dt;
+    L->window_sum[i] += derivative - slot[i];
+    slot[i] = derivative;
+  }
+  L->window_index = (L->window_index + 1) % L->window_len;
+  L->window_fill = L->window_fill + 1 < L->window_len ? L->window_fill + 1 : L->window_len;
+  for (int i = 0; i < 3; ++i) {
+    pos[i] = p[i];
+    vel[i] = L->window_sum[i] / L->window_fill;
+  }
+}
+
+/* ---- leg IK (ik.py) ------------------------------------------------------------------------- */
+/* _knee_and_ankle: returns cos_knee; knee, pitch, cos/sin(pitch), roll through the pointers */
+static double knee_and_ankle(const Loop* L, double rx, double ry, double rz, double* knee,
+                             double* pitch, double* cp, double* sp, double* roll) {
+  double cos_knee = (rx * rx + ry * ry + rz * rz - L->a_sq - L->b_sq) / L->two_ab;
+  *knee = acos(clip1(cos_knee));
+  double c = L->minus_a * sin(*knee) / hypot(rx, rz);
+  double a = atan2(rz, rx) - acos(clip1(c));
+  a = pymod(a + M_PI, TWO_PI) - M_PI;
+  *pitch = a;
+  *cp = cos(a);
+  *sp = sin(a);
+  *roll = atan2(ry, -*sp * rx + *cp * rz);
+  return cos_knee;
+}
+
+/* _upright_flat_leg */
+static int upright_flat_leg(const Loop* L, double offset, const double* pelvis,
+                            const double* ankle, double* angles) {
+  double rx = pelvis[0] - ankle[0], ry = pelvis[1] + offset - ankle[1], rz = pelvis[2] - ankle[2];
+  double knee, pitch, cp, sp, roll;
+  double cos_knee = knee_and_ankle(L, rx, ry, rz, &knee, &pitch, &cp, &sp, &roll);
+  double cr = cos(roll), sr = sin(roll), ck = cos(knee), sk = sin(knee);
+  double t12 = -(sr * ck);
+  angles[0] = atan2(-sp * cr * ck - cp * sk, cp * cr * ck - sp * sk);
+  angles[1] = asin(clip1(t12));
+  angles[2] = atan2(sr * sk, cr);
+  angles[3] = knee;
+  angles[4] = roll;
+  angles[5] = pitch;
+  return cos_knee <= 1.0;
+}
+
+/* _one_pose_leg with flat feet (foot rotation the identity, its products kept as ik.py has them) */
+static int one_pose_leg(const Loop* L, double offset, const double* pelvis, const double* P,
+                        const double* ankle, double* angles) {
+  static const double F[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  double p00 = P[0], p01 = P[1], p02 = P[2], p10 = P[3], p11 = P[4], p12 = P[5];
+  double p20 = P[6], p21 = P[7], p22 = P[8];
+  double d0 = pelvis[0] + offset * p01 - ankle[0];
+  double d1 = pelvis[1] + offset * p11 - ankle[1];
+  double d2 = pelvis[2] + offset * p21 - ankle[2];
+  double f00 = F[0], f01 = F[1], f02 = F[2], f10 = F[3], f11 = F[4], f12 = F[5];
+  double f20 = F[6], f21 = F[7], f22 = F[8];
+  double rx = f00 * d0 + f10 * d1 + f20 * d2;
+  double ry = f01 * d0 + f11 * d1 + f21 * d2;
+  double rz = f02 * d0 + f12 * d1 + f22 * d2;
+  double knee, pitch, cp, sp, roll;
+  double cos_knee = knee_and_ankle(L, rx, ry, rz, &knee, &pitch, &cp, &sp, &roll);
+  double m00 = p00 * f00 + p10 * f10 + p20 * f20;
+  double m01 = p00 * f01 + p10 * f11 + p20 * f21;
+  double m02 = p00 * f02 + p10 * f12 + p20 * f22;
+  double m10 = p01 * f00 + p11 * f10 + p21 * f20;
+  double m11 = p01 * f01 + p11 * f11 + p21 * f21;
+  double m12 = p01 * f02 + p11 * f12 + p21 * f22;
+  double m20 = p02 * f00 + p12 * f10 + p22 * f20;
+  double m21 = p02 * f01 + p12 * f11 + p22 * f21;
+  double m22 = p02 * f02 + p12 * f12 + p22 * f22;
+  double a00 = m00 * cp + m02 * sp, a02 = m02 * cp - m00 * sp;
+  double a10 = m10 * cp + m12 * sp, a12 = m12 * cp - m10 * sp;
+  double a20 = m20 * cp + m22 * sp, a22 = m22 * cp - m20 * sp;
+  double cr = cos(roll), sr = sin(roll);
+  double b02 = m01 * sr + a02 * cr;
+  double b11 = m11 * cr - a12 * sr, b12 = m11 * sr + a12 * cr;
+  double b22 = m21 * sr + a22 * cr;
+  double ck = cos(knee), sk = sin(knee);
+  double t02 = b02 * ck - a00 * sk;
+  double t10 = a10 * ck + b12 * sk;
+  double t12 = -(b12 * ck - a10 * sk);
+  angles[0] = atan2(t02, b22 * ck - a20 * sk);
+  angles[1] = asin(clip1(t12));
+  angles[2] = atan2(t10, b11);
+  angles[3] = knee;
+  angles[4] = roll;
+  angles[5] = pitch;
+  return cos_knee <= 1.0;
+}
+
+/* ---- the tick (simulation.py ClosedLoop.tick) ---------------------------------------------- */
+static void correct_swing_leg(Loop* L, double t, int support, double* ctrl, const double* left,
+                              const double* right, const double* quat) {
+  if (support != L->support_previous) {
+    if (support != 0) {
+      L->swing_side = support == 1 ? 1 : 0;
+      L->swing_since = t;
+      L->landed = 0;
+    } else if (L->swing_side >= 0) {
+      L->landed = 1;
+      L->landed_at = t;
+    }
+    L->support_previous = support;
+  }
+  int side = L->swing_side;
+  if (side < 0) return;
+  double weight;
+  if (!L->landed) {
+    double x = (t - L->swing_since) / L->swing_blend_time;
+    weight = x < 1.0 ? x : 1.0;
+  } else {
+    weight = 1.0 - (t - L->landed_at) / L->swing_blend_time;
+    if (weight <= 0.0) {
+      L->swing_side = -1;
+      return;
+    }
+  }
+  int stance = 1 - side;
+  double w = quat[0], x = quat[1], y = quat[2], z = quat[3];
+  double imu[9] = {1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+                   2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+                   2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)};
+  double P[9];
+  mat_mul(imu, L->imu_to_pelvis_R, P);
+  const double* reference = stance == 0 ? left : right;
+  const double* measured = L->ankles_from_pelvis[stance];
+  double pelvis[3] = {reference[0] - measured[0], reference[1] - measured[1],
+                      reference[2] - measured[2]};
+  double angles[6];
+  double offset = side == 0 ? L->hip_offset : -L->hip_offset;
+  int identity = P[0] == 1.0 && P[1] == 0.0 && P[2] == 0.0 && P[3] == 0.0 && P[4] == 1.0 &&
+                 P[5] == 0.0 && P[6] == 0.0 && P[7] == 0.0 && P[8] == 1.0;
+  int reachable = identity ? upright_flat_leg(L, offset, pelvis, side == 0 ? left : right, angles)
+                           : one_pose_leg(L, offset, pelvis, P, side == 0 ? left : right, angles);
+  if (!reachable) return;
+  double keep = 1.0 - weight;
+  for (int i = 0; i < 6; ++i) {
+    int index = L->leg_act[side][i];
+    ctrl[index] = keep * ctrl[index] + weight * angles[i];
+  }
+}
+
+static void tick(Loop* L) {
+  mjData* d = L->d;
+  double* out = L->out;
+  double t = d->time;
+  double row[NSAMPLED];
+  int support;
+  sample_pattern(L, t, row, &support);
+  const double* s = d->sensordata;
+  double f_left = s[L->force_adr[0]], f_right = s[L->force_adr[1]];
+  const double* quat = s + L->quat_adr;
+  const double* left = row + 11;
+  const double* right = row + 14;
+  double encoders[MAX_JOINTS];
+  for (int i = 0; i < L->n_enc; ++i) encoders[i] = s[L->enc_adr[i]];
+  double pos[3], vel[3];
+  estimate(L, quat, encoders, f_left, f_right, left, right, pos, vel);
+  /* measured ZMP (ClosedLoop._zmp) */
+  double total = 0.0, zx = 0.0, zy = 0.0, wx = 0.0, wy = 0.0;
+  double forces[2] = {f_left, f_right};
+  for (int i = 0; i < 2; ++i) {
+    double f = forces[i];
+    if (f > L->min_support_force) {
+      const double* ref = i == 0 ? left : right;
+      const double* R = d->xmat + 9 * L->foot_body[i];
+      const double* foot = d->xpos + 3 * L->foot_body[i];
+      int adr = L->cop_adr[i];
+      double v0 = s[adr] - foot[0], v1 = s[adr + 1] - foot[1], v2 = s[adr + 2] - foot[2];
+      double cx = R[0] * v0 + R[3] * v1 + R[6] * v2;   /* R^T (cop - foot) */
+      double cy = R[1] * v0 + R[4] * v1 + R[7] * v2;
+      zx += f * (ref[0] + cx);
+      zy += f * (ref[1] + cy);
+      wx += f * s[adr];
+      wy += f * s[adr + 1];
+      total += f;
+    }
+  }
+  int zmp_valid = total != 0.0;
+  double zmp[2] = {0.0, 0.0}, zmp_world[2] = {0.0, 0.0};
+  if (zmp_valid) {
+    zmp[0] = zx / total;
+    zmp[1] = zy / total;
+    zmp_world[0] = wx / total;
+    zmp_world[1] = wy / total;
+  }
+  double px = row[8], py = row[9], pz = row[10];
+  double zmp_mod[2] = {0.0, 0.0}, err[2] = {0.0, 0.0};
+  if (L->feedback_enabled) {   /* feedback.py ComFeedback.update_floats */
+    double ex = pos[0] - row[0], ey = pos[1] - row[1];
+    zmp_mod[0] = row[6] + L->kp * ex + L->kd * (vel[0] - row[3]);
+    zmp_mod[1] = row[7] + L->kp * ey + L->kd * (vel[1] - row[4]);
+    if (zmp_valid) {
+      double limit = L->shift_limit;
+      for (int i = 0; i < 2; ++i) {
+        double v = L->shift[i] + L->ki * (zmp[i] - zmp_mod[i]);
+        L->shift[i] = v > limit ? limit : (-limit > v ? -limit : v);
+      }
+    }
+    err[0] = ex;
+    err[1] = ey;
+    px += L->shift[0];
+    py += L->shift[1];
+  }
+  /* _leg_commands */
+  double pelvis[3] = {px, py, pz};
+  double* ctrl = d->ctrl;
+  for (int i = 0; i < L->nu; ++i) ctrl[i] = L->nominal[i];
+  double angles[2][6];
+  int ok_left = upright_flat_leg(L, L->hip_offset, pelvis, left, angles[0]);
+  int ok_right = upright_flat_leg(L, -L->hip_offset, pelvis, right, angles[1]);
+  if (!(ok_left && ok_right)) L->ik_unreachable_ticks += 1;
+  for (int side = 0; side < 2; ++side)
+    for (int i = 0; i < 6; ++i) ctrl[L->leg_act[side][i]] = angles[side][i];
+  if (L->swing_feedback) correct_swing_leg(L, t, support, ctrl, left, right, quat);
+
+  out[O_TIME] = t;
+  memcpy(out + O_REF, row, sizeof row);
+  out[O_SUPPORT] = support;
+  memcpy(out + O_POS, pos, sizeof pos);
+  memcpy(out + O_VEL, vel, sizeof vel);
+  out[O_FB_VALID] = L->feedback_enabled;
+  memcpy(out + O_ZMP_MOD, zmp_mod, sizeof zmp_mod);
+  memcpy(out + O_SHIFT, L->shift, 2 * sizeof(double));
+  memcpy(out + O_COM_ERR, err, sizeof err);
+  out[O_ZMP_VALID] = zmp_valid;
+  memcpy(out + O_ZMP, zmp, sizeof zmp);
+  memcpy(out + O_ZMP_WORLD, zmp_world, sizeof zmp_world);
+  memcpy(out + O_FORCE, forces, sizeof forces);
+  out[O_PELVIS] = px;
+  out[O_PELVIS + 1] = py;
+  out[O_PELVIS + 2] = pz;
+
+  for (int i = 0; i < L->substeps; ++i) mj_step(L->m, d);
+}
+
+/* SensorGuard.filter: non-finite readings back to their last finite ones; 1 if any was held */
+static int guard_sensors(Loop* L) {
+  const mjModel* m = L->m;
+  double* s = L->d->sensordata;
+  int n = m->nsensordata;
+  double dot = 0.0;
+  for (int i = 0; i < n; ++i) dot += s[i] * s[i];
+  L->n_held = 0;
+  if (!isfinite(dot)) {
+    for (int k = 0; k < m->nsensor; ++k) {
+      int adr = m->sensor_adr[k], dim = m->sensor_dim[k], bad = 0;
+      for (int i = 0; i < dim; ++i) bad |= !isfinite(s[adr + i]);
+      if (bad) {
+        L->held[L->n_held++] = k;
+        memcpy(s + adr, L->sensor_last + adr, dim * sizeof(double));
+      }
+    }
+  }
+  memcpy(L->sensor_last, s, n * sizeof(double));
+  return L->n_held > 0;
+}
+
+/* ---- interface (compiled.py) ---------------------------------------------------------------- */
+Loop* gr_new(void) { return (Loop*)calloc(1, sizeof(Loop)); }
+
+void gr_free(Loop* L) { free(L); }
+
+double* gr_out(Loop* L) { return L->out; }
+
+/* ints and doubles: compiled.py CompiledLoop._configure documents the layout. Returns 0, or a
+ * negative code for a configuration this file cannot hold. */
+int gr_setup(Loop* L, const mjModel* m, mjData* d, const int* ints, const double* doubles,
+             const double* nominal, double* sensor_last, int* held) {
+  int k = 0;
+  L->m = m;
+  L->d = d;
+  L->nu = m->nu;
+  L->nominal = nominal;
+  L->sensor_last = sensor_last;
+  L->held = held;
+  L->substeps = ints[k++];
+  L->quat_adr = ints[k++];
+  L->force_adr[0] = ints[k++];
+  L->force_adr[1] = ints[k++];
+  L->cop_adr[0] = ints[k++];
+  L->cop_adr[1] = ints[k++];
+  L->foot_body[0] = ints[k++];
+  L->foot_body[1] = ints[k++];
+  L->pelvis_body = ints[k++];
+  L->window_len = ints[k++];
+  L->feedback_enabled = ints[k++];
+  L->swing_feedback = ints[k++];
+  L->ankle_joint[0] = ints[k++];
+  L->ankle_joint[1] = ints[k++];
+  for (int s = 0; s < 2; ++s)
+    for (int i = 0; i < 6; ++i) L->leg_act[s][i] = ints[k++];
+  L->n_enc = ints[k++];
+  if (L->n_enc > MAX_JOINTS || L->window_len > MAX_WINDOW || L->window_len < 1) return -1;
+  for (int i = 0; i < L->n_enc; ++i) L->enc_adr[i] = ints[k++];
+  L->nj = ints[k++];
+  if (L->nj > MAX_JOINTS) return -1;
+  for (int j = 0; j < L->nj; ++j) {
+    L->parent[j] = ints[k++];
+    L->type[j] = ints[k++];
+    L->enc[j] = ints[k++];
+  }
+  k = 0;
+  L->dt = doubles[k++];
+  L->kp = doubles[k++];
+  L->kd = doubles[k++];
+  L->ki = doubles[k++];
+  L->shift_limit = doubles[k++];
+  L->swing_blend_time = doubles[k++];
+  L->min_support_force = doubles[k++];
+  L->liftoff_force = doubles[k++];
+  L->touchdown_force = doubles[k++];
+  L->hip_offset = doubles[k++];
+  double a = doubles[k++], b = doubles[k++];
+  L->a_sq = a * a;
+  L->b_sq = b * b;
+  L->two_ab = 2.0 * a * b;
+  L->minus_a = -a;
+  for (int i = 0; i < 4; ++i) L->imu_to_pelvis_q[i] = doubles[k++];
+  for (int i = 0; i < 9; ++i) L->imu_to_pelvis_R[i] = doubles[k++];
+  for (int j = 0; j < L->nj; ++j) {
+    for (int i = 0; i < 3; ++i) L->axis[j][i] = doubles[k++];
+    for (int i = 0; i < 9; ++i) L->place_R[j][i] = doubles[k++];
+    for (int i = 0; i < 3; ++i) L->place_p[j][i] = doubles[k++];
+    L->mass[j] = doubles[k++];
+    for (int i = 0; i < 3; ++i) L->lever[j][i] = doubles[k++];
+  }
+  L->weights[0] = L->weights[1] = 0.5;
+  L->support_previous = -1;
+  L->swing_side = -1;
+  for (int i = 0; i < mjNWARNING; ++i) L->warning_count[i] = d->warning[i].number;
+  memcpy(L->sensor_last, d->sensordata, m->nsensordata * sizeof(double));
+  return 0;
+}
+
+/* level 0: the plain pattern; level k >= 1: blended in from blend_start over blend_duration */
+int gr_set_pattern(Loop* L, int level, const double* columns, const signed char* support,
+                   int count, double start_time, double samples_per_second, double blend_start,
+                   double blend_duration) {
+  if (level < 0 || level >= MAX_CHAIN || count < 2) return -1;
+  Pattern* p = &L->pat[level];
+  p->columns = columns;
+  p->support = support;
+  p->start_time = start_time;
+  p->samples_per_second = samples_per_second;
+  p->last_index = count - 1;
+  p->blend_start = blend_start;
+  p->blend_duration = blend_duration;
+  L->chain = level;
+  return 0;
+}
+
+/* what the Python loop changes between calls: contact states of the step detector, whether the
+ * maxima are tracked (not after a fall), whether a non-finite estimate run is open */
+void gr_set_checks(Loop* L, int left_in_contact, int right_in_contact, int track_max,
+                   int nan_active) {
+  L->in_contact[0] = left_in_contact;
+  L->in_contact[1] = right_in_contact;
+  L->track_max = track_max;
+  L->nan_active = nan_active;
+}
+
+/* the estimator's and the feedback's state, the maxima and the IK counter:
+ * [max_err, max_true_err, ik_unreachable_ticks, shift x, shift y, held count] */
+void gr_stats(const Loop* L, double* stats) {
+  stats[0] = L->max_err;
+  stats[1] = L->max_true_err;
+  stats[2] = (double)L->ik_unreachable_ticks;
+  stats[3] = L->shift[0];
+  stats[4] = L->shift[1];
+  stats[5] = L->n_held;
+}
+
+/* Run up to ``count`` ticks (SensorGuard, tick, checks); stop before a tick that starts at or
+ * after next_push - 1e-9, or after a tick with an event. *ran: ticks run. Returns the events. */
+int gr_advance(Loop* L, int count, double next_push, int* ran) {
+  mjData* d = L->d;
+  const double* out = L->out;
+  int n = 0, events = 0;
+  while (n < count) {
+    if (d->time >= next_push - 1e-9) {
+      events |= EVENT_PUSH;
+      break;
+    }
+    if (guard_sensors(L)) events |= EVENT_HELD;
+    tick(L);
+    ++n;
+    for (int i = 0; i < mjNWARNING; ++i)
+      if (d->warning[i].number != L->warning_count[i]) {
+        L->warning_count[i] = d->warning[i].number;
+        events |= EVENT_WARNING;
+      }
+    /* experiment.py: err and true_err, the run's maxima (until a fall) */
+    const double* com_true = d->subtree_com + 3 * L->pelvis_body;
+    double err = hypot(out[O_POS] - out[O_REF], out[O_POS + 1] - out[O_REF + 1]);
+    double true_err = hypot(com_true[0] - out[O_REF], com_true[1] - out[O_REF + 1]);
+    if (L->track_max) {
+      if (err > L->max_err) L->max_err = err;   /* max(summary, err): NaN leaves it */
+      if (true_err > L->max_true_err) L->max_true_err = true_err;
+    }
+    int finite = isfinite(err + out[O_VEL] + out[O_VEL + 1]);
+    if (!finite || L->nan_active) events |= EVENT_ESTIMATE;
+    for (int s = 0; s < 2; ++s) {
+      double f = out[O_FORCE + s];
+      if (L->in_contact[s] ? f < L->liftoff_force : f > L->touchdown_force) events |= EVENT_CONTACT;
+    }
+    if (events) break;
+  }
+  *ran = n;
+  return events ? events : EVENT_COUNT;
+}

@@ -1,0 +1,65 @@
+"""Compile a C source to a shared library once, cached by the hash of what went into it.
+
+Used by the optimizer (CasADi-generated C) and by the compiled closed loop (``_loop.c``).
+Libraries live under ``$GAITREGEN_CACHE_DIR``, else ``$XDG_CACHE_HOME/gaitregen``, else
+``~/.cache/gaitregen``; a library is written to a scratch file and renamed into place, so
+concurrent builders never load half a file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+log = logging.getLogger("gaitregen")
+
+COMPILE_TIMEOUT = 120.0  # [s]
+
+
+def cache_directory() -> Path:
+    configured = os.environ.get("GAITREGEN_CACHE_DIR")
+    if configured:
+        return Path(configured)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "gaitregen"
+
+
+def compiler() -> str | None:
+    """The C compiler to use ($CC, else gcc, else cc), or None."""
+    found = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    return found if found is not None and shutil.which(found) is not None else None
+
+
+def build_library(name: str, source: str, flags: Sequence[str], *, key_extra: str = "",
+                  after: Sequence[str] = ("-lm",)) -> Path:
+    """The shared library of ``source``, built with ``flags`` (before the source) and ``after``
+    (after it: libraries). The cache key covers source, compiler, flags and ``key_extra``.
+
+    Raises OSError (no compiler) or subprocess.SubprocessError (the build failed).
+    """
+    cc = compiler()
+    if cc is None:
+        raise OSError("no C compiler found (set CC, or install gcc)")
+    key = hashlib.sha256("\n".join([source, cc, *flags, *after, key_extra]).encode()).hexdigest()[:20]
+    directory = cache_directory()
+    library = directory / f"{name}_{key}.so"
+    if library.exists():
+        return library
+    started = time.perf_counter()
+    directory.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=directory) as scratch:
+        c_file = Path(scratch) / f"{name}.c"
+        c_file.write_text(source)
+        built = Path(scratch) / f"{name}.so"
+        subprocess.run([cc, *flags, str(c_file), "-o", str(built), *after],
+                       check=True, capture_output=True, timeout=COMPILE_TIMEOUT)
+        os.replace(built, library)
+    log.info("compiled %s in %.2f s", library, time.perf_counter() - started)
+    return library

@@ -1,0 +1,317 @@
+"""The closed loop's ticks in C (``_loop.c``), and the same interface over the Python loop.
+
+:func:`make_ticker` gives what :func:`gaitregen.experiment.run_experiment` drives: an object that
+runs ticks of a :class:`gaitregen.simulation.ClosedLoop` (sensor guard, tick, physics) until the
+next tick the Python loop must see, and hands over that tick's :class:`TickState`.
+
+* :class:`CompiledTicks` runs them in C: the pattern sample and its blends, the COM estimator
+  (its forward kinematics written out for the model's tree, in place of Pinocchio's), the measured
+  ZMP, the two-stage feedback, the leg IK, the swing-foot placement, ``mj_step`` (MuJoCo's own
+  library, the one the Python bindings load), :class:`gaitregen.experiment.SensorGuard`, and the
+  run's COM-error maxima. It returns after ``count`` ticks, before a tick starting at a push
+  time, or after a tick with an *event*: a sensor held, a MuJoCo warning, a non-finite estimate
+  (or the first finite one after it), or a foot force crossing a threshold of the step detector
+  (:mod:`gaitregen.contacts`). Every tick the Python loop acts on is therefore a tick it sees;
+  in between, nothing it computes would change (the step detector only changes state on a
+  crossing).
+* :class:`PythonTicks` runs one Python tick per call: the reference implementation, used when
+  there is no C compiler or ``GAITREGEN_LOOP=python`` is set.
+
+The two give the same commands to about 1e-15 rad (tests/test_compiled.py): the formulas and
+their order are the same, except the estimator's kinematics (Pinocchio's vs ``_loop.c``'s, which
+round differently) and OpenBLAS's 3x3 products. Over a run the two trajectories therefore part
+like any two runs whose floats differ in the last bit. On the three paper experiments at seed 0
+they gave the same step records and fall times (checked when the compiled loop was written);
+tests/test_compiled.py compares a 6 s run of both.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import os
+import subprocess
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from gaitregen import cbuild
+from gaitregen.contacts import LIFTOFF_FORCE, TOUCHDOWN_FORCE
+from gaitregen.errors import GaitregenError
+from gaitregen.estimator import MIN_SUPPORT_FORCE, ComEstimate
+from gaitregen.feedback import FeedbackOutput
+from gaitregen.model import HIP_OFFSET_Y, SHANK_LENGTH, SIDES, THIGH_LENGTH
+from gaitregen.pattern import PatternSample
+from gaitregen.simulation import ClosedLoop, TickState
+
+log = logging.getLogger("gaitregen")
+
+SOURCE = Path(__file__).with_name("_loop.c")
+FLAGS = ("-O2", "-std=c11", "-D_DEFAULT_SOURCE", "-ffp-contract=off", "-shared", "-fPIC")
+MAX_CHAIN = 16          # _loop.c MAX_CHAIN: patterns in a chain of blends
+
+# _loop.c's events (bits of gr_advance's result)
+EVENT_COUNT, EVENT_PUSH, EVENT_HELD, EVENT_WARNING, EVENT_ESTIMATE, EVENT_CONTACT = (
+    1, 2, 4, 8, 16, 32)
+
+# _loop.c's out[] layout
+_O_TIME, _O_REF, _O_SUPPORT, _O_POS, _O_VEL, _O_FB_VALID, _O_ZMP_MOD = 0, 1, 18, 19, 22, 25, 26
+_O_SHIFT, _O_COM_ERR, _O_ZMP_VALID, _O_ZMP, _O_ZMP_WORLD, _O_FORCE, _O_PELVIS = (
+    28, 30, 32, 33, 35, 37, 39)
+_O_N = 42
+
+_JOINT_TYPES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2,
+                "JointModelRevoluteUnaligned": 3}
+
+_library = None   # loaded once per process
+
+
+def _load_library():
+    global _library
+    if _library is None:
+        package = Path(mujoco.__file__).parent
+        libraries = sorted(package.glob("libmujoco.so*"))
+        if not libraries:
+            raise OSError(f"no libmujoco.so in {package}")
+        mujoco_lib = libraries[-1]
+        path = cbuild.build_library(
+            "gaitregen_loop", SOURCE.read_text(), (*FLAGS, f"-I{package / 'include'}"),
+            after=(f"-L{package}", f"-l:{mujoco_lib.name}", f"-Wl,-rpath,{package}", "-lm"),
+            key_extra=mujoco.__version__)
+        lib = ctypes.CDLL(str(path))
+        p, i, d = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
+        lib.gr_new.restype = p
+        lib.gr_free.argtypes = [p]
+        lib.gr_out.restype = ctypes.POINTER(ctypes.c_double)
+        lib.gr_out.argtypes = [p]
+        lib.gr_setup.restype = i
+        lib.gr_setup.argtypes = [p, p, p, p, p, p, p, p]
+        lib.gr_set_pattern.restype = i
+        lib.gr_set_pattern.argtypes = [p, i, p, p, i, d, d, d, d]
+        lib.gr_set_checks.argtypes = [p, i, i, i, i]
+        lib.gr_stats.argtypes = [p, p]
+        lib.gr_advance.restype = i
+        lib.gr_advance.argtypes = [p, i, d, p]
+        _library = lib
+    return _library
+
+
+def make_ticker(loop: ClosedLoop, guard):
+    """CompiledTicks for ``loop`` if the C loop builds here (and GAITREGEN_LOOP is not
+    "python"), else PythonTicks. ``guard``: the run's SensorGuard (used by PythonTicks)."""
+    choice = os.environ.get("GAITREGEN_LOOP", "compiled")
+    if choice not in ("compiled", "python"):
+        raise GaitregenError(f"GAITREGEN_LOOP={choice!r}: expected 'compiled' or 'python'")
+    if choice == "compiled":
+        try:
+            return CompiledTicks(loop, guard)
+        except (OSError, subprocess.SubprocessError) as error:
+            log.warning("compiled loop unavailable (%s); running the Python loop", error)
+    return PythonTicks(loop, guard)
+
+
+class PythonTicks:
+    """One Python tick per :meth:`advance` (the reference; see the module docstring)."""
+
+    backend = "python"
+
+    def __init__(self, loop: ClosedLoop, guard):
+        self.loop, self.guard = loop, guard
+        self.state: TickState | None = None
+        self.held: tuple[str, ...] = ()
+
+    def set_pattern(self, running, time: float) -> None:
+        """The loop samples ``running`` itself."""
+
+    def set_checks(self, in_contact, track_max: bool, nan_active: bool) -> None:
+        """Every tick is seen: nothing to check here."""
+
+    def advance(self, count: int, next_push: float) -> int:
+        """Run one tick unless a push is due first (then none); returns the ticks run."""
+        if count < 1 or self.loop.d.time >= next_push - 1e-9:
+            return 0
+        self.held = self.guard.filter()
+        self.state = self.loop.tick()
+        return 1
+
+    @property
+    def maxima(self) -> tuple[float, float]:
+        return 0.0, 0.0
+
+    @property
+    def ik_unreachable_ticks(self) -> int:
+        return self.loop.ik_unreachable_ticks
+
+
+class CompiledTicks:
+    """The ticks of ``loop`` in C (module docstring). ``loop`` must be settled; from then on its
+    estimator, feedback and swing state live here (the Python objects are not updated)."""
+
+    backend = "compiled"
+
+    def __init__(self, loop: ClosedLoop, guard):
+        self._lib = lib = _load_library()
+        self.loop = loop
+        self._guard = guard
+        self._handle = lib.gr_new()
+        if not self._handle:
+            raise MemoryError("gr_new")
+        m, d = loop.m, loop.d
+        self._nominal = np.ascontiguousarray(loop.nominal_joints, dtype=float)
+        self._sensor_last = np.zeros(m.nsensordata)
+        self._held = np.zeros(max(m.nsensor, 1), dtype=np.intc)
+        ints, doubles = self._configuration(loop)
+        self._ints = np.asarray(ints, dtype=np.intc)
+        self._doubles = np.asarray(doubles, dtype=float)
+        code = lib.gr_setup(self._handle, m._address, d._address, self._ints.ctypes.data,
+                            self._doubles.ctypes.data, self._nominal.ctypes.data,
+                            self._sensor_last.ctypes.data, self._held.ctypes.data)
+        if code != 0:
+            raise OSError(f"compiled loop: model does not fit _loop.c's limits (code {code})")
+        out = lib.gr_out(self._handle)
+        self._out = np.ctypeslib.as_array(out, shape=(64,))
+        self._ran = ctypes.c_int()
+        self._ran_ref = ctypes.byref(self._ran)
+        self._stats = np.zeros(6)
+        self._patterns = []      # the patterns whose arrays the C side reads: kept alive
+        self._sensor_names = [m.sensor(i).name or f"sensor {i}" for i in range(m.nsensor)]
+        self.events = 0
+        self.set_pattern(loop.pattern, d.time)
+
+    def __del__(self):
+        handle = getattr(self, "_handle", None)
+        if handle:
+            self._lib.gr_free(handle)
+            self._handle = None
+
+    @staticmethod
+    def _configuration(loop: ClosedLoop) -> tuple[list[int], list[float]]:
+        """gr_setup's ints and doubles, in _loop.c's order."""
+        robot = loop.robot
+        model = robot.pin_model
+        if model.joints[1].shortname() != "JointModelFreeFlyer" or not np.allclose(
+                model.jointPlacements[1].homogeneous, np.eye(4), atol=0.0):
+            raise OSError("compiled loop: the root is not a free flyer at the origin")
+        wrench = [robot.foot_wrench_slice[s] for s in SIDES]
+        encoders = [int(a) for a in robot.link_encoder_adr]
+        qidx = [int(i) for i in robot.pin_joint_qidx]
+        gains = loop.feedback.gains
+        ints = [loop._substeps, int(robot.imu_quat_slice.start),
+                int(wrench[0].start) + 3, int(wrench[1].start) + 3,
+                int(wrench[0].start) + 7, int(wrench[1].start) + 7,
+                int(robot.foot_body_id["left"]), int(robot.foot_body_id["right"]),
+                int(robot.pelvis_body_id), len(loop.estimator._window),
+                int(loop.feedback_enabled), int(loop.swing_foot_feedback),
+                *(int(model.frames[robot.pin_ankle_frame[s]].parentJoint) for s in SIDES)]
+        for s in SIDES:
+            ankle_frame = model.frames[robot.pin_ankle_frame[s]]
+            if not np.array_equal(ankle_frame.placement.homogeneous, np.eye(4)):
+                raise OSError("compiled loop: an ankle frame is not at its joint")
+            ints += [int(a) for a in robot.leg_actuator_index[s]]
+        ints += [len(encoders), *encoders, model.njoints]
+        doubles = [loop.timing.control_period, gains.com_kp, gains.com_kd, gains.zmp_ki,
+                   gains.pelvis_shift_limit, loop.swing_blend_time, MIN_SUPPORT_FORCE,
+                   LIFTOFF_FORCE, TOUCHDOWN_FORCE, HIP_OFFSET_Y, THIGH_LENGTH, SHANK_LENGTH,
+                   *loop.estimator._imu_to_pelvis, *np.asarray(loop._imu_to_pelvis).ravel()]
+        for j in range(model.njoints):
+            joint = model.joints[j]
+            name = joint.shortname()
+            if j >= 2:
+                if name not in _JOINT_TYPES or joint.nq != 1:
+                    raise OSError(f"compiled loop: joint {model.names[j]} is a {name}")
+                kind, encoder = _JOINT_TYPES[name], qidx.index(joint.idx_q)
+                axis = (np.asarray(joint.extract().axis, dtype=float).tolist()
+                        if kind == 3 else [0.0, 0.0, 0.0])
+            else:
+                kind, encoder, axis = 0, 0, [0.0, 0.0, 0.0]
+            ints += [int(model.parents[j]), kind, encoder]
+            placement = model.jointPlacements[j]
+            inertia = model.inertias[j]
+            doubles += [*axis, *placement.rotation.ravel().tolist(),
+                        *placement.translation.tolist(), float(inertia.mass),
+                        *inertia.lever.tolist()]
+        return ints, doubles
+
+    # ---- what the Python loop changes --------------------------------------------------------
+    def set_pattern(self, running, time: float) -> None:
+        """Follow ``running`` (a RunningPattern, or a GaitPattern) from ``time`` [s] on: its
+        chain of blends, without the levels a blend that ended by ``time`` has made unreachable."""
+        from gaitregen.regeneration import _Blend
+
+        levels = []
+        node = getattr(running, "_node", running)
+        while isinstance(node, _Blend):
+            if time >= node.start + node.duration:   # this blend is over: nothing below matters
+                levels.append((node.new, None))
+                break
+            levels.append((node.new, node))
+            node = node.old
+        else:
+            levels.append((node, None))
+        levels.reverse()
+        if len(levels) > MAX_CHAIN:
+            raise OSError(f"compiled loop: {len(levels)} patterns blended at once")
+        self._patterns = [pattern for pattern, _ in levels]
+        for level, (pattern, blend) in enumerate(levels):
+            code = self._lib.gr_set_pattern(
+                self._handle, level, pattern._columns.ctypes.data, pattern.support.ctypes.data,
+                pattern._last_index + 1, pattern._start_time, pattern._samples_per_second,
+                blend.start if blend is not None else 0.0,
+                blend.duration if blend is not None else 0.0)
+            if code != 0:
+                raise OSError("compiled loop: bad pattern")
+
+    def set_checks(self, in_contact, track_max: bool, nan_active: bool) -> None:
+        """The step detector's contact states (left, right), whether the COM-error maxima are
+        tracked (not after a fall), and whether a non-finite-estimate run is open."""
+        self._lib.gr_set_checks(self._handle, int(in_contact[0]), int(in_contact[1]),
+                                int(track_max), int(nan_active))
+
+    # ---- running -----------------------------------------------------------------------------
+    def advance(self, count: int, next_push: float) -> int:
+        """Run up to ``count`` ticks (module docstring); returns the ticks run (0: a push is due)."""
+        self.events = self._lib.gr_advance(self._handle, count, next_push, self._ran_ref)
+        return self._ran.value
+
+    @property
+    def held(self) -> tuple[str, ...]:
+        """Names of the sensors the last tick held (SensorGuard.filter's result)."""
+        if not self.events & EVENT_HELD:
+            return ()
+        self._lib.gr_stats(self._handle, self._stats.ctypes.data)
+        return tuple(self._sensor_names[i] for i in self._held[:int(self._stats[5])].tolist())
+
+    @property
+    def state(self) -> TickState:
+        """The last tick's TickState (fresh arrays)."""
+        o = self._out[:_O_N].copy()
+        ref = PatternSample(float(o[_O_TIME]), o[1:4], o[4:7], o[7:9], o[9:12], o[12:15],
+                            o[15:18], int(o[_O_SUPPORT]))
+        feedback = (FeedbackOutput(o[_O_ZMP_MOD:_O_ZMP_MOD + 2], o[_O_SHIFT:_O_SHIFT + 2],
+                                   o[_O_COM_ERR:_O_COM_ERR + 2]) if o[_O_FB_VALID] else None)
+        valid = bool(o[_O_ZMP_VALID])
+        return TickState(float(o[_O_TIME]), ref,
+                         ComEstimate(o[_O_POS:_O_POS + 3], o[_O_VEL:_O_VEL + 3]), feedback,
+                         o[_O_ZMP:_O_ZMP + 2] if valid else None,
+                         o[_O_ZMP_WORLD:_O_ZMP_WORLD + 2] if valid else None,
+                         o[_O_FORCE:_O_FORCE + 2], o[_O_PELVIS:_O_PELVIS + 3])
+
+    def _read_stats(self) -> np.ndarray:
+        self._lib.gr_stats(self._handle, self._stats.ctypes.data)
+        return self._stats
+
+    @property
+    def maxima(self) -> tuple[float, float]:
+        """The largest COM error (estimate, true) [m] over the ticks tracked."""
+        stats = self._read_stats()
+        return float(stats[0]), float(stats[1])
+
+    @property
+    def ik_unreachable_ticks(self) -> int:
+        return int(self._read_stats()[2])
+
+    @property
+    def pelvis_shift(self) -> np.ndarray:
+        """The feedback's integrated pelvis shift [m] (2,)."""
+        return self._read_stats()[3:5].copy()

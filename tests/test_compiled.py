@@ -1,0 +1,155 @@
+"""The compiled ticks (gaitregen/_loop.c via gaitregen.compiled) against the Python loop.
+
+From the same settled state, both backends tick the same pattern (with a blend into a second
+one) and must give the same motor commands, estimates, ZMP, feedback and pattern samples to
+rounding; the run-level checks (events, maxima) and the fall-back to Python are tested too.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gaitregen import cbuild, compiled
+from gaitregen.compiled import EVENT_CONTACT, EVENT_PUSH, CompiledTicks, PythonTicks, make_ticker
+from gaitregen.errors import GaitregenError
+from gaitregen.experiment import SensorGuard, build_pattern, run_experiment
+from gaitregen.feedback import FeedbackGains
+from gaitregen.model import Robot
+from gaitregen.regeneration import RunningPattern
+from gaitregen.scenario import load_scenario
+from gaitregen.simulation import ClosedLoop, LoopTiming
+
+EXPERIMENTS = "experiments"
+TOLERANCE = 1e-11   # [rad], [m], [m/s]: rounding only (the two round differently in places)
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return Robot.load()
+
+
+@pytest.fixture(scope="module")
+def patterns(robot):
+    """The walking pattern, and a second one (narrower steps) to blend into."""
+    scenario = load_scenario(f"{EXPERIMENTS}/walk.toml", ["duration=6"])
+    other = load_scenario(f"{EXPERIMENTS}/walk.toml", ["duration=6", "gait.step_width=0.16"])
+    return scenario, build_pattern(robot, scenario), build_pattern(robot, other)
+
+
+def _loop(robot, scenario, pattern, feedback=True):
+    c = scenario.controller
+    loop = ClosedLoop(robot, RunningPattern(pattern), LoopTiming(), feedback,
+                      FeedbackGains(c.com_kp, c.com_kd, c.zmp_ki, c.pelvis_shift_limit),
+                      c.velocity_window, swing_foot_feedback=c.swing_foot_feedback)
+    loop.settle()
+    return loop
+
+
+def _difference(a, b) -> float:
+    if a is None or b is None:
+        assert a is None and b is None
+        return 0.0
+    return float(np.max(np.abs(np.asarray(a, dtype=float) - np.asarray(b, dtype=float))))
+
+
+@pytest.mark.parametrize("feedback", [True, False])
+def test_compiled_ticks_give_the_python_loops_commands(robot, patterns, feedback):
+    scenario, first, second = patterns
+    python_loop, c_loop = _loop(robot, scenario, first, feedback), _loop(robot, scenario, first,
+                                                                          feedback)
+    assert np.array_equal(python_loop.d.qpos, c_loop.d.qpos)
+    python = PythonTicks(python_loop, SensorGuard(python_loop.m, python_loop.d))
+    fast = CompiledTicks(c_loop, SensorGuard(c_loop.m, c_loop.d))
+    fast.set_checks((True, True), True, False)
+    switch_at = 2.5   # [s] in single support: the blend moves both legs' references
+    worst = dict.fromkeys(("ctrl", "estimate", "velocity", "reference", "zmp", "feedback",
+                           "pelvis", "qpos"), 0.0)
+    for k in range(4000):
+        if k == round(switch_at / 1e-3):
+            for loop, ticks in ((python_loop, python), (c_loop, fast)):
+                loop.pattern.switch(second, switch_at + 0.04, 0.15)
+                ticks.set_pattern(loop.pattern, loop.d.time)
+        assert python.advance(1, math.inf) == 1 and fast.advance(1, math.inf) == 1
+        a, b = python.state, fast.state
+        assert a.time == b.time and a.reference.support == b.reference.support
+        worst["ctrl"] = max(worst["ctrl"], _difference(python_loop.d.ctrl, c_loop.d.ctrl))
+        worst["estimate"] = max(worst["estimate"], _difference(
+            a.estimate.position_in_world, b.estimate.position_in_world))
+        worst["velocity"] = max(worst["velocity"], _difference(
+            a.estimate.velocity_in_world, b.estimate.velocity_in_world))
+        worst["reference"] = max(worst["reference"], *(
+            _difference(getattr(a.reference, name), getattr(b.reference, name))
+            for name in ("com_in_world", "com_velocity_in_world", "zmp_reference_in_world",
+                         "pelvis_in_world", "l_ankle_in_world", "r_ankle_in_world")))
+        worst["zmp"] = max(worst["zmp"], _difference(a.zmp_measured, b.zmp_measured),
+                           _difference(a.zmp_measured_in_world, b.zmp_measured_in_world))
+        if feedback:
+            worst["feedback"] = max(worst["feedback"], *(
+                _difference(x, y) for x, y in zip(a.feedback, b.feedback)))
+        else:
+            assert a.feedback is None and b.feedback is None
+        worst["pelvis"] = max(worst["pelvis"], _difference(a.pelvis_command, b.pelvis_command))
+        worst["qpos"] = max(worst["qpos"], _difference(python_loop.d.qpos, c_loop.d.qpos))
+    assert max(worst.values()) < TOLERANCE, worst
+    assert python.ik_unreachable_ticks == fast.ik_unreachable_ticks
+    # the blend was crossed: the two patterns differ there by much more than the tolerance
+    assert _difference(first.sample(3.0).l_ankle_in_world, second.sample(3.0).l_ankle_in_world) > 1e-3
+
+
+def test_advance_stops_at_a_push_and_at_a_foot_contact_change(robot, patterns):
+    scenario, first, _ = patterns
+    loop = _loop(robot, scenario, first)
+    ticks = CompiledTicks(loop, SensorGuard(loop.m, loop.d))
+    ticks.set_checks((True, True), True, False)
+    # a push due in 25 ms: 25 ticks run (t = 0 .. 0.024), the one at 0.025 s is left to the caller
+    assert ticks.advance(1000, 0.025) == 25 and ticks.events & EVENT_PUSH
+    assert loop.d.time == pytest.approx(0.025)
+    assert ticks.advance(1000, 0.025) == 0
+    # the first lift-off: the swing foot's force drops below the step detector's threshold
+    ran = ticks.advance(10_000, math.inf)
+    lift_off = first.footsteps[0].start_time
+    assert ticks.events & EVENT_CONTACT
+    assert min(ticks.state.foot_force) < compiled.LIFTOFF_FORCE
+    assert lift_off - 0.2 < loop.d.time < lift_off + 0.2, (ran, loop.d.time, lift_off)
+
+
+def test_both_backends_run_the_experiment_alike(tmp_path, monkeypatch):
+    scenario = load_scenario(f"{EXPERIMENTS}/com_feedback.toml", ["duration=6"])
+    summaries = {}
+    for backend in ("python", "compiled"):
+        monkeypatch.setenv("GAITREGEN_LOOP", backend)
+        summaries[backend] = run_experiment(scenario, tmp_path / backend)
+    a, b = summaries["python"], summaries["compiled"]
+    assert [(s["index"], s["foot"]) for s in a["steps"]] == [(s["index"], s["foot"])
+                                                             for s in b["steps"]]
+    assert len(a["steps"]) >= 3
+    for x, y in zip(a["steps"], b["steps"]):
+        assert x["duration"] == pytest.approx(y["duration"], abs=1e-3)
+    # the maxima cover every tick, not only those the Python loop sees (they differ at 1e-6)
+    assert a["max_com_error"] == pytest.approx(b["max_com_error"], abs=2e-6)
+    assert a["max_true_com_error"] == pytest.approx(b["max_true_com_error"], abs=2e-6)
+    assert a["max_com_error"] > 0.005
+
+
+def test_the_python_loop_is_chosen_by_environment_or_without_a_compiler(robot, patterns,
+                                                                        monkeypatch, caplog,
+                                                                        tmp_path):
+    scenario, first, _ = patterns
+    loop = _loop(robot, scenario, first)
+    guard = SensorGuard(loop.m, loop.d)
+    monkeypatch.setenv("GAITREGEN_LOOP", "python")
+    assert isinstance(make_ticker(loop, guard), PythonTicks)
+    monkeypatch.setenv("GAITREGEN_LOOP", "fast")
+    with pytest.raises(GaitregenError, match="GAITREGEN_LOOP"):
+        make_ticker(loop, guard)
+    monkeypatch.delenv("GAITREGEN_LOOP")
+    assert isinstance(make_ticker(loop, guard), CompiledTicks)
+    monkeypatch.setattr(compiled, "_library", None)
+    monkeypatch.setattr(cbuild, "compiler", lambda: None)
+    monkeypatch.setenv("GAITREGEN_CACHE_DIR", str(tmp_path))   # nothing built there yet
+    ticker = make_ticker(loop, guard)
+    assert isinstance(ticker, PythonTicks)
+    assert "compiled loop unavailable" in caplog.text
