@@ -37,19 +37,34 @@ def compiler() -> str | None:
     return found if found is not None and shutil.which(found) is not None else None
 
 
-def build_library(name: str, source: str, flags: Sequence[str], *, key_extra: str = "",
-                  after: Sequence[str] = ("-lm",)) -> Path:
+def _library_path(name: str, key: str, flags: Sequence[str], after: Sequence[str]) -> Path:
+    digest = hashlib.sha256("\n".join([key, compiler() or "", *flags, *after]).encode())
+    return cache_directory() / f"{name}_{digest.hexdigest()[:20]}.so"
+
+
+def cached_library(name: str, key: str, flags: Sequence[str],
+                   after: Sequence[str] = ("-lm",)) -> Path | None:
+    """The library ``build_library`` made before under ``key`` (and the same compiler and
+    flags), or None."""
+    path = _library_path(name, key, flags, after)
+    return path if path.exists() else None
+
+
+def build_library(name: str, source: str, flags: Sequence[str], *, key: str | None = None,
+                  key_extra: str = "", after: Sequence[str] = ("-lm",)) -> Path:
     """The shared library of ``source``, built with ``flags`` (before the source) and ``after``
-    (after it: libraries). The cache key covers source, compiler, flags and ``key_extra``.
+    (after it: libraries), or the one built before. The cache key covers compiler, flags and
+    ``key`` (default: the source and ``key_extra``); a caller that passes ``key`` promises that
+    it determines the source.
 
     Raises OSError (no compiler) or subprocess.SubprocessError (the build failed).
     """
     cc = compiler()
     if cc is None:
         raise OSError("no C compiler found (set CC, or install gcc)")
-    key = hashlib.sha256("\n".join([source, cc, *flags, *after, key_extra]).encode()).hexdigest()[:20]
-    directory = cache_directory()
-    library = directory / f"{name}_{key}.so"
+    library = _library_path(name, key if key is not None else source + "\n" + key_extra,
+                            flags, after)
+    directory = library.parent
     if library.exists():
         return library
     started = time.perf_counter()

@@ -77,6 +77,8 @@ from __future__ import annotations
 
 import ctypes
 import dataclasses
+import functools
+import hashlib
 import logging
 import math
 import subprocess
@@ -509,6 +511,20 @@ class _VirtualMachineFunction:
         return np.asarray(self._function(ca.DM(list(values))), dtype=float).ravel()
 
 
+def _generated_nnz(library: ctypes.CDLL, name: str, which: str) -> int:
+    """Non-zeros of argument/result 0 of generated function ``name``, from its sparsity in
+    CasADi's compact form: (nrow, ncol, 1) when dense, else (nrow, ncol, colind[ncol + 1],
+    row...) with colind[0] = 0 and nnz = colind[ncol]."""
+    sparsity = getattr(library, f"{name}_sparsity_{which}")
+    sparsity.restype = ctypes.POINTER(ctypes.c_longlong)
+    sparsity.argtypes = [ctypes.c_longlong]
+    pattern = sparsity(0)
+    if not pattern:
+        raise OSError(f"{name}: no sparsity for {which}put 0")
+    rows, columns = pattern[0], pattern[1]
+    return int(rows * columns if pattern[2] == 1 else pattern[2 + columns])
+
+
 class _CompiledFunction:
     """A one-input, one-output CasADi Function compiled from generated C and called through
     ``ctypes`` with buffers allocated once (the CasADi Python call costs ~30 us of conversions,
@@ -516,8 +532,7 @@ class _CompiledFunction:
 
     backend = "generated C"
 
-    def __init__(self, library_path: Path, function: ca.Function):
-        name = function.name()
+    def __init__(self, library_path: Path, name: str):
         self._library = library = ctypes.CDLL(str(library_path))
         int_size = getattr(library, f"{name}_casadi_int_size")
         int_size.restype = ctypes.c_int
@@ -527,8 +542,8 @@ class _CompiledFunction:
         if getattr(library, f"{name}_work")(*(ctypes.byref(size) for size in sizes)):
             raise OSError(f"{library_path}: {name}_work failed")
         n_arg, n_res, n_iw, n_w = (size.value for size in sizes)
-        self._input = np.zeros(function.nnz_in(0))
-        self._output = np.zeros(function.nnz_out(0))
+        self._input = np.zeros(_generated_nnz(library, name, "in"))
+        self._output = np.zeros(_generated_nnz(library, name, "out"))
         self._iw = np.zeros(max(n_iw, 1), dtype=np.int64)
         self._w = np.zeros(max(n_w, 1))
         self._arg = (ctypes.c_void_p * max(n_arg, 1))(self._input.ctypes.data)
@@ -552,10 +567,33 @@ class _CompiledFunction:
         return self._output.copy()
 
 
-def _compile(function: ca.Function) -> _CompiledFunction | None:
-    """``function`` as generated C, compiled and loaded; ``None`` (logged) without a compiler or
-    when any step fails. Libraries are cached by the hash of their source, compiler and flags
-    (gaitregen.cbuild)."""
+def _fast_key(settings: OptimizerSettings) -> str:
+    """What the fast solver's generated C depends on: this module's and lip.py's source, the
+    settings, CasADi's version (the library cache key, with compiler and flags)."""
+    from gaitregen import lip
+
+    sources = [Path(__file__).read_text(), Path(lip.__file__).read_text()]
+    return hashlib.sha256("\n".join([*sources, repr(settings), ca.__version__]).encode()
+                          ).hexdigest()[:20]
+
+
+def _cached_compiled(name: str, key: str) -> _CompiledFunction | None:
+    """The library built before under ``key``, loaded, or None."""
+    if cbuild.compiler() is None:
+        return None
+    path = cbuild.cached_library(name, key, _COMPILER_FLAGS)
+    if path is None:
+        return None
+    try:
+        return _CompiledFunction(path, name)
+    except (OSError, AttributeError) as error:
+        logger.warning("optimizer: cached %s unusable (%s); building it again", path, error)
+        return None
+
+
+def _compile(function: ca.Function, key: str) -> _CompiledFunction | None:
+    """``function`` as generated C, compiled under ``key`` and loaded; ``None`` (logged) without
+    a compiler or when any step fails (gaitregen.cbuild)."""
     if cbuild.compiler() is None:
         logger.info("optimizer: no C compiler found; the fast solver runs in CasADi's VM")
         return None
@@ -563,9 +601,8 @@ def _compile(function: ca.Function) -> _CompiledFunction | None:
     generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     generator.add(function)
     try:
-        library = cbuild.build_library(name, generator.dump(), _COMPILER_FLAGS,
-                                       key_extra=ca.__version__)
-        return _CompiledFunction(library, function)
+        library = cbuild.build_library(name, generator.dump(), _COMPILER_FLAGS, key=key)
+        return _CompiledFunction(library, name)
     except (OSError, subprocess.SubprocessError, AttributeError) as error:
         logger.warning("optimizer: C code generation failed (%s); using CasADi's VM", error)
         return None
@@ -601,18 +638,44 @@ class StepOptimizer:
         self._zero_lam_g = ca.DM.zeros(2)
         self._report = ca.Function("gaitregen_report", [e.v, e.p], [e.report])
         self._cost = ca.Function("gaitregen_cost", [e.v, e.p], [e.cost])
-        self._start = _start_function(e, s)
         self._step_length = ca.Function(
             "gaitregen_step_length", [e.times, e.p], [e.optimal_step_length]
-        )
-        self._ipopt = ca.nlpsol(
-            "gaitregen_ipopt", "ipopt",
-            {"x": e.v, "p": e.p, "f": e.cost, "g": e.constraints}, _IPOPT_OPTIONS,
         )
         self._fast = self._build_fast(compile)
         self._warm: dict[str, tuple[int, tuple[float, float, float]]] = {}
 
+    @functools.cached_property
+    def _start(self) -> ca.Function:
+        """The start of a solve (class docstring), built on first use (~70 ms)."""
+        return _start_function(self._expressions, self.settings)
+
+    @functools.cached_property
+    def _ipopt(self) -> ca.Function:
+        """The reference solver, built on first use."""
+        e = self._expressions
+        return ca.nlpsol("gaitregen_ipopt", "ipopt",
+                         {"x": e.v, "p": e.p, "f": e.cost, "g": e.constraints}, _IPOPT_OPTIONS)
+
     def _build_fast(self, compile_c: bool) -> _CompiledFunction | _VirtualMachineFunction:
+        key = _fast_key(self.settings) if compile_c else None
+        if key is not None:
+            # a library built before for the same code and settings is loaded without
+            # building the CasADi function again (~100 ms a run)
+            cached = _cached_compiled("gaitregen_fast", key)
+            if cached is not None:
+                return self._use_fast(cached)
+        function = self._fast_function()
+        compiled = _compile(function, key) if key is not None else None
+        return self._use_fast(compiled if compiled is not None
+                              else _VirtualMachineFunction(function))
+
+    def _use_fast(self, fast):
+        self.fast_backend = fast.backend
+        self.fast_name = f"sqpmethod+qrqp ({self.fast_backend})"
+        return fast
+
+    def _fast_function(self) -> ca.Function:
+        """The fast solver as one CasADi function: start, SQP, KKT check and report."""
         e, s = self._expressions, self.settings
         sqp = ca.nlpsol(
             "gaitregen_sqp", "sqpmethod",
@@ -629,14 +692,7 @@ class StepOptimizer:
         kkt = _kkt_function(e, s)(times, p, result["lam_x"], result["lam_g"])
         step_length = self._step_length(times, p)
         report = self._report(ca.vertcat(times, step_length), p)
-        function = ca.Function(
-            "gaitregen_fast", [packed], [ca.vertcat(times, report, kkt)]
-        )
-        compiled = _compile(function) if compile_c else None
-        fast = compiled if compiled is not None else _VirtualMachineFunction(function)
-        self.fast_backend = fast.backend
-        self.fast_name = f"sqpmethod+qrqp ({self.fast_backend})"
-        return fast
+        return ca.Function("gaitregen_fast", [packed], [ca.vertcat(times, report, kkt)])
 
     # -- public API ---------------------------------------------------------------------------
 
