@@ -10,7 +10,8 @@ two-axis ankle the six joint angles follow in closed form from the pelvis and an
    angles, which are the hip pitch, roll and yaw.
 
 ``leg_ik`` is vectorised over leading dimensions, so the pattern generator solves thousands of
-samples at once. ``legs_ik`` with one pose (the 1 kHz loop) takes a scalar path: the same formulas
+samples at once; ``legs_ik_upright_flat`` does the same for the multi-body model's case (upright
+pelvis, flat feet) with far fewer array operations. ``legs_ik`` with one pose (the 1 kHz loop) takes a scalar path: the same formulas
 in plain floats and ``math`` functions, the rotation products written out element by element in
 the same order, about 20 times cheaper than numpy on 3-vectors; it agrees with the vectorised path
 to floating-point round-off; with an upright pelvis and flat feet (identity rotations, the
@@ -115,6 +116,44 @@ def leg_ik_flat_foot(side: int, pelvis_position, ankle_position, pelvis_rotation
     if pelvis_rotation is None or pelvis_rotation == _EYE:
         return _upright_flat_leg(offset, pelvis_position, ankle_position)
     return _one_pose_leg(offset, pelvis_position, pelvis_rotation, ankle_position, _EYE)
+
+
+
+def legs_ik_upright_flat(pelvis_position: np.ndarray, l_ankle_position: np.ndarray,
+                         r_ankle_position: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both legs for many poses with an upright pelvis and flat feet (the pattern's case).
+
+    The formulas of the scalar upright/flat path (``_upright_flat_leg``) on numpy arrays, both
+    legs at once: a few dozen array operations instead of ``leg_ik``'s stacked 3x3 products, with
+    the same angles up to floating-point round-off.
+
+    Args:
+        pelvis_position: pelvis (Waist origin) positions [m], (N, 3).
+        l_ankle_position, r_ankle_position: ankle positions [m], (N, 3) each.
+
+    Returns:
+        (angles, reachable): angles [rad] (6, 2, N), joint (order as leg_ik), leg (left, right),
+        sample; reachable (2, N) bool, as leg_ik's.
+    """
+    pelvis = np.asarray(pelvis_position, dtype=float)
+    ankles = np.stack([np.asarray(l_ankle_position, dtype=float),
+                       np.asarray(r_ankle_position, dtype=float)])          # (2, N, 3)
+    rx = pelvis[:, 0] - ankles[..., 0]
+    ry = pelvis[:, 1] + _HIP_OFFSETS[:, 1:2] - ankles[..., 1]
+    rz = pelvis[:, 2] - ankles[..., 2]
+    cos_knee = (rx * rx + ry * ry + rz * rz - _A_SQ - _B_SQ) / _TWO_AB
+    knee = np.arccos(np.clip(cos_knee, -1.0, 1.0))
+    c = _MINUS_A * np.sin(knee) / np.hypot(rx, rz)
+    ankle_pitch = np.arctan2(rz, rx) - np.arccos(np.clip(c, -1.0, 1.0))
+    ankle_pitch = np.mod(ankle_pitch + np.pi, _TWO_PI) - np.pi   # wrap to [-pi, pi)
+    cp, sp = np.cos(ankle_pitch), np.sin(ankle_pitch)
+    ankle_roll = np.arctan2(ry, -sp * rx + cp * rz)
+    cr, sr = np.cos(ankle_roll), np.sin(ankle_roll)
+    ck, sk = np.cos(knee), np.sin(knee)
+    angles = np.stack([np.arctan2(-sp * cr * ck - cp * sk, cp * cr * ck - sp * sk),
+                       np.arcsin(np.clip(-(sr * ck), -1.0, 1.0)),
+                       np.arctan2(sr * sk, cr), knee, ankle_roll, ankle_pitch])
+    return angles, cos_knee <= 1.0
 
 
 _A, _B = THIGH_LENGTH, SHANK_LENGTH
