@@ -23,6 +23,14 @@ form of Katayama et al. 1985 that Kajita uses: augmented state ``[e(k), x(k) - x
 
 The gains depend only on ``dt``, ``com_height`` and the weights, so they are built once in the
 constructor; :meth:`PreviewController.track` only runs the recursion.
+
+The recursion is linear and time-invariant in ``z(k) = [sum_{i<k} e(i), c(k), c'(k), c''(k)]``
+driven by ``[p_ref(k), sum_j G_p(j) p_ref(k+j)]``: ``z(k+1) = F z(k) + G u(k)``. ``track`` runs
+it in the eigenbasis of ``F`` (four first-order recursions ``w(k+1) = lambda w(k) + g u(k)``, one
+``scipy.signal.lfilter`` call each, in compiled code) instead of a Python loop over samples; it
+agrees with the plain-float recursion (``track(..., recursion=True)``, the reference) to a few
+1e-13 m for the patterns' references (tests/test_preview.py), the eigenvector matrix of ``F``
+having a condition number of about 2e4.
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.linalg import solve_discrete_are
+from scipy.signal import lfilter
 
 from gaitregen.errors import GaitregenError
 from gaitregen.lip import GRAVITY
@@ -105,6 +114,21 @@ class PreviewController:
         self._preview_gains = preview_gains
         for array in (self._state_gain, self._preview_gains):
             array.setflags(write=False)
+        # closed loop z(k+1) = F z(k) + G [p_ref(k), feedforward(k)] (module docstring)
+        lever = self._zmp_lever
+        jerk_of_state = np.array([-gain[0], -gain[0] - gain[1], -gain[2],
+                                  gain[0] * lever - gain[3]])
+        jerk_of_input = np.array([gain[0], -1.0])
+        closed = np.zeros((4, 4))
+        closed[0] = [1.0, 1.0, 0.0, -lever]
+        closed[1:, 1:] = a
+        closed[1:] += b @ jerk_of_state[None, :]
+        drive = np.zeros((4, 2))
+        drive[0] = [-1.0, 0.0]
+        drive[1:] += b @ jerk_of_input[None, :]
+        self._modes, self._eigenvectors = np.linalg.eig(closed)
+        self._to_modes = np.linalg.inv(self._eigenvectors)
+        self._modal_drive = self._to_modes @ drive
 
     @property
     def dt(self) -> float:
@@ -150,7 +174,7 @@ class PreviewController:
         return a, b, c
 
     def track(self, zmp_reference, initial_position=0.0, initial_velocity=0.0,
-              initial_acceleration=0.0) -> CartTableTrajectory:
+              initial_acceleration=0.0, recursion: bool = False) -> CartTableTrajectory:
         """Run the controller over a whole ZMP reference.
 
         Args:
@@ -160,6 +184,8 @@ class PreviewController:
             initial_position: COM position at sample 0 [m], scalar or (d,).
             initial_velocity: COM velocity at sample 0 [m/s], scalar or (d,).
             initial_acceleration: COM acceleration at sample 0 [m/s^2], scalar or (d,).
+            recursion: True: the per-sample recursion in plain floats (the reference); False:
+                the same recursion in the eigenbasis (module docstring), much faster.
 
         Returns:
             The COM trajectory and its cart-table ZMP, sample k at time ``k * dt`` from the
@@ -193,13 +219,30 @@ class PreviewController:
 
         states = np.empty((axes, 3, count))
         for axis in range(axes):
-            states[axis] = self._run_axis(columns[:, axis].tolist(),
-                                          feedforward[:, axis].tolist(), initial[axis])
+            if recursion:
+                states[axis] = self._run_axis(columns[:, axis].tolist(),
+                                              feedforward[:, axis].tolist(), initial[axis])
+            else:
+                states[axis] = self._run_axis_modal(columns[:, axis], feedforward[:, axis],
+                                                    initial[axis])
         position, velocity, acceleration = (states[:, i, :].T.reshape(reference.shape)
                                             for i in range(3))
         return CartTableTrajectory(position=position, velocity=velocity,
                                    acceleration=acceleration,
                                    zmp=position - self._zmp_lever * acceleration)
+
+    def _run_axis_modal(self, reference: np.ndarray, feedforward: np.ndarray,
+                        initial: np.ndarray) -> np.ndarray:
+        """The closed loop of one axis in the eigenbasis of F: rows c, c', c'' (3, N)."""
+        drive = self._modal_drive @ np.stack([reference, feedforward])        # (4, N)
+        start = self._to_modes @ np.concatenate([[0.0], initial])
+        modes = np.empty(drive.shape, dtype=complex)
+        for m, mode in enumerate(self._modes):
+            # y(k) = mode y(k-1) + drive(k-1), y(0) = start
+            modes[m] = lfilter([0.0, 1.0], [1.0, -mode], drive[m], zi=[start[m]])[0]
+        states = (self._eigenvectors[1:] @ modes).real
+        states[:, 0] = initial   # sample 0 is the initial state itself, not its round trip
+        return states
 
     def _run_axis(self, reference: list, feedforward: list, initial: np.ndarray) -> np.ndarray:
         """Closed-loop recursion of one axis in plain floats (fast for ~1e3..1e4 samples)."""

@@ -94,3 +94,24 @@ def test_bad_arguments(controller):
         controller.track(np.zeros((0,)))
     with pytest.raises(GaitregenError, match="non-finite"):
         controller.track(np.array([0.0, np.nan]))
+
+
+@pytest.mark.parametrize("initial", [(0.0, 0.0, 0.0), ([0.01, -0.03], [0.1, -0.2], [0.5, 0.3])])
+def test_modal_form_agrees_with_the_recursion(controller, initial):
+    """track's eigenbasis form against the plain-float recursion (the reference), on a walking
+    ZMP staircase of 20 s from rest and from a pushed state."""
+    times = np.arange(2000) * DT
+    switch_times = np.arange(2.0, 18.0, 1.0)
+    reference = np.stack([
+        staircase(times, switch_times, [0.05 * i for i in range(len(switch_times) + 1)]),
+        staircase(times, switch_times,
+                  [0.0] + [0.0725 * (-1.0) ** i for i in range(len(switch_times))])], axis=1)
+    fast = controller.track(reference, *initial)
+    exact = controller.track(reference, *initial, recursion=True)
+    for name, tolerance in (("position", 1e-9), ("velocity", 1e-8), ("acceleration", 1e-7),
+                            ("zmp", 1e-9)):   # [m], [m/s], [m/s^2], [m]
+        np.testing.assert_allclose(getattr(fast, name), getattr(exact, name), rtol=0.0,
+                                   atol=tolerance, err_msg=name)
+    single = controller.track(reference[:, 1], initial[0] if np.isscalar(initial[0])
+                              else initial[0][1])
+    assert single.position.shape == (2000,)

@@ -1,0 +1,88 @@
+"""The vectorized multi-body model against the per-sample Pinocchio loop (the reference)."""
+
+import numpy as np
+import pytest
+
+from gaitregen.bench import EXPERIMENTS
+from gaitregen.experiment import build_planner
+from gaitregen.model import Robot
+from gaitregen.multibody import PinocchioMultiBody, VectorizedMultiBody
+from gaitregen.scenario import load_scenario
+
+TOLERANCE = 1e-9  # [m] on COM and ZMP; the two agree to about 1e-15 m (round-off)
+DT = 0.01         # [s] the patterns' reference period
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return Robot.load()
+
+
+@pytest.fixture(scope="module")
+def reference(robot):
+    return PinocchioMultiBody(robot, vectorized=False)
+
+
+@pytest.fixture(scope="module")
+def walking(robot):
+    """Pelvis and ankle trajectories (N, 3) each of push_walking's initial pattern [m]."""
+    pattern = build_planner(robot, load_scenario(EXPERIMENTS / "push_walking.toml"))[0]
+    return tuple(np.array(a) for a in (pattern.pelvis_in_world, pattern.l_ankle_in_world,
+                                       pattern.r_ankle_in_world))
+
+
+def _assert_agree(robot, reference, pelvis, l_ankle, r_ankle):
+    for model in (VectorizedMultiBody(robot), PinocchioMultiBody(robot)):
+        np.testing.assert_allclose(model.com_in_world(pelvis, l_ankle, r_ankle),
+                                   reference.com_in_world(pelvis, l_ankle, r_ankle),
+                                   rtol=0.0, atol=TOLERANCE)
+        np.testing.assert_allclose(model.zmp_in_world(DT, pelvis, l_ankle, r_ankle),
+                                   reference.zmp_in_world(DT, pelvis, l_ankle, r_ankle),
+                                   rtol=0.0, atol=TOLERANCE)
+
+
+def test_nominal_pattern(robot, reference, walking):
+    _assert_agree(robot, reference, *walking)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_perturbed_trajectories(robot, reference, walking, seed):
+    """Smooth random perturbations (sums of sines, 0.3-3 Hz): pelvis up to a few cm in x, y
+    and z, ankles up to 2 cm, some samples beyond the leg's reach (knee clamped)."""
+    rng = np.random.default_rng(seed)
+    time = np.arange(walking[0].shape[0]) * DT
+
+    def wiggle(amplitude):
+        out = np.zeros((time.shape[0], 3))
+        for _ in range(4):
+            frequency = rng.uniform(0.3, 3.0, size=3)   # [Hz]
+            phase = rng.uniform(0.0, 2.0 * np.pi, size=3)
+            out += rng.uniform(0.0, amplitude, size=3) * np.sin(2 * np.pi * frequency * time[:, None]
+                                                                + phase)
+        return out
+
+    pelvis, l_ankle, r_ankle = walking
+    _assert_agree(robot, reference, pelvis + wiggle(0.02), l_ankle + wiggle(0.005),
+                  r_ankle + wiggle(0.005))
+
+
+@pytest.mark.parametrize("count", [1, 2, 3])
+def test_short_trajectories(robot, reference, walking, count):
+    _assert_agree(robot, reference, *(a[500:500 + count] for a in walking))
+
+
+def test_nominal_posture_of_the_upper_body(robot, walking):
+    """A non-zero waist and arm posture moves the COM and agrees with the reference too."""
+    posture = np.zeros(len(robot.actuator_names))
+    for name, angle in (("WaistLat", 0.1), ("WaistSag", 0.2), ("RShSag", -0.4), ("LElbj", -0.8)):
+        posture[robot.actuator_index(name)] = angle
+    reference = PinocchioMultiBody(robot, posture, vectorized=False)
+    fast = VectorizedMultiBody(robot, posture)
+    pelvis, l_ankle, r_ankle = (a[::10] for a in walking)
+    com = fast.com_in_world(pelvis, l_ankle, r_ankle)
+    assert np.abs(com - VectorizedMultiBody(robot).com_in_world(pelvis, l_ankle, r_ankle)).max() > 1e-3
+    np.testing.assert_allclose(com, reference.com_in_world(pelvis, l_ankle, r_ankle),
+                               rtol=0.0, atol=TOLERANCE)
+    np.testing.assert_allclose(fast.zmp_in_world(0.1, pelvis, l_ankle, r_ankle),
+                               reference.zmp_in_world(0.1, pelvis, l_ankle, r_ankle),
+                               rtol=0.0, atol=TOLERANCE)
