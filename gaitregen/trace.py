@@ -62,6 +62,7 @@ statistics, summary offsets), byte for byte when its chunks are closed at the sa
 
 from __future__ import annotations
 
+import _signal
 import contextlib
 import json
 import math
@@ -641,7 +642,7 @@ class _McapWriter:
         if not self.chunk_messages:
             return
         chunk_data = bytes(self._chunk)
-        compressed = zstandard.compress(chunk_data)
+        compressed = _ZSTD.compress(chunk_data)
         chunk = Chunk(compression="zstd", data=compressed,
                       message_start_time=self._chunk_start_ns,
                       message_end_time=self._chunk_end_ns,
@@ -868,6 +869,8 @@ class _FixedEncoder:
         return b"".join(parts)
 
 
+_ZSTD = zstandard.ZstdCompressor(level=3)   # zstandard.compress()'s level (what mcap's Writer
+#                                           calls), one compressor instead of one per chunk
 _T_FIELD = b"\x09"              # field 1 (t), fixed64
 _PACKED: dict[int, tuple[bytes, struct.Struct]] = {}   # array length -> (its byte count, packer)
 _DOUBLE = struct.Struct("<d")
@@ -943,12 +946,16 @@ def _signals_held() -> Iterator[None]:
     if not hasattr(signal, "pthread_sigmask"):  # Windows: nothing to hold back with
         yield
         return
-    held = {signal.SIGINT, signal.SIGTERM}
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    # _signal's function: signal.pthread_sigmask turns the returned mask into a set of enums,
+    # ~100 us a call, here twice per chunk
+    previous = _signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        _signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+_HELD_SIGNALS = (int(signal.SIGINT), int(signal.SIGTERM))
 
 
 # --- reading -------------------------------------------------------------------------------------
