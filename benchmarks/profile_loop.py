@@ -4,9 +4,10 @@ Runs the first ``--seconds`` of simulated time (default 5) of a scenario (defaul
 ``experiments/com_feedback.toml``) through the real ``gaitregen.experiment.run_experiment``, into a
 temporary directory, four times:
 
-1. plain: the closed-loop wall time per tick, no instrumentation;
-2. cProfile: the top functions by own time (``tottime``);
-3. timed: every component wrapped in a perf_counter timer (mj_step, estimator, feedback, IK,
+1. plain: the closed-loop wall time per tick, no instrumentation (the default loop: the
+   compiled ticks of gaitregen.compiled where a C compiler is present);
+2. cProfile: the top functions by own time (``tottime``), same loop;
+3. timed, on the Python loop (GAITREGEN_LOOP=python, the reference the compiled ticks follow): every component wrapped in a perf_counter timer (mj_step, estimator, feedback, IK,
    pattern sample, ZMP measurement, swing-leg correction, step detection, fall check, sensor
    guard, regeneration, trace writing), giving µs/tick for each; the wrapper's own cost, measured
    on a no-op, is subtracted;
@@ -38,6 +39,7 @@ import argparse
 import cProfile
 import io
 import json
+import os
 import pstats
 import sys
 import tempfile
@@ -182,6 +184,20 @@ def _wrapper_overhead(calls: int = 100_000) -> float:
 
 
 def timed_run(scenario, seconds: float) -> dict:
+    """Run 3 on the Python loop (GAITREGEN_LOOP=python): its components are Python functions
+    that can be wrapped; the compiled ticks (runs 1 and 2) run the same formulas in C."""
+    previous = os.environ.get("GAITREGEN_LOOP")
+    os.environ["GAITREGEN_LOOP"] = "python"
+    try:
+        return _timed_run(scenario, seconds)
+    finally:
+        if previous is None:
+            del os.environ["GAITREGEN_LOOP"]
+        else:
+            os.environ["GAITREGEN_LOOP"] = previous
+
+
+def _timed_run(scenario, seconds: float) -> dict:
     timers = _Timers()
     loops: list = []
     record = {"start": None, "controls": [], "forces": []}

@@ -5,8 +5,9 @@
   regeneration could start), solved by IPOPT (the paper's solver) and the fast solver in one run.
 * ``regeneration``: the whole regeneration (optimisation, footsteps, ZMP reference, preview control
   with the multi-body model, the new pattern) from a subset of those states.
-* ``closed_loop``: ``push_stepping`` closed loop, then the bare physics of the same model
-  (``mj_step`` with constant controls) for the same simulated time, in the same process.
+* ``closed_loop``: ``push_stepping``'s whole run (``run_experiment``: model, pattern, solvers,
+  settle, the loop and its trace), then the bare physics of the same model (``mj_step`` with
+  constant controls) for the same simulated time, in the same process; three times, medians.
 
 Wall times are host-dependent; the numbers are what this machine measured, not assertions.
 """
@@ -30,6 +31,7 @@ EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 STATE_SCENARIOS = ("push_stepping.toml", "push_walking.toml")
 MIN_STATES = 2000          # SPEC / issue: at least 2000 sampled states
 REGENERATION_SAMPLES = 200  # whole regenerations timed (each builds a pattern)
+CLOSED_LOOP_REPEATS = 3     # closed-loop runs (each with its bare-physics run), medians reported
 
 
 def sample_run_states(min_states: int = MIN_STATES):
@@ -75,29 +77,40 @@ def bench_regeneration(snapshots, count: int = REGENERATION_SAMPLES) -> dict:
             "p99_ms": float(np.percentile(times, 99))}
 
 
-def bench_closed_loop(name: str = "push_stepping") -> dict:
+def bench_closed_loop(name: str = "push_stepping", repeats: int = CLOSED_LOOP_REPEATS) -> dict:
+    """The scenario's whole run (``run_experiment``: set-up, loop, trace) and the bare physics
+    for the same simulated time, ``repeats`` times in turn; medians of the walls and of the
+    per-repeat ratios (this shared machine drifts by tens of percent between runs)."""
     scenario = load_scenario(EXPERIMENTS / f"{name}.toml")
-    with tempfile.TemporaryDirectory() as out:
-        started = time.perf_counter()
-        summary = run_experiment(scenario, Path(out))
-        loop_wall = time.perf_counter() - started
-    sim_time = summary["sim_time"]
     robot = Robot.load()
     m = robot.mj_model
-    m.opt.timestep = scenario.sim.timestep
-    d = mujoco.MjData(m)
-    d.qpos[:] = robot.standing_qpos()
-    d.ctrl[:] = d.qpos[robot.actuator_qpos_adr]
-    d.act[:] = d.ctrl
-    steps = round(sim_time / m.opt.timestep)
-    started = time.perf_counter()
-    for _ in range(steps):
-        mujoco.mj_step(m, d)
-    physics_wall = time.perf_counter() - started
+    runs = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as out:
+            started = time.perf_counter()
+            summary = run_experiment(scenario, Path(out))
+            loop_wall = time.perf_counter() - started
+        sim_time = summary["sim_time"]
+        m.opt.timestep = scenario.sim.timestep
+        d = mujoco.MjData(m)
+        d.qpos[:] = robot.standing_qpos()
+        d.ctrl[:] = d.qpos[robot.actuator_qpos_adr]
+        d.act[:] = d.ctrl
+        steps = round(sim_time / m.opt.timestep)
+        started = time.perf_counter()
+        for _ in range(steps):
+            mujoco.mj_step(m, d)
+        physics_wall = time.perf_counter() - started
+        runs.append((loop_wall, physics_wall))
+    loop_wall = float(np.median([run[0] for run in runs]))
+    physics_wall = float(np.median([run[1] for run in runs]))
     return {"scenario": name, "sim_time": sim_time, "wall_time": loop_wall,
             "realtime_factor": sim_time / loop_wall,
             "physics_only_realtime_factor": sim_time / physics_wall,
-            "overhead_ratio": loop_wall / physics_wall, "fell": summary["fell"]}
+            "overhead_ratio": float(np.median([run[0] / run[1] for run in runs])),
+            "repeats": repeats, "loop": summary.get("loop"), "fell": summary["fell"],
+            "wall_times": [round(run[0], 4) for run in runs],
+            "physics_wall_times": [round(run[1], 4) for run in runs]}
 
 
 def run_bench(parts=("solver", "regeneration", "closed_loop"), progress=None) -> dict:
@@ -142,7 +155,8 @@ def format_table(result: dict) -> str:
                      f"p99 {r['p99_ms']:.2f} ms")
     c = result.get("closed_loop")
     if c:
-        lines.append(f"closed loop {c['scenario']} ({c['sim_time']:.1f} s simulated): "
+        lines.append(f"closed loop {c['scenario']} ({c['sim_time']:.1f} s simulated, {c['loop']} "
+                     f"ticks, median of {c['repeats']}): "
                      f"{c['realtime_factor']:.1f}x real time; physics alone "
                      f"{c['physics_only_realtime_factor']:.1f}x; overhead ratio "
                      f"{c['overhead_ratio']:.2f}")

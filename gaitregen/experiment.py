@@ -360,6 +360,7 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
         summary["max_true_com_error"] = round(max(summary["max_true_com_error"], max_true_err), 6)
         summary["planned_steps"] = len(pattern.footsteps)
         summary["ik_unreachable_ticks"] = ticks.ik_unreachable_ticks
+        summary["loop"] = ticks.backend   # "compiled" or "python" (gaitregen.compiled)
         summary["foot_bounces"] = steps.bounces
         summary["lift_off_chatter"] = steps.chatter
         summary = _json_safe(summary)

@@ -771,7 +771,7 @@ class _FrameTransformsEncoder:
             offsets.append(position)
             position += int(repeat or 1) if code == "s" else 8
         offsets = np.asarray(offsets).reshape(self._count, self._FIELDS_PER_BODY)
-        stamps = (offsets[:, 1:2] + np.arange(timestamp_length)).ravel()
+        stamps = offsets[:, 1:2] + np.arange(timestamp_length)   # (bodies, length)
         doubles = (offsets[:, [3, 5, 7, 9, 11, 13, 15], None] + np.arange(8)).ravel()
         template = self._templates[timestamp_length] = (data, stamps, doubles)
         return template
@@ -789,7 +789,7 @@ class _FrameTransformsEncoder:
         values[:, :3] = positions
         values[:, 3:6] = quaternions_wxyz[:, 1:]
         values[:, 6] = quaternions_wxyz[:, 0]
-        data[stamps] = np.tile(np.frombuffer(timestamp, dtype=np.uint8), self._count)
+        data[stamps] = np.frombuffer(timestamp, dtype=np.uint8)   # the same in every transform
         data[doubles] = values.view(np.uint8).ravel()
         return data.tobytes()
 
