@@ -21,6 +21,9 @@ Two implementations of the same computation:
   origin velocity ``v_child = v_parent + w_parent x (p_child - p_parent)``), then the COM and the
   centroidal momentum ``h = A(q) v``. It agrees with Pinocchio to floating-point round-off
   (tests/test_multibody.py).
+  Its per-sample kernel (chains, COM, momentum) runs in C (``_multibody.c``, compiled at first
+  use by :mod:`gaitregen.cbuild`, called through ctypes); without a C compiler, or if the build
+  fails, the numpy path (the kernel's reference, ``compiled=False``) runs instead.
 * the per-sample Pinocchio loop (``PinocchioMultiBody(..., vectorized=False)``), the reference:
   ``pin.centerOfMass`` and ``pin.computeCentroidalMomentum`` for every sample, about 15 us each.
 
@@ -31,14 +34,49 @@ translation difference and, for the revolute joints, the angle difference.
 
 from __future__ import annotations
 
+import ctypes
+import logging
+import subprocess
+from pathlib import Path
+
 import numpy as np
 import pinocchio as pin
 
+from gaitregen import cbuild
 from gaitregen.errors import ModelError
 from gaitregen.ik import leg_ik, legs_ik_upright_flat
 from gaitregen.model import SIDES, Robot, leg_joint_names
 
+log = logging.getLogger("gaitregen")
+
 GRAVITY = 9.81  # [m/s^2]
+
+SOURCE = Path(__file__).with_name("_multibody.c")
+FLAGS = ("-O2", "-std=c11", "-ffp-contract=off", "-shared", "-fPIC")
+
+_kernel = None   # the loaded _multibody.c (once per process); False: unavailable
+
+
+def _load_kernel():
+    """The compiled ``_multibody.c`` (ctypes.CDLL), built at first use, or None if there is no C
+    compiler or the build fails (logged once)."""
+    global _kernel
+    if _kernel is None:
+        try:
+            path = cbuild.build_library("gaitregen_multibody", SOURCE.read_text(), FLAGS)
+            lib = ctypes.CDLL(str(path))
+        except (OSError, subprocess.SubprocessError) as error:
+            log.warning("compiled multi-body kernel unavailable (%s); using numpy", error)
+            _kernel = False
+        else:
+            p = ctypes.c_void_p
+            lib.gr_mb_com.restype = None
+            lib.gr_mb_com.argtypes = [ctypes.c_int, p, p, p, p, p, p]
+            lib.gr_mb_momentum.restype = None
+            lib.gr_mb_momentum.argtypes = [ctypes.c_int, ctypes.c_double, p, p, p, p, p, p, p,
+                                           p]
+            _kernel = lib
+    return _kernel or None
 
 
 class PinocchioMultiBody:
@@ -170,9 +208,12 @@ class VectorizedMultiBody:
             otherwise ``ModelError``.
         nominal_joint_positions: [rad] per actuator (actuator order) for the joints the IK does
             not set (waist, arms); default all zero.
+        compiled: True (default): the per-sample kernel in C (``_multibody.c``) if it builds
+            here, else numpy; False: numpy (the reference). ``backend`` says which runs.
     """
 
-    def __init__(self, robot: Robot, nominal_joint_positions: np.ndarray | None = None):
+    def __init__(self, robot: Robot, nominal_joint_positions: np.ndarray | None = None,
+                 compiled: bool = True):
         model = robot.pin_model
         self.mass = pin.computeTotalMass(model)
         nominal = (np.zeros(len(robot.actuator_names)) if nominal_joint_positions is None
@@ -225,6 +266,38 @@ class VectorizedMultiBody:
         self._rigid_mass = sum(model.inertias[j].mass for j in rigid)
         self._rigid_com = sum(model.inertias[j].mass * data.oMi[j].act(model.inertias[j].lever)
                               for j in rigid) / self._rigid_mass
+        self._kernel = _load_kernel() if compiled else None
+        self.backend = "numpy" if self._kernel is None else "c"
+        if self._kernel is not None:
+            # _multibody.c's constants: masses, rigid COM, then per leg and joint: placement (3),
+            # mass, lever (3), inertia (9)
+            per_body = [np.concatenate([self._placements[k][:, leg, 0],
+                                        self._masses[k][leg], self._levers[k][:, leg, 0],
+                                        self._inertias[k][:, :, leg, 0].ravel()])
+                        for leg in range(2) for k in range(len(self._axes))]
+            self._constants = np.ascontiguousarray(np.concatenate(
+                [[self.mass, self._rigid_mass], self._rigid_com, *per_body]), dtype=float)
+            self._axes_c = np.ascontiguousarray(self._axes, dtype=np.intc)
+
+    def _compiled(self, dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world):
+        """COM (N, 3) [m], and for ``dt`` [s] not None also ``[P, L]`` (N, 6), from the C kernel."""
+        pelvis = np.ascontiguousarray(np.atleast_2d(pelvis_in_world), dtype=float)
+        angles, _ = legs_ik_upright_flat(pelvis, np.atleast_2d(l_ankle_in_world),
+                                         np.atleast_2d(r_ankle_in_world))
+        angles = np.ascontiguousarray(angles)
+        cos, sin = np.cos(angles), np.sin(angles)     # numpy's: the numpy path's rotations
+        n = pelvis.shape[0]
+        com = np.empty((n, 3))
+        axes, constants = self._axes_c.ctypes.data, self._constants.ctypes.data
+        if dt is None:
+            self._kernel.gr_mb_com(n, axes, constants, pelvis.ctypes.data, cos.ctypes.data,
+                                   sin.ctypes.data, com.ctypes.data)
+            return com
+        momentum = np.empty((n, 6))
+        self._kernel.gr_mb_momentum(n, float(dt), axes, constants, pelvis.ctypes.data,
+                                    angles.ctypes.data, cos.ctypes.data, sin.ctypes.data,
+                                    com.ctypes.data, momentum.ctypes.data)
+        return com, momentum
 
     def _chains(self, pelvis: np.ndarray, angles: np.ndarray, pelvis_velocity=None,
                 rates=None):
@@ -261,7 +334,10 @@ class VectorizedMultiBody:
     def com_in_world(self, pelvis_in_world, l_ankle_in_world, r_ankle_in_world) -> np.ndarray:
         """Whole-body COM (N, 3) [m]: the legs' first moment by the backward recursion
         ``f_k = m_k l_k + M_k+1 t_k+1 + R_k+1(q_k+1) f_k+1`` (``f_k`` in joint k's frame, ``M``
-        the mass below a joint, ``t`` the placements), which needs no rotation matrices."""
+        the mass below a joint, ``t`` the placements), which needs no rotation matrices (numpy
+        path; the C kernel runs the forward kinematics)."""
+        if self._kernel is not None:
+            return self._compiled(None, pelvis_in_world, l_ankle_in_world, r_ankle_in_world)
         pelvis = np.atleast_2d(np.asarray(pelvis_in_world, dtype=float))
         angles, _ = legs_ik_upright_flat(pelvis, np.atleast_2d(l_ankle_in_world),
                                          np.atleast_2d(r_ankle_in_world))
@@ -279,6 +355,10 @@ class VectorizedMultiBody:
         return (first / self.mass).T
 
     def zmp_in_world(self, dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world) -> np.ndarray:
+        if self._kernel is not None:
+            com, momentum = self._compiled(dt, pelvis_in_world, l_ankle_in_world,
+                                           r_ankle_in_world)
+            return _zmp(dt, com, momentum, self.mass)
         pelvis = np.atleast_2d(np.asarray(pelvis_in_world, dtype=float))
         angles, _ = legs_ik_upright_flat(pelvis, np.atleast_2d(l_ankle_in_world),
                                          np.atleast_2d(r_ankle_in_world))

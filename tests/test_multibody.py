@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from gaitregen import cbuild, multibody
 from gaitregen.bench import EXPERIMENTS
 from gaitregen.experiment import build_planner
 from gaitregen.model import Robot
@@ -32,7 +33,9 @@ def walking(robot):
 
 
 def _assert_agree(robot, reference, pelvis, l_ankle, r_ankle):
-    for model in (VectorizedMultiBody(robot), PinocchioMultiBody(robot)):
+    """The compiled kernel, the numpy path and PinocchioMultiBody's default against the loop."""
+    for model in (VectorizedMultiBody(robot), VectorizedMultiBody(robot, compiled=False),
+                  PinocchioMultiBody(robot)):
         np.testing.assert_allclose(model.com_in_world(pelvis, l_ankle, r_ankle),
                                    reference.com_in_world(pelvis, l_ankle, r_ankle),
                                    rtol=0.0, atol=TOLERANCE)
@@ -86,3 +89,35 @@ def test_nominal_posture_of_the_upper_body(robot, walking):
     np.testing.assert_allclose(fast.zmp_in_world(0.1, pelvis, l_ankle, r_ankle),
                                reference.zmp_in_world(0.1, pelvis, l_ankle, r_ankle),
                                rtol=0.0, atol=TOLERANCE)
+
+
+@pytest.fixture()
+def no_compiler(monkeypatch):
+    """No C compiler, and _multibody.c not loaded yet: the kernel cannot be built."""
+    monkeypatch.setattr(cbuild, "compiler", lambda: None)
+    monkeypatch.setattr(multibody, "_kernel", None)
+
+
+def test_compiled_kernel_is_used(robot, walking):
+    """With a compiler the C kernel runs, and agrees with the numpy path."""
+    if cbuild.compiler() is None:
+        pytest.skip("no C compiler")
+    fast, numpy_path = VectorizedMultiBody(robot), VectorizedMultiBody(robot, compiled=False)
+    assert (fast.backend, numpy_path.backend) == ("c", "numpy")
+    pelvis, l_ankle, r_ankle = walking
+    np.testing.assert_allclose(fast.com_in_world(pelvis, l_ankle, r_ankle),
+                               numpy_path.com_in_world(pelvis, l_ankle, r_ankle),
+                               rtol=0.0, atol=TOLERANCE)
+    np.testing.assert_allclose(fast.zmp_in_world(DT, pelvis, l_ankle, r_ankle),
+                               numpy_path.zmp_in_world(DT, pelvis, l_ankle, r_ankle),
+                               rtol=0.0, atol=TOLERANCE)
+
+
+def test_fallback_without_compiler(robot, reference, walking, no_compiler, caplog):
+    """Without a compiler the numpy path runs (with a warning) and still agrees."""
+    with caplog.at_level("WARNING", logger="gaitregen"):
+        model = VectorizedMultiBody(robot)
+    assert model.backend == "numpy"
+    assert "multi-body kernel unavailable" in caplog.text
+    assert multibody._kernel is False
+    _assert_agree(robot, reference, *(a[::5] for a in walking))
