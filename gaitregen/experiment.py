@@ -219,6 +219,7 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
     sim_end = d.time                       # [s] simulated so far
     next_push = _refresh_pushes(pushes, pattern.footsteps)
     trace = TraceWriter(out_dir / "trace.mcap", metadata)
+    recorder = _StateRecorder(trace, robot, bodies)
 
     logged = {}   # fault kind -> times logged at WARNING
 
@@ -342,7 +343,7 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
                                 "start": round(state.time, 6), "duration": None,
                                 "force": [round(float(f), 6) for f in force], "impulse": None,
                                 "step": None, "body": body, "source": "viewer"})
-                _write_state(trace, state, d, robot, loop, com_true, ankles_true, forces, bodies)
+                recorder.write(state, d, com_true, ankles_true, forces)
                 if not summary["fell"]:
                     reason = falls.check(d)
                     if reason is not None:
@@ -418,34 +419,74 @@ def _json_safe(value):
     return value
 
 
-def _write_state(trace, state, d, robot, loop, com_true, ankles_true, forces, bodies) -> None:
-    """The state topics of one reference tick (arrays go to the trace as they are: the writer
-    takes their floats). ``bodies``: the names of bodies 1.. (every body but the world), on /tf."""
-    t = state.time
-    ref, est = state.reference, state.estimate
-    trace.write("/com/reference", t, {"position": ref.com_in_world,
-                                      "velocity": ref.com_velocity_in_world})
-    trace.write("/com/estimate", t, {"position": est.position_in_world,
-                                     "velocity": est.velocity_in_world})
-    # MuJoCo fills subtree_linvel only on demand (no sensor here needs it); it was all zeros
-    mujoco.mj_subtreeVel(robot.mj_model, d)
-    trace.write("/com/true", t, {"position": com_true,
-                                 "velocity": d.subtree_linvel[robot.pelvis_body_id]})
-    trace.write("/zmp/reference", t, {"position": ref.zmp_reference_in_world})
-    if state.zmp_measured is not None:
-        trace.write("/zmp/measured", t, {"position": state.zmp_measured})
-    trace.write("/feet", t, {
-        "left_reference": ref.l_ankle_in_world, "right_reference": ref.r_ankle_in_world,
-        "left_measured": ankles_true["left"], "right_measured": ankles_true["right"],
-        "support": _SUPPORT[int(ref.support)],
-        "left_force": forces["left"], "right_force": forces["right"]})
-    fb = state.feedback
-    trace.write("/controller", t, {
-        "zmp_modified": fb.zmp_modified_in_world if fb else ref.zmp_reference_in_world,
-        "pelvis_shift": fb.pelvis_shift if fb else [0.0, 0.0],
-        "com_error": fb.com_error if fb else est.position_in_world[:2] - ref.com_in_world[:2]})
-    s = d.sensordata
-    trace.write("/joints", t, {"link_position": s[robot.link_encoder_adr],
-                               "motor_position": d.act,
-                               "spring_torque": s[robot.spring_torque_adr]})
-    trace.write_body_poses(t, bodies, d.xpos[1:], d.xquat[1:])
+class _StateRecorder:
+    """The state topics of every reference tick, written as one ``StateFrame`` (trace.py):
+    the bytes ``trace.write`` of each topic in turn and ``write_body_poses`` would write."""
+
+    def __init__(self, trace: TraceWriter, robot: Robot, bodies: list[str]):
+        nu = len(robot.actuator_names)
+        vec3, vec2 = {"position": 3, "velocity": 3}, {"position": 2}
+        self._frame = frame = trace.state_frame([
+            ("/com/reference", vec3), ("/com/estimate", vec3), ("/com/true", vec3),
+            ("/zmp/reference", vec2), ("/zmp/measured", vec2),
+            ("/feet", {"left_reference": 3, "right_reference": 3, "left_measured": 3,
+                       "right_measured": 3, "support": str, "left_force": 0,
+                       "right_force": 0}),
+            ("/controller", {"zmp_modified": 2, "pelvis_shift": 2, "com_error": 2}),
+            ("/joints", {"link_position": nu, "motor_position": nu, "spring_torque": nu}),
+        ], bodies)
+        self._slot = {(topic, field): frame.slot(topic, field) for topic, field in [
+            ("/com/reference", "position"), ("/com/reference", "velocity"),
+            ("/com/estimate", "position"), ("/com/estimate", "velocity"),
+            ("/com/true", "position"), ("/com/true", "velocity"),
+            ("/zmp/reference", "position"), ("/zmp/measured", "position"),
+            ("/feet", "left_reference"), ("/feet", "right_reference"),
+            ("/feet", "left_measured"), ("/feet", "right_measured"),
+            ("/feet", "left_force"), ("/feet", "right_force"),
+            ("/controller", "zmp_modified"), ("/controller", "pelvis_shift"),
+            ("/controller", "com_error"), ("/joints", "link_position"),
+            ("/joints", "motor_position"), ("/joints", "spring_torque")]}
+        self._robot = robot
+        self._poses = frame.poses
+
+    def write(self, state, d, com_true, ankles_true, forces) -> None:
+        robot, slot, v = self._robot, self._slot, self._frame.values
+        ref, est = state.reference, state.estimate
+        v[slot["/com/reference", "position"]] = ref.com_in_world
+        v[slot["/com/reference", "velocity"]] = ref.com_velocity_in_world
+        v[slot["/com/estimate", "position"]] = est.position_in_world
+        v[slot["/com/estimate", "velocity"]] = est.velocity_in_world
+        # MuJoCo fills subtree_linvel only on demand (no sensor here needs it); it was all zeros
+        mujoco.mj_subtreeVel(robot.mj_model, d)
+        v[slot["/com/true", "position"]] = com_true
+        v[slot["/com/true", "velocity"]] = d.subtree_linvel[robot.pelvis_body_id]
+        v[slot["/zmp/reference", "position"]] = ref.zmp_reference_in_world
+        measured = state.zmp_measured is not None
+        if measured:
+            v[slot["/zmp/measured", "position"]] = state.zmp_measured
+        v[slot["/feet", "left_reference"]] = ref.l_ankle_in_world
+        v[slot["/feet", "right_reference"]] = ref.r_ankle_in_world
+        v[slot["/feet", "left_measured"]] = ankles_true["left"]
+        v[slot["/feet", "right_measured"]] = ankles_true["right"]
+        v[slot["/feet", "left_force"]] = forces["left"]
+        v[slot["/feet", "right_force"]] = forces["right"]
+        fb = state.feedback
+        if fb is not None:
+            v[slot["/controller", "zmp_modified"]] = fb.zmp_modified_in_world
+            v[slot["/controller", "pelvis_shift"]] = fb.pelvis_shift
+            v[slot["/controller", "com_error"]] = fb.com_error
+        else:
+            v[slot["/controller", "zmp_modified"]] = ref.zmp_reference_in_world
+            v[slot["/controller", "pelvis_shift"]] = 0.0
+            v[slot["/controller", "com_error"]] = (est.position_in_world[:2]
+                                                   - ref.com_in_world[:2])
+        s = d.sensordata
+        v[slot["/joints", "link_position"]] = s[robot.link_encoder_adr]
+        v[slot["/joints", "motor_position"]] = d.act
+        v[slot["/joints", "spring_torque"]] = s[robot.spring_torque_adr]
+        poses = self._poses           # every body but the world, on /tf (foxglove.FrameTransform)
+        poses[:, :3] = d.xpos[1:]
+        poses[:, 3:6] = d.xquat[1:, 1:]
+        poses[:, 6] = d.xquat[1:, 0]
+        self._frame.write(state.time, (True, True, True, True, measured, True, True, True),
+                          (_SUPPORT[int(ref.support)],))

@@ -498,6 +498,12 @@ class TraceWriter:
         self._add(self._tf_channel, self._tf_sequence, log_time_ns, data)
         self._tf_sequence += 1
 
+    def state_frame(self, messages: Sequence[tuple[str, Mapping[str, int | str]]],
+                    body_names: Sequence[str] | None = None) -> StateFrame:
+        """A :class:`StateFrame` for state ``messages`` (topic, {field: array length, 0 for a
+        double, or ``str`` for a string}) and, with ``body_names``, the ``/tf`` poses."""
+        return StateFrame(self, messages, body_names)
+
     def _check_time(self, topic: str, time_s: float) -> int:
         """``time_s`` [s] as log time [ns], after checking the writer is open and the time valid."""
         if self._closed:
@@ -512,6 +518,10 @@ class TraceWriter:
                 > CHUNK_SIZE:
             self._write_out_chunk()
         writer.add_message(channel_id, log_time_ns, sequence, data)
+        self._after_add(log_time_ns)
+
+    def _after_add(self, log_time_ns: int) -> None:
+        """After a message at ``log_time_ns``: close the chunk once it spans the interval."""
         if self._latest_ns is None or log_time_ns > self._latest_ns:
             self._latest_ns = log_time_ns
         if self._on_disk_ns is None:
@@ -633,6 +643,34 @@ class _McapWriter:
         self._message_counts[channel_id] = self._message_counts.get(channel_id, 0) + 1
         self._message_count += 1
 
+    def add_records(self, records: bytes, log_time_ns: int,
+                    entries: Sequence[tuple[int, int]]) -> None:
+        """Message records built by the caller (``StateFrame``), all at ``log_time_ns``,
+        appended as ``add_message`` would append them one by one: ``entries`` (channel id,
+        offset of the record in ``records``) in order."""
+        chunk = self._chunk
+        base = len(chunk)
+        chunk += records
+        if self.chunk_messages:
+            self._chunk_start_ns = min(self._chunk_start_ns, log_time_ns)
+            self._chunk_end_ns = max(self._chunk_end_ns, log_time_ns)
+        else:
+            self._chunk_start_ns = self._chunk_end_ns = log_time_ns
+        if self._message_count:
+            self._start_ns = min(self._start_ns, log_time_ns)
+            self._end_ns = max(self._end_ns, log_time_ns)
+        else:
+            self._start_ns = self._end_ns = log_time_ns
+        counts, indexes = self._message_counts, self._message_indexes
+        for channel_id, offset in entries:
+            index = indexes.get(channel_id)
+            if index is None:
+                index = indexes[channel_id] = []
+            index.append((log_time_ns, base + offset))
+            counts[channel_id] = counts.get(channel_id, 0) + 1
+        self.chunk_messages += len(entries)
+        self._message_count += len(entries)
+
     def flush(self) -> None:
         """Close the open chunk (if it holds a message) and flush the stream."""
         self._write_chunk()
@@ -716,6 +754,149 @@ def _message_index_record(channel_id: int, records: list[tuple[int, int]]) -> by
     flat = [value for record in records for value in record]
     return struct.pack(f"<BQHI{len(flat)}Q", Opcode.MESSAGE_INDEX, 2 + 4 + 8 * len(flat),
                        channel_id, 8 * len(flat), *flat)
+
+
+class StateFrame:
+    """The state messages of one time written in one pass: the same bytes as ``write`` of each
+    message in turn and ``write_body_poses`` after them, at a quarter of the cost.
+
+    Made once per run for fixed topics and fields (:meth:`TraceWriter.state_frame`). Each
+    :meth:`write` takes one float vector, :attr:`values`, filled by the caller at the slices
+    :meth:`slot` names; per shape (which messages are present, the strings, the length of the
+    ``/tf`` timestamp) the messages' bytes are kept as a template with the offsets of every
+    double, so a write is one numpy scatter into the template, the record headers and one
+    append to the open chunk. A chunk closes where it would close for the same messages
+    written one by one (the time interval is checked after the first message of the frame;
+    a frame that would pass ``CHUNK_SIZE`` is added message by message).
+    """
+
+    def __init__(self, writer: TraceWriter, messages, body_names=None):
+        self._writer = writer
+        self._messages = []          # (channel, fields) per message
+        self._slots: dict[tuple[str, str], slice] = {}
+        size = 0
+        for topic, fields in messages:
+            channel = writer._channels.get(topic)
+            if channel is None or channel.fast is None:
+                raise ValueError(f"{topic}: not a state topic a frame can write")
+            if set(fields) != channel.known:
+                raise ValueError(f"{topic}: a frame writes every field: {sorted(channel.known)}")
+            start = size
+            size += 1                                        # t
+            for name, _, _ in channel.fast._fields:
+                length = fields[name]
+                if length is str:
+                    continue
+                self._slots[(topic, name)] = slice(size, size + max(length, 1))
+                size += max(length, 1)
+            self._messages.append((channel, dict(fields), start))
+        self._body_names = tuple(body_names) if body_names is not None else None
+        if self._body_names is not None:
+            self._tf = _FrameTransformsEncoder(WORLD_FRAME, self._body_names)
+            self._tf_start = size
+            size += 7 * len(self._body_names)
+        self.values = np.zeros(size)
+        self._layouts: dict[tuple, tuple] = {}
+
+    def slot(self, topic: str, field: str) -> slice:
+        """Where ``values`` holds ``field`` of ``topic``."""
+        return self._slots[(topic, field)]
+
+    @property
+    def poses(self) -> np.ndarray:
+        """``values``' /tf part, (bodies, 7): x y z, then the quaternion as x y z w."""
+        return self.values[self._tf_start:].reshape(len(self._body_names), 7)
+
+    def _layout(self, key: tuple) -> tuple:
+        present, strings, stamp_length = key
+        data, value_index, byte_index, headers = bytearray(), [], [], []
+        text = iter(strings)
+        for (channel, fields, start), here in zip(self._messages, present):
+            if not here:
+                continue
+            lengths = {name: (next(text) if length is str else length)
+                       for name, length in fields.items()}
+            body, offsets = channel.fast.layout(lengths)
+            record = len(data)
+            data += _MESSAGE_RECORD.pack(Opcode.MESSAGE, 22 + len(body), channel.id, 0, 0, 0)
+            doubles = [start]                                 # t
+            for name, _, _ in channel.fast._fields:
+                length = fields[name]
+                if length is not str:
+                    doubles += range(self._slots[(channel.topic, name)].start,
+                                     self._slots[(channel.topic, name)].stop)
+            value_index += doubles
+            byte_index += [record + _MESSAGE_RECORD_OVERHEAD + o for o in offsets]
+            headers.append((channel, record, start))
+            data += body
+        tf = None
+        if self._body_names is not None:
+            template, stamps, doubles = self._tf._template(stamp_length)
+            record = len(data)
+            data += _MESSAGE_RECORD.pack(Opcode.MESSAGE, 22 + len(template),
+                                         self._writer._tf_channel, 0, 0, 0)
+            base = record + _MESSAGE_RECORD_OVERHEAD
+            data += template.tobytes()
+            count = len(self._body_names)
+            value_index += range(self._tf_start, self._tf_start + 7 * count)
+            byte_index += (base + doubles.reshape(-1, 8)[:, 0]).tolist()
+            tf = (record, base + stamps)
+        bytes_index = (np.asarray(byte_index)[:, None] + np.arange(8)).ravel()
+        layout = (np.frombuffer(bytes(data), dtype=np.uint8).copy(),
+                  np.asarray(value_index), bytes_index, headers, tf)
+        self._layouts[key] = layout
+        return layout
+
+    def write(self, time_s: float, present: Sequence[bool], strings: Sequence[str]) -> None:
+        """Write the frame at simulated time ``time_s`` [s]: the messages whose ``present`` is
+        true (in the order they were given), ``strings`` their string fields in order, the
+        numbers from :attr:`values`."""
+        writer = self._writer
+        log_time_ns = writer._check_time("state frame", time_s)
+        seconds, nanos = divmod(log_time_ns, 1_000_000_000)
+        stamp = ((b"\x08" + _varint(seconds) if seconds else b"")
+                 + (b"\x10" + _varint(nanos) if nanos else b""))
+        stamp = b"\x0a" + _varint(len(stamp)) + stamp
+        key = (tuple(present), tuple(strings), len(stamp))
+        layout = self._layouts.get(key) or self._layout(key)
+        data, value_index, byte_index, headers, tf = layout
+        values = self.values
+        for _, _, start in headers:
+            values[start] = time_s
+        data[byte_index] = values[value_index].view(np.uint8)
+        entries = []
+        for channel, record, _ in headers:
+            _SEQUENCE_AND_TIMES.pack_into(data, record + 11, channel.sequence, log_time_ns,
+                                          log_time_ns)
+            channel.sequence += 1
+            entries.append((channel.id, record))
+        if tf is not None:
+            record, stamps = tf
+            _SEQUENCE_AND_TIMES.pack_into(data, record + 11, writer._tf_sequence, log_time_ns,
+                                          log_time_ns)
+            writer._tf_sequence += 1
+            data[stamps] = np.frombuffer(stamp, dtype=np.uint8)
+            entries.append((writer._tf_channel, record))
+        records = data.tobytes()
+        ends = [record for _, record in entries[1:]] + [len(records)]
+        mcap = writer._writer
+        if mcap.chunk_bytes + len(records) > CHUNK_SIZE:
+            for (channel_id, record), end in zip(entries, ends):   # as write() would
+                if mcap.chunk_messages and mcap.chunk_bytes + end - record > CHUNK_SIZE:
+                    writer._write_out_chunk()
+                mcap.add_records(records[record:end], log_time_ns, [(channel_id, 0)])
+                writer._after_add(log_time_ns)
+            return
+        first_end = ends[0]
+        mcap.add_records(records[:first_end], log_time_ns, entries[:1])
+        writer._after_add(log_time_ns)
+        if len(entries) > 1:
+            mcap.add_records(records[first_end:], log_time_ns,
+                             [(c, r - first_end) for c, r in entries[1:]])
+            writer._after_add(log_time_ns)
+
+
+_SEQUENCE_AND_TIMES = struct.Struct("<IQQ")   # a message record's sequence, log and publish time
 
 
 class _FrameTransformsEncoder:
@@ -842,6 +1023,31 @@ class _FixedEncoder:
                 return None
             fields.append((field.name, kind, _varint(field.number << 3 | wire)))
         return cls(fields)
+
+    def layout(self, lengths: Mapping[str, int | str]) -> tuple[bytes, list[int]]:
+        """The bytes of a message whose fields are ``lengths`` (name -> array length, 0 for a
+        double, or the text of a string; absent or None: unset) with every double zero, and
+        the byte offsets of its doubles in order: ``t``, then each field's values."""
+        data, offsets = bytearray(_T_FIELD), [1]
+        data += bytes(8)
+        for name, kind, tag in self._fields:
+            value = lengths.get(name)
+            if value is None:
+                continue
+            if kind == self._REPEATED:
+                if not isinstance(value, int) or value < 1:
+                    raise ValueError(f"{name}: an array field needs a length >= 1")
+                data += tag + _varint(8 * value)
+                offsets += range(len(data), len(data) + 8 * value, 8)
+                data += bytes(8 * value)
+            elif kind == self._DOUBLE:
+                data += tag
+                offsets.append(len(data))
+                data += bytes(8)
+            else:
+                text = value.encode()
+                data += tag + _varint(len(text)) + text
+        return bytes(data), offsets
 
     def __call__(self, time_s: float, message: Mapping[str, Any]) -> bytes:
         parts = [_T_FIELD, _DOUBLE.pack(time_s)]

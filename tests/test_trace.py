@@ -543,3 +543,64 @@ def test_traces_with_one_frame_transform_per_body_still_read(tmp_path):
         trace.write_body_poses(0.01, BODIES, positions, quaternions)
     assert read_trace(path)[TF_TOPIC] == read_trace(new)[TF_TOPIC]
     assert [m["child_frame_id"] for _, m in read_trace(path)[TF_TOPIC]] == BODIES
+
+
+# --- StateFrame: the state topics of one time in one pass --------------------------------------
+
+_FRAME_TOPICS = [
+    ("/com/reference", {"position": 3, "velocity": 3}),
+    ("/zmp/measured", {"position": 2}),
+    ("/feet", {"left_reference": 3, "right_reference": 3, "left_measured": 3,
+               "right_measured": 3, "support": str, "left_force": 0, "right_force": 0}),
+    ("/joints", {"link_position": 23, "motor_position": 23, "spring_torque": 23}),
+]
+
+
+def _frame_messages(rng, present_zmp):
+    arrays = {topic: {name: (rng.normal(size=n) if n else float(rng.normal()))
+                      for name, n in fields.items() if n is not str}
+              for topic, fields in _FRAME_TOPICS}
+    arrays["/feet"]["support"] = str(rng.choice(["double", "left", "right"]))
+    return [(topic, arrays[topic]) for topic, _ in _FRAME_TOPICS
+            if topic != "/zmp/measured" or present_zmp]
+
+
+@pytest.mark.parametrize("interval", [0.03, math.inf])   # chunks closed by time, by size
+def test_state_frame_writes_the_bytes_of_one_write_per_message(tmp_path, interval):
+    names = [f"body{i}" for i in range(23)]
+    rng = np.random.default_rng(7)
+    frames = []
+    for i in range(400):   # ~2.5 KB a frame: 64 KB chunks fill up without a time limit
+        time_s = 0.01 * i + (1.0 if i > 200 else 0.0)   # the /tf timestamp changes length
+        positions, quaternions = rng.normal(size=(23, 3)), rng.normal(size=(23, 4))
+        frames.append((time_s, _frame_messages(rng, present_zmp=i % 7 != 3), positions,
+                       quaternions))
+    one_by_one, framed = tmp_path / "one_by_one.mcap", tmp_path / "framed.mcap"
+    with TraceWriter(one_by_one, METADATA, max_chunk_interval=interval) as trace:
+        for time_s, messages, positions, quaternions in frames:
+            for topic, message in messages:
+                trace.write(topic, time_s, message)
+            trace.write_body_poses(time_s, names, positions, quaternions)
+    with TraceWriter(framed, METADATA, max_chunk_interval=interval) as trace:
+        frame = trace.state_frame(_FRAME_TOPICS, names)
+        for time_s, messages, positions, quaternions in frames:
+            by_topic = dict(messages)
+            for topic, fields in _FRAME_TOPICS:
+                for name, n in fields.items():
+                    if n is not str and topic in by_topic:
+                        frame.values[frame.slot(topic, name)] = by_topic[topic][name]
+            frame.poses[:, :3] = positions
+            frame.poses[:, 3:6] = quaternions[:, 1:]
+            frame.poses[:, 6] = quaternions[:, 0]
+            frame.write(time_s, [topic in by_topic for topic, _ in _FRAME_TOPICS],
+                        [by_topic["/feet"]["support"]])
+    assert framed.read_bytes() == one_by_one.read_bytes()
+    assert len(read_trace(framed)["/zmp/measured"]) == sum(i % 7 != 3 for i in range(400))
+
+
+def test_state_frame_refuses_topics_and_fields_it_cannot_write(tmp_path):
+    with TraceWriter(tmp_path / "t.mcap", {}) as trace:
+        with pytest.raises(ValueError, match="not a state topic"):
+            trace.state_frame([("/step", {"index": 0})])
+        with pytest.raises(ValueError, match="every field"):
+            trace.state_frame([("/com/reference", {"position": 3})])
