@@ -17,6 +17,16 @@ When the estimated COM leaves the pattern by more than a threshold, the regenera
 5. hands the new pattern to :class:`RunningPattern`, which switches to it after the compute
    latency and blends old into new over ``blend_time`` (paper: 150 ms).
 
+A regenerated plan ends standing after ``EXTRA_STEPS`` commanded steps (the paper's safety rule);
+when it is about to run out while the commanded gait goes on, a ``"horizon"`` regeneration
+extends it. That is no response to a disturbance (the COM error is below the threshold, so the
+paper would not regenerate): with ``extension = "keep"`` it keeps the present and the next
+step's timing and footsteps as planned, appends the commanded gait, and continues the COM
+reference from the running pattern's own state instead of the estimate. Re-optimising there
+(``"replan"``) makes the LIP answer the ordinary tracking error of the compliant robot at the
+foot exchange (a few cm/s of lateral velocity) with a step 0.15-0.28 s shorter, and a push that
+then comes early in that short step is fatal (experiments/README.md).
+
 Timeline of a step in the LIP sense: step ``i`` runs from the foot exchange in the middle of the
 double support before its lift-off to the exchange in the middle of the double support after its
 touchdown (the convention of :mod:`gaitregen.pattern`). ``T0`` is measured to the next exchange.
@@ -243,6 +253,7 @@ class Regenerator:
         self.unconstrained = unconstrained   # paper's problem without width limits, or None
         self.continuation = config.continuation
         self.wait_for_blend = config.wait_for_blend
+        self.extension = config.extension   # "keep" or "replan" (module docstring)
         self.last_success = None     # [s] trigger time of the last regeneration that succeeded
         self._previous = None        # (step index, v, time) of the last successful plan
         self._present_index = None
@@ -265,7 +276,8 @@ class Regenerator:
         sagittal re-planning) is above the threshold (paper Sec. II-A), at most once
         per ``min_period``. ``"horizon"``: a regenerated plan is truncated (the safety rule) and
         fewer than ``extra_steps`` steps remain after the present one while the commanded gait
-        goes on, so the plan is extended from the estimated state.
+        goes on, so the plan is extended (``extension``: kept as planned, or re-planned from the
+        estimated state).
         """
         if t - self.last_time < self.config.min_period - 1e-9:
             return None
@@ -304,8 +316,9 @@ class Regenerator:
         state, stance, offset = self._state(t, pattern, present, com_position, com_velocity,
                                             zmp)
         self._present_index, self._now = present.footstep.index, t
-        solution = self._solve(state)
-        if solution.success and self.continuation:
+        keep = reason == "horizon" and self.extension == "keep"
+        solution = self._kept_plan(state, pattern, present, stance) if keep else self._solve(state)
+        if solution.success and self.continuation and not keep:
             self._previous = (present.footstep.index, solution.v, t)
         record = {
             "time": round(t, 6), "reason": reason, "com_position": _numbers(com_position[:2]),
@@ -323,11 +336,20 @@ class Regenerator:
         new = None
         if solution.success:
             side = 1.0 if present.footstep.stance_foot == "left" else -1.0
-            feet_y = self.planned_footsteps_y(solution, float(stance[1]), side, offset)
+            if keep:   # the plan's own footsteps and COM state: a continuation, no re-plan
+                steps = pattern.footsteps
+                feet_y = (float(steps[present.position].landing_in_world[1]),
+                          float(steps[present.position + 1].landing_in_world[1]))
+                own = pattern.sample(t)
+                start_position = np.array(own.com_in_world, dtype=float)
+                start_velocity = np.array(own.com_velocity_in_world, dtype=float)
+            else:
+                feet_y = self.planned_footsteps_y(solution, float(stance[1]), side, offset)
+                start_position, start_velocity = com_position, com_velocity
             record["footsteps_y"] = list(feet_y)
             try:
-                new = self._pattern(t, pattern, present, stance, solution, feet_y, com_position,
-                                    com_velocity)
+                new = self._pattern(t, pattern, present, stance, solution, feet_y,
+                                    start_position, start_velocity)
             except Exception as error:   # noqa: BLE001 - never crash the loop: keep the last one
                 log.warning("regeneration at %.3f s: pattern build failed: %s", t, error)
                 record["status"] = f"pattern build failed: {type(error).__name__}: {error}"
@@ -371,6 +393,34 @@ class Regenerator:
                         status="ok (position only)" if ok else "non-finite", success=ok,
                         iterations=0, solve_time_s=wallclock.perf_counter() - started,
                         solver="position-only")
+
+    def _kept_plan(self, state, pattern: GaitPattern, present: PresentStep, stance):
+        """The running plan's own timing and present step length as a solution (no solve):
+        ``T0`` = the planned remaining time, ``T1``, ``T2`` = the next two steps' planned
+        durations (commanded where the plan has ended). The record's ``lip_footsteps_y`` and
+        ``cost`` are eq. (7)'s and eq. (5)'s for the estimated state at these times, kept for
+        comparison; the footsteps used are the plan's (:meth:`regenerate`)."""
+        from gaitregen.optimizer import Solution
+
+        started = wallclock.perf_counter()
+        steps = pattern.footsteps
+        durations = []
+        for k, index in ((1, present.footstep.index + 1), (2, present.footstep.index + 2)):
+            planned = (steps[present.position + k].duration
+                       if present.position + k < len(steps) else None)
+            command = self.commanded.get(index)
+            durations.append(planned if planned is not None
+                             else command.duration if command is not None else self.config.t_ref)
+        v = (state.planned_remaining_time, *durations,
+             float(present.footstep.landing_in_world[0] - stance[0]))
+        report = self.optimizer.evaluate(state, v)
+        ok = all(math.isfinite(float(x)) for x in v)
+        return Solution(T=tuple(v[:3]), step_length=v[3], y1=report["y1"], y2=report["y2"],
+                        foot1_y=report["foot1_y"], foot2_y=report["foot2_y"],
+                        xd2=report["xd2"], cost=report["cost"],
+                        status="ok (plan extended as planned)" if ok else "non-finite",
+                        success=ok, iterations=0,
+                        solve_time_s=wallclock.perf_counter() - started, solver="extension")
 
     def _solve(self, state):
         """Constrained (feet apart) solve, IPOPT if the fast one fails; when the width limits

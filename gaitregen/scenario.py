@@ -267,6 +267,16 @@ class RegenerationConfig:
         "the COM error against a half-blended reference is no deviation from any plan (ours; "
         "re-planning every 40 ms measured harmful, experiments/README.md)",
     )
+    extension: str = _param(
+        "keep", "",
+        "a 'horizon' regeneration (the plan runs out, the COM error is below the threshold): "
+        "'keep' extends the plan with the commanded gait, the present and next step's timing "
+        "and footsteps as planned, the COM reference continued from the running pattern's; "
+        "'replan' optimises from the estimated state as for a COM error (ours: the paper "
+        "regenerates only on the COM error, Sec. II-A; 'replan' shortens undisturbed steps by "
+        "0.15-0.28 s, experiments/README.md)",
+        choices=("keep", "replan"),
+    )
     fallback_to_ipopt: bool = _param(
         True, "",
         "when the fast solver fails, try IPOPT (the paper's solver, Sec. II-B) before giving "

@@ -2,7 +2,7 @@
 
 Measured outcomes (seed 0, experiments/README.md): without regeneration the robot falls after the
 first push in both experiments; with it, walking survives the push and stepping in place survives
-the first two of four pushes. "Survives every push" (the paper) is a strict xfail.
+all four pushes (the paper).
 """
 
 import pytest
@@ -75,10 +75,13 @@ def test_stepping_with_regeneration_survives_the_first_pushes_by_changing_step_t
     assert [m["event"] for _, m in trace["/push"]][:2] == ["start", "end"]
 
 
-@pytest.mark.xfail(strict=True, reason="falls after the third push (14.4 s), experiments/README.md")
 def test_stepping_with_regeneration_survives_every_push(stepping_on):
+    # the paper's outcome; it failed (a fall after the third push, 14.4 s) while extending the
+    # plan re-optimised undisturbed steps (regeneration.extension = "replan")
     summary, _ = stepping_on
-    assert not summary["fell"]
+    assert not summary["fell"], summary["fall_reason"]
+    assert len(summary["pushes"]) == 4
+    assert len(summary["steps"]) == summary["planned_steps"]
 
 
 def test_walking_without_regeneration_falls_after_the_push(walking_off):

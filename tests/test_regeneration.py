@@ -171,3 +171,65 @@ def test_position_only_variant_keeps_the_timing_and_moves_the_footsteps(planner)
     assert outcome.record["T"] == pytest.approx([present.exchange_end - t, 1.0, 1.0], abs=1e-9)
     right = outcome.record["footsteps_y"][0]
     assert right < -0.0725 - 0.01   # the right foot lands further out than planned
+
+
+def _truncated_plan_at_horizon(regenerator, pattern):
+    """A plan regenerated after a push at step 4 (it ends standing after step 8), and the first
+    reference tick of step 7 where ``due`` asks to extend it (the plan's own COM there)."""
+    t = 5.0
+    position, velocity = _pattern_state(pattern, t)
+    velocity[1] += 0.05   # a push toward the stance foot
+    plan = regenerator.regenerate(t, pattern, position, velocity).pattern
+    assert plan is not None and plan.footsteps[-1].index < regenerator.last_commanded
+    start = next(fs for fs in plan.footsteps if fs.index == 7).start_time - 0.05
+    for tick in np.arange(round(start, 2), start + 1.0, 0.01):
+        if regenerator.due(float(tick), (0.0, 0.0), plan) == "horizon":
+            return plan, float(tick)
+    raise AssertionError("no horizon regeneration in step 7")
+
+
+@pytest.mark.parametrize("velocity_error", [-0.04, 0.04])
+def test_extending_the_plan_keeps_it_despite_ordinary_tracking_error(
+        planner, regenerator, velocity_error):
+    # At the foot exchange the compliant robot moves 0.02-0.05 m/s slower sideways than its
+    # reference (experiments/README.md); its COM error is under the 0.01 m threshold, so no
+    # disturbance is detected. Extending the plan there must not re-time or move the steps
+    # (re-optimising the LIP from that estimate shortened them by 0.15-0.28 s), and the COM
+    # reference continues the running one instead of jumping to the estimate.
+    _, pattern, _, _ = planner
+    plan, t = _truncated_plan_at_horizon(regenerator, pattern)
+    present = present_step(plan, t)
+    position, velocity = _pattern_state(plan, t)
+    position[1] += 0.003
+    velocity[1] += velocity_error
+    regenerator.last_time = regenerator.last_success = -math.inf
+    outcome = regenerator.regenerate(t, plan, position, velocity, reason="horizon")
+    assert outcome is not None and outcome.pattern is not None, outcome and outcome.record
+    new = outcome.pattern
+    assert new.footsteps[-1].index > plan.footsteps[-1].index   # extended
+    assert outcome.record["T"][0] == pytest.approx(present.exchange_end - t, abs=1e-9)
+    old = {fs.index: fs for fs in plan.footsteps}
+    for index in (present.footstep.index, present.footstep.index + 1):
+        fs = next(f for f in new.footsteps if f.index == index)
+        assert fs.touchdown_time == pytest.approx(old[index].touchdown_time, abs=1e-6)
+        assert fs.landing_in_world[1] == pytest.approx(old[index].landing_in_world[1], abs=1e-9)
+    for x in np.arange(t, present.footstep.touchdown_time, 0.05):
+        assert new.sample(x).com_in_world[1] == pytest.approx(plan.sample(x).com_in_world[1],
+                                                              abs=3e-3), x
+
+
+def test_extension_replan_reoptimises_from_the_estimate(planner):
+    # the former behaviour, kept as an option: the LIP answers 0.04 m/s of tracking error at the
+    # exchange with a present step at least 0.1 s shorter or longer than planned
+    scenario, pattern, multibody, preview = planner
+    variant = dataclasses.replace(scenario, regeneration=dataclasses.replace(
+        scenario.regeneration, extension="replan"))
+    regenerator = build_regenerator(variant, pattern, multibody, preview)
+    plan, t = _truncated_plan_at_horizon(regenerator, pattern)
+    present = present_step(plan, t)
+    position, velocity = _pattern_state(plan, t)
+    velocity[1] -= 0.04 * (1.0 if present.footstep.stance_foot == "left" else -1.0)
+    regenerator.last_time = regenerator.last_success = -math.inf
+    outcome = regenerator.regenerate(t, plan, position, velocity, reason="horizon")
+    assert outcome.record["solver"] != "extension"
+    assert abs(outcome.record["T"][0] - (present.exchange_end - t)) > 0.1
