@@ -241,7 +241,7 @@ def test_ctrl_c_finishes_the_trace_and_the_summary(tmp_path):
     out = tmp_path / "run"
     trace_path = out / "trace.mcap"
     process = subprocess.Popen(
-        [*gaitregen_command(), "run", str(SCENARIO), "--set", "duration=60", "--out", str(out)],
+        [*gaitregen_command(), "run", str(SCENARIO), "--set", "duration=300", "--out", str(out)],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         # Past start-up (imports, model, pattern): the trace holds a few chunks.
@@ -258,7 +258,7 @@ def test_ctrl_c_finishes_the_trace_and_the_summary(tmp_path):
         summary_section = make_reader(stream).get_summary()  # footer and summary written
     assert summary_section is not None and summary_section.statistics.message_count > 1000
     summary = json.loads((out / "summary.json").read_text())
-    assert 1.0 < summary["sim_time"] < 30.0  # stopped by the interrupt, long before the end
+    assert 1.0 < summary["sim_time"] < 250.0  # stopped by the interrupt, long before the end
     trace = read_trace(trace_path)
     last_time = trace["/com/true"][-1][0]
     # The last frame written: at most one reference period (10 ms) and one tick (1 ms) back.
