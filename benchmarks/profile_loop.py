@@ -17,7 +17,7 @@ temporary directory, four times:
 
 The timers are put in by ``unittest.mock.patch`` on names the two modules look up at run time
 (``experiment.ClosedLoop``, ``StepDetector``, ``FallDetector``, ``Regenerator``,
-``SensorGuard`` when present, ``_write_state``; ``simulation.legs_ik_flat_feet``,
+``SensorGuard`` when present, ``_StateRecorder.write``; ``simulation.legs_ik_flat_feet``,
 ``simulation.mujoco.mj_step``), on the float-path methods the tick calls (``ClosedLoop._zmp``,
 ``_leg_commands``, ``_correct_swing_leg``, ``estimator.update_floats``,
 ``feedback.update_floats``) and on the loop's ``pattern``; renaming one of these breaks the
@@ -259,8 +259,8 @@ def _timed_run(scenario, seconds: float) -> dict:
     patches = [(experiment, "ClosedLoop", TimedLoop),
                (experiment, "StepDetector", TimedSteps), (experiment, "FallDetector", TimedFalls),
                (experiment, "Regenerator", TimedRegenerator),
-               (experiment, "_write_state",
-                timers.wrap("trace: _write_state (100 Hz)", experiment._write_state)),
+               (experiment._StateRecorder, "write",
+                timers.wrap("trace: state frame (100 Hz)", experiment._StateRecorder.write)),
                (simulation, "legs_ik_flat_feet",
                 timers.wrap("legs IK", simulation.legs_ik_flat_feet)),
                (simulation, "mujoco", _MujocoProxy(timers.wrap("mj_step", mujoco.mj_step)))]
@@ -335,14 +335,14 @@ def report(scenario_path: str, seconds: float, top: int, profile: bool = True) -
 _ORDER = ["mj_step", "pattern.sample", "estimator", "measured ZMP", "feedback", "legs IK",
           "leg commands (IK + ctrl)", "swing-leg correction", "ClosedLoop.tick (total)",
           "SensorGuard.filter", "StepDetector.update", "FallDetector.check", "Regenerator.due",
-          "trace: _write_state (100 Hz)", "Regenerator.regenerate"]
+          "trace: state frame (100 Hz)", "Regenerator.regenerate"]
 # Timed inside ClosedLoop.tick, not nested in one another (legs IK is inside the other two).
 _INNER = ["mj_step", "pattern.sample", "estimator", "measured ZMP", "feedback",
           "leg commands (IK + ctrl)", "swing-leg correction"]
 # Timed in the experiment loop, outside the tick.
 _OUTER = ["ClosedLoop.tick (total)", "SensorGuard.filter", "StepDetector.update",
           "FallDetector.check", "Regenerator.due", "Regenerator.regenerate",
-          "trace: _write_state (100 Hz)", "(profiler bookkeeping)"]
+          "trace: state frame (100 Hz)", "(profiler bookkeeping)"]
 
 
 def format_text(result: dict, top: int) -> str:
