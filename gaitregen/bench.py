@@ -87,9 +87,13 @@ def bench_closed_loop(name: str = "push_stepping", repeats: int = CLOSED_LOOP_RE
     runs = []
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as out:
-            started = time.perf_counter()
-            summary = run_experiment(scenario, Path(out))
-            loop_wall = time.perf_counter() - started
+            ticking = []   # the first progress call comes after the first tick: set-up is done
+
+            def progress(*_, ticking=ticking):
+                ticking.append(time.perf_counter())
+            run_start = time.perf_counter()
+            summary = run_experiment(scenario, Path(out), progress=progress)
+            loop_wall = time.perf_counter() - run_start
         sim_time = summary["sim_time"]
         m.opt.timestep = scenario.sim.timestep
         d = mujoco.MjData(m)
@@ -101,13 +105,16 @@ def bench_closed_loop(name: str = "push_stepping", repeats: int = CLOSED_LOOP_RE
         for _ in range(steps):
             mujoco.mj_step(m, d)
         physics_wall = time.perf_counter() - started
-        runs.append((loop_wall, physics_wall))
+        runs.append((loop_wall, physics_wall, ticking[0] - run_start))
     loop_wall = float(np.median([run[0] for run in runs]))
     physics_wall = float(np.median([run[1] for run in runs]))
     return {"scenario": name, "sim_time": sim_time, "wall_time": loop_wall,
             "realtime_factor": sim_time / loop_wall,
             "physics_only_realtime_factor": sim_time / physics_wall,
             "overhead_ratio": float(np.median([run[0] / run[1] for run in runs])),
+            "setup_time": float(np.median([run[2] for run in runs])),
+            "ticks_only_overhead_ratio": float(np.median([(run[0] - run[2]) / run[1]
+                                                          for run in runs])),
             "repeats": repeats, "loop": summary.get("loop"), "fell": summary["fell"],
             "wall_times": [round(run[0], 4) for run in runs],
             "physics_wall_times": [round(run[1], 4) for run in runs]}
@@ -159,5 +166,7 @@ def format_table(result: dict) -> str:
                      f"ticks, median of {c['repeats']}): "
                      f"{c['realtime_factor']:.1f}x real time; physics alone "
                      f"{c['physics_only_realtime_factor']:.1f}x; overhead ratio "
-                     f"{c['overhead_ratio']:.2f}")
+                     f"{c['overhead_ratio']:.2f}"
+                     + (f" (set-up {c['setup_time']:.2f} s; after it {c['ticks_only_overhead_ratio']:.2f})"
+                        if "setup_time" in c else ""))
     return "\n".join(lines)
