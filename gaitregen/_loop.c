@@ -9,13 +9,14 @@
  * Units: SI throughout (m, s, rad, N). Not thread-safe: one loop per MjData.
  */
 #include <math.h>
+#include <setjmp.h>
+#include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include <mujoco/mujoco.h>
 
 #define NSAMPLED 17      /* pattern row: com 3, com velocity 3, zmp reference 2, pelvis 3, ankles 3+3 */
-#define MAX_CHAIN 16     /* patterns in a chain of blends */
 #define MAX_JOINTS 64
 #define MAX_WINDOW 4096
 
@@ -29,6 +30,7 @@ enum {
   EVENT_WARNING = 8,      /* a MuJoCo warning counter moved in the last tick */
   EVENT_ESTIMATE = 16,    /* the last tick's estimate was non-finite, or finite again */
   EVENT_CONTACT = 32,     /* a foot's force crossed the step detector's threshold */
+  EVENT_FATAL = 64,       /* MuJoCo raised a fatal error (gr_error has its message) */
 };
 
 typedef struct {
@@ -73,9 +75,9 @@ typedef struct {
   int swing_feedback, support_previous, swing_side, landed;
   double swing_blend_time, swing_since, landed_at;
   long ik_unreachable_ticks;
-  /* the pattern: pat[0] plain, pat[k] blended in over pat[k-1] */
-  int chain;
-  Pattern pat[MAX_CHAIN];
+  /* the pattern: pat[0] plain, pat[k] blended in over pat[k-1]; capacity grows as needed */
+  int chain, capacity;
+  Pattern* pat;
   /* the run's checks (experiment.py) */
   double liftoff_force, touchdown_force;
   int in_contact[2], track_max, nan_active;
@@ -536,7 +538,10 @@ static int guard_sensors(Loop* L) {
 /* ---- interface (compiled.py) ---------------------------------------------------------------- */
 Loop* gr_new(void) { return (Loop*)calloc(1, sizeof(Loop)); }
 
-void gr_free(Loop* L) { free(L); }
+void gr_free(Loop* L) {
+  if (L) free(L->pat);
+  free(L);
+}
 
 double* gr_out(Loop* L) { return L->out; }
 
@@ -614,7 +619,15 @@ int gr_setup(Loop* L, const mjModel* m, mjData* d, const int* ints, const double
 int gr_set_pattern(Loop* L, int level, const double* columns, const signed char* support,
                    int count, double start_time, double samples_per_second, double blend_start,
                    double blend_duration) {
-  if (level < 0 || level >= MAX_CHAIN || count < 2) return -1;
+  if (level < 0 || count < 2) return -1;
+  if (level >= L->capacity) {
+    int capacity = L->capacity ? 2 * L->capacity : 8;
+    while (capacity <= level) capacity *= 2;
+    Pattern* grown = (Pattern*)realloc(L->pat, capacity * sizeof(Pattern));
+    if (!grown) return -2;
+    L->pat = grown;
+    L->capacity = capacity;
+  }
   Pattern* p = &L->pat[level];
   p->columns = columns;
   p->support = support;
@@ -648,12 +661,41 @@ void gr_stats(const Loop* L, double* stats) {
   stats[5] = L->n_held;
 }
 
+/* MuJoCo's fatal errors inside gr_advance: its default handler would exit the process (the Python
+ * bindings catch them around each call; here the run must end as after a Python exception) */
+static jmp_buf error_jump;
+static char error_message[1024];
+
+static void on_mujoco_error(const char* message) {
+  snprintf(error_message, sizeof error_message, "%s", message);
+  longjmp(error_jump, 1);
+}
+
+const char* gr_error(void) { return error_message; }
+
+/* for tests: a control callback that raises a MuJoCo error inside mj_step (on = 0 removes it) */
+static void failing_control(const mjModel* m, mjData* d) {
+  (void)m;
+  (void)d;
+  mju_error("gaitregen test: injected MuJoCo error");
+}
+
+void gr_test_failing_control(int on) { mjcb_control = on ? failing_control : NULL; }
+
 /* Run up to ``count`` ticks (SensorGuard, tick, checks); stop before a tick that starts at or
  * after next_push - 1e-9, or after a tick with an event. *ran: ticks run. Returns the events. */
 int gr_advance(Loop* L, int count, double next_push, int* ran) {
   mjData* d = L->d;
   const double* out = L->out;
-  int n = 0, events = 0;
+  volatile int n = 0;
+  int events = 0;
+  void (*previous_handler)(const char*) = mju_user_error;
+  mju_user_error = on_mujoco_error;
+  if (setjmp(error_jump)) {
+    mju_user_error = previous_handler;
+    *ran = n;
+    return EVENT_FATAL;
+  }
   while (n < count) {
     if (d->time >= next_push - 1e-9) {
       events |= EVENT_PUSH;
@@ -667,6 +709,7 @@ int gr_advance(Loop* L, int count, double next_push, int* ran) {
         L->warning_count[i] = d->warning[i].number;
         events |= EVENT_WARNING;
       }
+    if (events & EVENT_WARNING) break;   /* the Python loop judges this tick before any maxima */
     /* experiment.py: err and true_err, the run's maxima (until a fall) */
     const double* com_true = d->subtree_com + 3 * L->pelvis_body;
     double err = hypot(out[O_POS] - out[O_REF], out[O_POS + 1] - out[O_REF + 1]);
@@ -683,6 +726,7 @@ int gr_advance(Loop* L, int count, double next_push, int* ran) {
     }
     if (events) break;
   }
+  mju_user_error = previous_handler;
   *ran = n;
   return events ? events : EVENT_COUNT;
 }

@@ -17,12 +17,12 @@ next tick the Python loop must see, and hands over that tick's :class:`TickState
 * :class:`PythonTicks` runs one Python tick per call: the reference implementation, used when
   there is no C compiler or ``GAITREGEN_LOOP=python`` is set.
 
-The two give the same commands to about 1e-15 rad (tests/test_compiled.py): the formulas and
-their order are the same, except the estimator's kinematics (Pinocchio's vs ``_loop.c``'s, which
-round differently) and OpenBLAS's 3x3 products. Over a run the two trajectories therefore part
-like any two runs whose floats differ in the last bit. On the three paper experiments at seed 0
-they gave the same step records and fall times (checked when the compiled loop was written);
-tests/test_compiled.py compares a 6 s run of both.
+The two give the same commands to rounding: 1e-15 rad typically, below 1e-11 over the 4000
+ticks of tests/test_compiled.py. The formulas and their order are the same, except the
+estimator's kinematics (Pinocchio's vs ``_loop.c``'s, which round differently) and OpenBLAS's 3x3
+products. Over a run the two trajectories therefore part like any two runs whose floats differ
+in the last bit. On the three paper experiments at seed 0 they gave the same step records and
+fall times; tests/test_compiled.py compares a stepping run and a pushed walking run of both.
 """
 
 from __future__ import annotations
@@ -49,11 +49,11 @@ log = logging.getLogger("gaitregen")
 
 SOURCE = Path(__file__).with_name("_loop.c")
 FLAGS = ("-O2", "-std=c11", "-D_DEFAULT_SOURCE", "-ffp-contract=off", "-shared", "-fPIC")
-MAX_CHAIN = 16          # _loop.c MAX_CHAIN: patterns in a chain of blends
 
 # _loop.c's events (bits of gr_advance's result)
 EVENT_COUNT, EVENT_PUSH, EVENT_HELD, EVENT_WARNING, EVENT_ESTIMATE, EVENT_CONTACT = (
     1, 2, 4, 8, 16, 32)
+EVENT_FATAL = 64   # MuJoCo raised a fatal error: advance raises mujoco.FatalError
 
 # _loop.c's out[] layout
 _O_TIME, _O_REF, _O_SUPPORT, _O_POS, _O_VEL, _O_FB_VALID, _O_ZMP_MOD = 0, 1, 18, 19, 22, 25, 26
@@ -93,6 +93,8 @@ def _load_library():
         lib.gr_stats.argtypes = [p, p]
         lib.gr_advance.restype = i
         lib.gr_advance.argtypes = [p, i, d, p]
+        lib.gr_error.restype = ctypes.c_char_p
+        lib.gr_test_failing_control.argtypes = [i]
         _library = lib
     return _library
 
@@ -106,7 +108,8 @@ def make_ticker(loop: ClosedLoop, guard):
     if choice == "compiled":
         try:
             return CompiledTicks(loop, guard)
-        except (OSError, subprocess.SubprocessError) as error:
+        except (OSError, subprocess.SubprocessError, ValueError, AttributeError) as error:
+            # no compiler, a failed build, or a model _loop.c does not describe
             log.warning("compiled loop unavailable (%s); running the Python loop", error)
     return PythonTicks(loop, guard)
 
@@ -236,7 +239,8 @@ class CompiledTicks:
     # ---- what the Python loop changes --------------------------------------------------------
     def set_pattern(self, running, time: float) -> None:
         """Follow ``running`` (a RunningPattern, or a GaitPattern) from ``time`` [s] on: its
-        chain of blends, without the levels a blend that ended by ``time`` has made unreachable."""
+        chain of blends (any depth), without the levels a blend that ended by ``time`` has made
+        unreachable."""
         from gaitregen.regeneration import _Blend
 
         levels = []
@@ -250,8 +254,6 @@ class CompiledTicks:
         else:
             levels.append((node, None))
         levels.reverse()
-        if len(levels) > MAX_CHAIN:
-            raise OSError(f"compiled loop: {len(levels)} patterns blended at once")
         self._patterns = [pattern for pattern, _ in levels]
         for level, (pattern, blend) in enumerate(levels):
             code = self._lib.gr_set_pattern(
@@ -270,8 +272,13 @@ class CompiledTicks:
 
     # ---- running -----------------------------------------------------------------------------
     def advance(self, count: int, next_push: float) -> int:
-        """Run up to ``count`` ticks (module docstring); returns the ticks run (0: a push is due)."""
+        """Run up to ``count`` ticks (module docstring); returns the ticks run (0: a push is due).
+
+        Raises mujoco.FatalError when MuJoCo raises one inside a tick (as ``mujoco.mj_step``
+        does for the Python loop); the data are then not a simulation state any more."""
         self.events = self._lib.gr_advance(self._handle, count, next_push, self._ran_ref)
+        if self.events & EVENT_FATAL:
+            raise mujoco.FatalError(self._lib.gr_error().decode(errors="replace"))
         return self._ran.value
 
     @property

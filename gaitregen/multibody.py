@@ -281,9 +281,12 @@ class VectorizedMultiBody:
 
     def _compiled(self, dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world):
         """COM (N, 3) [m], and for ``dt`` [s] not None also ``[P, L]`` (N, 6), from the C kernel."""
-        pelvis = np.ascontiguousarray(np.atleast_2d(pelvis_in_world), dtype=float)
-        angles, _ = legs_ik_upright_flat(pelvis, np.atleast_2d(l_ankle_in_world),
-                                         np.atleast_2d(r_ankle_in_world))
+        # the kernel walks the samples of the pelvis: all three inputs at one length
+        pelvis, left, right = np.broadcast_arrays(np.atleast_2d(pelvis_in_world),
+                                                  np.atleast_2d(l_ankle_in_world),
+                                                  np.atleast_2d(r_ankle_in_world))
+        pelvis = np.ascontiguousarray(pelvis, dtype=float)
+        angles, _ = legs_ik_upright_flat(pelvis, left, right)
         angles = np.ascontiguousarray(angles)
         cos, sin = np.cos(angles), np.sin(angles)     # numpy's: the numpy path's rotations
         n = pelvis.shape[0]

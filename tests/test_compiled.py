@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -123,6 +124,7 @@ def test_both_backends_run_the_experiment_alike(tmp_path, monkeypatch):
         monkeypatch.setenv("GAITREGEN_LOOP", backend)
         summaries[backend] = run_experiment(scenario, tmp_path / backend)
     a, b = summaries["python"], summaries["compiled"]
+    assert (a["loop"], b["loop"]) == ("python", "compiled")
     assert [(s["index"], s["foot"]) for s in a["steps"]] == [(s["index"], s["foot"])
                                                              for s in b["steps"]]
     assert len(a["steps"]) >= 3
@@ -153,3 +155,80 @@ def test_the_python_loop_is_chosen_by_environment_or_without_a_compiler(robot, p
     ticker = make_ticker(loop, guard)
     assert isinstance(ticker, PythonTicks)
     assert "compiled loop unavailable" in caplog.text
+
+
+def test_both_backends_agree_on_a_pushed_walk_with_regeneration(tmp_path, monkeypatch):
+    scenario = load_scenario(f"{EXPERIMENTS}/push_walking.toml")
+    summaries = {}
+    for backend in ("python", "compiled"):
+        monkeypatch.setenv("GAITREGEN_LOOP", backend)
+        summaries[backend] = run_experiment(scenario, tmp_path / backend)
+    a, b = summaries["python"], summaries["compiled"]
+    assert (a["loop"], b["loop"]) == ("python", "compiled")
+    assert a["fell"] == b["fell"] and len(a["pushes"]) == len(b["pushes"]) == 1
+    assert [(s["index"], s["foot"]) for s in a["steps"]] == [(s["index"], s["foot"])
+                                                             for s in b["steps"]]
+    for x, y in zip(a["steps"], b["steps"]):
+        assert x["duration"] == pytest.approx(y["duration"], abs=1e-3)
+    assert [(r["time"], r["reason"]) for r in a["regenerations"]] == [
+        (r["time"], r["reason"]) for r in b["regenerations"]]
+    assert len(a["regenerations"]) >= 3   # the push was answered by regenerations
+
+
+def test_a_long_chain_of_blends_is_sampled_as_in_python(robot, patterns):
+    """Twenty switches 10 ms apart, each blended over 150 ms: up to 16 patterns blend at once."""
+    scenario, first, second = patterns
+    python_loop, c_loop = _loop(robot, scenario, first), _loop(robot, scenario, first)
+    python = PythonTicks(python_loop, SensorGuard(python_loop.m, python_loop.d))
+    fast = CompiledTicks(c_loop, SensorGuard(c_loop.m, c_loop.d))
+    fast.set_checks((True, True), True, False)
+    worst = 0.0
+    for k in range(1000):
+        t = python_loop.d.time
+        if 100 <= k < 300 and k % 10 == 0:
+            new = second if (k // 10) % 2 else first
+            for loop, ticks in ((python_loop, python), (c_loop, fast)):
+                loop.pattern.switch(new, t + 0.005, 0.15)
+                ticks.set_pattern(loop.pattern, loop.d.time)
+        python.advance(1, math.inf)
+        fast.advance(1, math.inf)
+        worst = max(worst, _difference(python_loop.d.ctrl, c_loop.d.ctrl),
+                    _difference(python.state.reference.l_ankle_in_world,
+                                fast.state.reference.l_ankle_in_world))
+    assert worst < TOLERANCE
+
+
+@pytest.mark.parametrize("backend", ["compiled", "python"])
+def test_a_mujoco_fatal_error_ends_the_run_with_an_exception_and_a_finished_trace(
+        tmp_path, monkeypatch, backend):
+    """MuJoCo's default error handler exits the process; inside the compiled ticks the error
+    becomes mujoco.FatalError, as mujoco.mj_step raises it for the Python loop."""
+    from gaitregen.trace import read_trace
+
+    monkeypatch.setenv("GAITREGEN_LOOP", backend)
+    scenario = load_scenario(f"{EXPERIMENTS}/com_feedback.toml", ["duration=2"])
+    library = compiled._load_library()
+    original = CompiledTicks.advance
+
+    def failing_after_half_a_second(self, count, next_push):
+        if self.loop.d.time > 0.5:
+            library.gr_test_failing_control(1)
+        return original(self, count, next_push)
+
+    original_tick = PythonTicks.advance
+
+    def failing_python(self, count, next_push):
+        if self.loop.d.time > 0.5:
+            library.gr_test_failing_control(1)
+        return original_tick(self, count, next_push)
+
+    monkeypatch.setattr(CompiledTicks, "advance", failing_after_half_a_second)
+    monkeypatch.setattr(PythonTicks, "advance", failing_python)
+    try:
+        with pytest.raises(mujoco.FatalError, match="injected MuJoCo error"):
+            run_experiment(scenario, tmp_path / "run")
+    finally:
+        library.gr_test_failing_control(0)
+    trace = read_trace(tmp_path / "run" / "trace.mcap")
+    assert 0.4 < trace["/com/true"][-1][0] < 0.6
+    assert (tmp_path / "run" / "summary.json").exists()

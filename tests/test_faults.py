@@ -303,3 +303,19 @@ def test_push_too_strong_ends_in_a_clean_fall(tmp_path):
     assert trace["/com/true"][-1][0] == pytest.approx(summary["sim_time"], abs=0.011)
     assert [m["event"] for _, m in trace["/push"]] == ["start", "end"]
     assert all(f["kind"] in FAULT_KINDS or f["kind"] == "fall" for f in summary["faults"])
+
+
+def test_both_loops_report_an_unstable_run_alike(scenario_file, tmp_path, monkeypatch):
+    """The tick MuJoCo resets enters no maximum on either loop (it is judged first)."""
+    def break_physics(loop):
+        loop.d.qvel[loop.robot.mj_model.nv - 1] = np.nan
+    summaries = {}
+    for backend in ("python", "compiled"):
+        monkeypatch.setenv("GAITREGEN_LOOP", backend)
+        _corrupt_sensors(monkeypatch, break_physics, INJECT_START, INJECT_START + 1e-3)
+        summaries[backend], _ = _run_cli(scenario_file, tmp_path / backend)
+    a, b = (_without_wall_clock(summaries[k]) for k in ("python", "compiled"))
+    assert (a.pop("loop"), b.pop("loop")) == ("python", "compiled")
+    assert a["max_true_com_error"] == pytest.approx(b["max_true_com_error"], abs=1e-9)
+    assert a["max_com_error"] == pytest.approx(b["max_com_error"], abs=1e-9)
+    assert a["fall_reason"] == b["fall_reason"] and a["sim_time"] == b["sim_time"]
