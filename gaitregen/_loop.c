@@ -663,12 +663,20 @@ void gr_stats(const Loop* L, double* stats) {
 
 /* MuJoCo's fatal errors inside gr_advance: its default handler would exit the process (the Python
  * bindings catch them around each call; here the run must end as after a Python exception) */
-static jmp_buf error_jump;
+static _Thread_local jmp_buf error_jump;
+static _Thread_local int error_guarded;   /* this thread is inside gr_advance */
 static char error_message[1024];
+static void (*outer_handler)(const char*);  /* mju_user_error before gr_advance set it */
 
 static void on_mujoco_error(const char* message) {
-  snprintf(error_message, sizeof error_message, "%s", message);
-  longjmp(error_jump, 1);
+  if (error_guarded) {
+    snprintf(error_message, sizeof error_message, "%s", message);
+    longjmp(error_jump, 1);
+  }
+  /* another thread (a viewer's): what would have happened without gr_advance */
+  if (outer_handler) outer_handler(message);
+  fprintf(stderr, "ERROR: %s\n", message);
+  exit(EXIT_FAILURE);
 }
 
 const char* gr_error(void) { return error_message; }
@@ -690,12 +698,15 @@ int gr_advance(Loop* L, int count, double next_push, int* ran) {
   volatile int n = 0;
   int events = 0;
   void (*previous_handler)(const char*) = mju_user_error;
+  if (previous_handler != on_mujoco_error) outer_handler = previous_handler;
   mju_user_error = on_mujoco_error;
   if (setjmp(error_jump)) {
+    error_guarded = 0;
     mju_user_error = previous_handler;
     *ran = n;
     return EVENT_FATAL;
   }
+  error_guarded = 1;
   while (n < count) {
     if (d->time >= next_push - 1e-9) {
       events |= EVENT_PUSH;
@@ -726,6 +737,7 @@ int gr_advance(Loop* L, int count, double next_push, int* ran) {
     }
     if (events) break;
   }
+  error_guarded = 0;
   mju_user_error = previous_handler;
   *ran = n;
   return events ? events : EVENT_COUNT;
