@@ -26,6 +26,8 @@ constructor; :meth:`PreviewController.track` only runs the recursion.
 
 The recursion is linear and time-invariant in ``z(k) = [sum_{i<k} e(i), c(k), c'(k), c''(k)]``
 driven by ``[p_ref(k), sum_j G_p(j) p_ref(k+j)]``: ``z(k+1) = F z(k) + G u(k)``. ``track`` runs
+the plain-float recursion compiled (``_preview.c``: the same operations as the Python reference,
+so the same floats, ~5 us for 700 samples) where a C compiler is present; without one, it runs
 it in the eigenbasis of ``F`` (four first-order recursions ``w(k+1) = lambda w(k) + g u(k)``, one
 ``scipy.signal.lfilter`` call each, in compiled code) instead of a Python loop over samples; it
 agrees with the plain-float recursion (``track(..., recursion=True)``, the reference) to a few
@@ -35,15 +37,44 @@ having a condition number of about 2e4.
 
 from __future__ import annotations
 
+import ctypes
+import logging
+import subprocess
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.linalg import solve_discrete_are
 from scipy.signal import lfilter
 
+from gaitregen import cbuild
 from gaitregen.errors import GaitregenError
 from gaitregen.lip import GRAVITY
+
+log = logging.getLogger("gaitregen")
+
+_SOURCE = Path(__file__).with_name("_preview.c")
+_FLAGS = ("-O2", "-std=c11", "-ffp-contract=off", "-shared", "-fPIC")
+_kernel = None   # the loaded _preview.c, False when it cannot be built
+
+
+def _load_kernel():
+    """The compiled recursion (ctypes.CDLL), built at first use; None without a compiler."""
+    global _kernel
+    if _kernel is None:
+        try:
+            lib = ctypes.CDLL(str(cbuild.build_library("gaitregen_preview", _SOURCE.read_text(),
+                                                       _FLAGS)))
+        except (OSError, subprocess.SubprocessError) as error:
+            log.warning("compiled preview recursion unavailable (%s); using the modal form", error)
+            _kernel = False
+        else:
+            p = ctypes.c_void_p
+            lib.gr_preview_run.restype = None
+            lib.gr_preview_run.argtypes = [ctypes.c_int, p, p, ctypes.c_int, p, p, p]
+            _kernel = lib
+    return _kernel or None
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,6 +145,11 @@ class PreviewController:
         self._preview_gains = preview_gains
         for array in (self._state_gain, self._preview_gains):
             array.setflags(write=False)
+        # _preview.c's parameters, the numbers _run_axis computes (so the same floats)
+        dt = self._dt
+        self._recursion_parameters = np.array(
+            [dt, dt * dt / 2.0, dt**3 / 6.0, self._zmp_lever, self._integral_gain,
+             *(float(value) for value in self._state_gain)])
         # closed loop z(k+1) = F z(k) + G [p_ref(k), feedforward(k)] (module docstring)
         lever = self._zmp_lever
         jerk_of_state = np.array([-gain[0], -gain[0] - gain[1], -gain[2],
@@ -185,7 +221,8 @@ class PreviewController:
             initial_velocity: COM velocity at sample 0 [m/s], scalar or (d,).
             initial_acceleration: COM acceleration at sample 0 [m/s^2], scalar or (d,).
             recursion: True: the per-sample recursion in plain floats (the reference); False:
-                the same recursion in the eigenbasis (module docstring), much faster.
+                the same recursion compiled (the same floats), or without a C compiler in the
+                eigenbasis (module docstring); both much faster.
 
         Returns:
             The COM trajectory and its cart-table ZMP, sample k at time ``k * dt`` from the
@@ -218,7 +255,17 @@ class PreviewController:
         feedforward = windows @ self._preview_gains  # (N, d)
 
         states = np.empty((axes, 3, count))
-        for axis in range(axes):
+        kernel = None if recursion else _load_kernel()
+        if kernel is not None:
+            columns = np.ascontiguousarray(columns)
+            feedforward = np.ascontiguousarray(feedforward)
+            for axis in range(axes):
+                start = np.ascontiguousarray(initial[axis], dtype=float)
+                kernel.gr_preview_run(count, columns[:, axis:].ctypes.data,
+                                      feedforward[:, axis:].ctypes.data, axes,
+                                      self._recursion_parameters.ctypes.data, start.ctypes.data,
+                                      states[axis].ctypes.data)
+        for axis in range(axes if kernel is None else 0):
             if recursion:
                 states[axis] = self._run_axis(columns[:, axis].tolist(),
                                               feedforward[:, axis].tolist(), initial[axis])

@@ -96,10 +96,34 @@ def test_bad_arguments(controller):
         controller.track(np.array([0.0, np.nan]))
 
 
+def _walking_reference():
+    times = np.arange(2000) * DT
+    switch_times = np.arange(2.0, 18.0, 1.0)
+    return np.stack([
+        staircase(times, switch_times, [0.05 * i for i in range(len(switch_times) + 1)]),
+        staircase(times, switch_times,
+                  [0.0] + [0.0725 * (-1.0) ** i for i in range(len(switch_times))])], axis=1)
+
+
 @pytest.mark.parametrize("initial", [(0.0, 0.0, 0.0), ([0.01, -0.03], [0.1, -0.2], [0.5, 0.3])])
-def test_modal_form_agrees_with_the_recursion(controller, initial):
-    """track's eigenbasis form against the plain-float recursion (the reference), on a walking
-    ZMP staircase of 20 s from rest and from a pushed state."""
+def test_compiled_recursion_gives_the_reference_floats(controller, initial):
+    """track's compiled recursion (_preview.c) is the plain-float one, float for float."""
+    assert preview_module._load_kernel() is not None
+    reference = _walking_reference()
+    fast = controller.track(reference, *initial)
+    exact = controller.track(reference, *initial, recursion=True)
+    for name in ("position", "velocity", "acceleration", "zmp"):
+        assert np.array_equal(getattr(fast, name), getattr(exact, name)), name
+    single = controller.track(reference[:, 1], 0.02)
+    assert np.array_equal(single.position,
+                          controller.track(reference[:, 1], 0.02, recursion=True).position)
+
+
+@pytest.mark.parametrize("initial", [(0.0, 0.0, 0.0), ([0.01, -0.03], [0.1, -0.2], [0.5, 0.3])])
+def test_modal_form_agrees_with_the_recursion(controller, initial, monkeypatch):
+    """track's eigenbasis form (no C compiler) against the plain-float recursion (the
+    reference), on a walking ZMP staircase of 20 s from rest and from a pushed state."""
+    monkeypatch.setattr(preview_module, "_kernel", False)   # as when the build failed
     times = np.arange(2000) * DT
     switch_times = np.arange(2.0, 18.0, 1.0)
     reference = np.stack([
