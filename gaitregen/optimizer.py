@@ -642,6 +642,7 @@ class StepOptimizer:
             "gaitregen_step_length", [e.times, e.p], [e.optimal_step_length]
         )
         self._fast = self._build_fast(compile)
+        self._evaluate = self._build_evaluate(compile)
         self._warm: dict[str, tuple[int, tuple[float, float, float]]] = {}
 
     @functools.cached_property
@@ -668,6 +669,19 @@ class StepOptimizer:
         compiled = _compile(function, key) if key is not None else None
         return self._use_fast(compiled if compiled is not None
                               else _VirtualMachineFunction(function))
+
+    def _build_evaluate(self, compile_c: bool):
+        """``evaluate``'s function of ``[v, p]`` packed: the report as generated C when a
+        compiler is present (~3 us a call; CasADi's Python call costs ~200 us), else the VM."""
+        key = _fast_key(self.settings) if compile_c else None
+        if key is not None:
+            cached = _cached_compiled("gaitregen_evaluate", key)
+            if cached is not None:
+                return cached
+        e = self._expressions
+        function = ca.Function("gaitregen_evaluate", [ca.vertcat(e.v, e.p)], [e.report])
+        compiled = _compile(function, key) if key is not None else None
+        return compiled if compiled is not None else _VirtualMachineFunction(function)
 
     def _use_fast(self, fast):
         self.fast_backend = fast.backend
@@ -708,8 +722,8 @@ class StepOptimizer:
         """Every derived quantity at ``v``: ``step_length``, ``cost``, ``y1``, ``y2``, ``foot1_y``,
         ``foot2_y`` [m], ``xd2`` [m/s], and the constraint values ``inner_width`` =
         ``s (stance_y - foot1_y)``, ``next_width`` = ``s (foot2_y - foot1_y)`` [m]."""
-        values = self._report(ca.DM(list(map(float, v))), ca.DM(state.parameters()))
-        return dict(zip(_REPORT_FIELDS, np.asarray(values, dtype=float).ravel().tolist()))
+        values = self._evaluate((*map(float, v), *state.parameters()))
+        return dict(zip(_REPORT_FIELDS, values.tolist()))
 
     def initial_guess(
         self, state: RegenerationState, solver: str = "fast", warm_start: bool = True

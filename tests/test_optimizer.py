@@ -222,6 +222,16 @@ def test_compiled_and_virtual_machine_back_ends_agree(paper):
         assert a.v == pytest.approx(b.v, abs=1e-10)
 
 
+def test_compiled_evaluate_gives_the_virtual_machines_floats(constrained):
+    """evaluate() runs the report as generated C: the VM's numbers, float for float."""
+    vm = StepOptimizer(constrained.settings, compile=False)
+    rng = np.random.default_rng(11)
+    for state in sample_states(20, rng):
+        v = (rng.uniform(0.3, 1.5), rng.uniform(0.6, 1.4), rng.uniform(0.6, 1.4),
+             rng.uniform(-0.1, 0.1))
+        assert constrained.evaluate(state, v) == vm.evaluate(state, v)
+
+
 def test_deterministic_and_warm_started(constrained):
     state = nominal_state(0.5, push=0.05)
     first = StepOptimizer(constrained.settings).solve(state)
