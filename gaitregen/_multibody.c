@@ -6,11 +6,14 @@
  *
  * Same formulas as VectorizedMultiBody._chains / zmp_in_world (forward kinematics from the joint
  * placements, velocities propagated down the chains), sample by sample; only the order of some
- * sums differs (round-off, about 1e-16 m).
+ * sums differs (round-off, about 1e-16 m). The *_ik entry points also solve the leg IK
+ * (gaitregen/ik.py's legs_ik_upright_flat) in C: the joints' cosines and sines follow
+ * algebraically from the IK's intermediate quantities (no cos/sin calls; round-off, about
+ * 1e-16, against numpy's cos/sin of the angles).
  *
  * Units: SI throughout (m, s, rad, kg). Arrays are C-contiguous doubles:
- *   pelvis (n, 3) [m]; angles (6, 2, n) [rad] (joint, leg, sample) and their cosines and
- *   sines (same layout; numpy's, so the rotations are the numpy path's); com (n, 3) [m];
+ *   pelvis, left and right ankle (n, 3) [m]; angles (6, 2, n) [rad] (joint, leg, sample) and
+ *   their cosines and sines (same layout); com (n, 3) [m];
  *   momentum (n, 6) [kg m/s, kg m^2/s].
  */
 #include <math.h>
@@ -23,6 +26,9 @@
  * 16 doubles each */
 enum { C_MASS = 0, C_RIGID_MASS = 1, C_RIGID_COM = 2, C_BODIES = 5, C_BODY = 16 };
 enum { B_PLACEMENT = 0, B_MASS = 3, B_LEVER = 4, B_INERTIA = 7 };
+/* leg IK constants (doubles): hip offset along the pelvis y axis (left leg; the right's is its
+ * negative), thigh and shank lengths [m] (gaitregen/model.py) */
+enum { IK_HIP_OFFSET = 0, IK_THIGH = 1, IK_SHANK = 2 };
 
 static const double* body(const double* constants, int leg, int k) {
   return constants + C_BODIES + (leg * NJOINT + k) * C_BODY;
@@ -58,28 +64,118 @@ static double rate(const double* x, int stride, int count, int i, double dt) {
   return (x[(i + 1) * stride] - x[(i - 1) * stride]) / (2 * dt);
 }
 
+/* Whole-body COM (3) [m] of one sample: pelvis p0 (3) [m]; the joints' cosines and sines at
+ * cosines[(k * NLEG + leg) * stride] (joint k, leg). */
+static void sample_com(const int* axes, const double* constants, const double* p0,
+                       const double* cosines, const double* sines, int stride, double com[3]) {
+  const double mass = constants[C_MASS], rigid_mass = constants[C_RIGID_MASS];
+  double first[3];
+  for (int a = 0; a < 3; a++) first[a] = rigid_mass * (p0[a] + constants[C_RIGID_COM + a]);
+  for (int leg = 0; leg < NLEG; leg++) {
+    double R[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1}, p[3] = {p0[0], p0[1], p0[2]};
+    for (int k = 0; k < NJOINT; k++) {
+      const double* b = body(constants, leg, k);
+      double offset[3], lever[3];
+      apply(R, b + B_PLACEMENT, offset);
+      for (int a = 0; a < 3; a++) p[a] += offset[a];
+      int at = (k * NLEG + leg) * stride;
+      rotate(R, axes[k], cosines[at], sines[at]);
+      apply(R, b + B_LEVER, lever);
+      for (int a = 0; a < 3; a++) first[a] += b[B_MASS] * (p[a] + lever[a]);
+    }
+  }
+  for (int a = 0; a < 3; a++) com[a] = first[a] / mass;
+}
+
 /* Whole-body COM (n, 3) [m] for n samples. */
 void gr_mb_com(int n, const int* axes, const double* constants, const double* pelvis,
                const double* cosines, const double* sines, double* com) {
-  const double mass = constants[C_MASS], rigid_mass = constants[C_RIGID_MASS];
+  for (int s = 0; s < n; s++)
+    sample_com(axes, constants, pelvis + 3 * s, cosines + s, sines + s, n, com + 3 * s);
+}
+
+/* sqrt(1 - x^2) for x in [-1, 1], as (1 - x)(1 + x): exact factors near |x| = 1 */
+static double cofactor(double x) { return sqrt((1.0 - x) * (1.0 + x)); }
+
+/* sqrt(x^2 + y^2): hypot without its overflow guard (lengths in metres, products of sines) */
+static double norm2(double x, double y) { return sqrt(x * x + y * y); }
+
+/* cos, sin of atan2(y, x): (x, y) / |(x, y)|, and (1, 0) for atan2(0, 0) = 0 */
+static void direction(double y, double x, double* c, double* s) {
+  double h = norm2(x, y);
+  if (h == 0.0) {
+    *c = 1.0, *s = 0.0;
+  } else {
+    *c = x / h, *s = y / h;
+  }
+}
+
+/* np.clip(x, -1, 1) (NaN passes through) */
+static double clip1(double x) { return x > 1.0 ? 1.0 : (x < -1.0 ? -1.0 : x); }
+
+/* Leg IK of gaitregen/ik.py's legs_ik_upright_flat (upright pelvis, flat feet) for one leg,
+ * r = hip centre - ankle [m], without the angles: their cosines c[k] and sines s[k] (joint
+ * order hip pitch, hip roll, hip yaw, knee, ankle roll, ankle pitch), from the formulas'
+ * intermediate quantities (the clips as in ik.py, so unreachable samples agree too). ik:
+ * thigh length a, shank length b [m]. */
+static void leg_ik(const double* ik, double rx, double ry, double rz, double c[NJOINT],
+                   double s[NJOINT]) {
+  const double a = ik[IK_THIGH], b = ik[IK_SHANK];
+  /* knee = acos(clip(cos_knee)) in [0, pi] */
+  double ck = clip1((rx * rx + ry * ry + rz * rz - a * a - b * b) / (2.0 * a * b));
+  double sk = cofactor(ck);
+  /* ankle pitch = atan2(rz, rx) - acos(clip(-a sin(knee) / hypot(rx, rz))) */
+  double cb, sb;
+  direction(rz, rx, &cb, &sb);
+  double cc = clip1(-a * sk / norm2(rx, rz)), sc = cofactor(cc);
+  double cp = cb * cc + sb * sc, sp = sb * cc - cb * sc;
+  /* ankle roll = atan2(ry, -sin(pitch) rx + cos(pitch) rz) */
+  double cr, sr;
+  direction(ry, -sp * rx + cp * rz, &cr, &sr);
+  /* hip pitch, roll, yaw from the thigh rotation Ry(-pitch) Rx(-roll) Ry(-knee) */
+  direction(-sp * cr * ck - cp * sk, cp * cr * ck - sp * sk, &c[0], &s[0]);
+  s[1] = clip1(-(sr * ck));
+  c[1] = cofactor(s[1]);
+  direction(sr * sk, cr, &c[2], &s[2]);
+  c[3] = ck, s[3] = sk;
+  c[4] = cr, s[4] = sr;
+  c[5] = cp, s[5] = sp;
+}
+
+/* The leg IK of n samples from pelvis, left and right ankle positions (n, 3) each [m]: cosines
+ * and sines (6, 2, n) (joint, leg, sample), and, unless angles is NULL, the angles [rad] (same
+ * layout) as atan2(sin, cos). */
+void gr_mb_ik(int n, const double* ik, const double* pelvis, const double* left,
+              const double* right, double* angles, double* cosines, double* sines) {
   for (int s = 0; s < n; s++) {
-    const double* p0 = pelvis + 3 * s;
-    double first[3];
-    for (int a = 0; a < 3; a++) first[a] = rigid_mass * (p0[a] + constants[C_RIGID_COM + a]);
+    const double* p = pelvis + 3 * s;
     for (int leg = 0; leg < NLEG; leg++) {
-      double R[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1}, p[3] = {p0[0], p0[1], p0[2]};
+      const double* ankle = (leg == 0 ? left : right) + 3 * s;
+      double offset = leg == 0 ? ik[IK_HIP_OFFSET] : -ik[IK_HIP_OFFSET], c[NJOINT], sn[NJOINT];
+      leg_ik(ik, p[0] - ankle[0], p[1] + offset - ankle[1], p[2] - ankle[2], c, sn);
       for (int k = 0; k < NJOINT; k++) {
-        const double* b = body(constants, leg, k);
-        double offset[3], lever[3];
-        apply(R, b + B_PLACEMENT, offset);
-        for (int a = 0; a < 3; a++) p[a] += offset[a];
         int at = (k * NLEG + leg) * n + s;
-        rotate(R, axes[k], cosines[at], sines[at]);
-        apply(R, b + B_LEVER, lever);
-        for (int a = 0; a < 3; a++) first[a] += b[B_MASS] * (p[a] + lever[a]);
+        cosines[at] = c[k], sines[at] = sn[k];
+        if (angles) angles[at] = atan2(sn[k], c[k]);
       }
     }
-    for (int a = 0; a < 3; a++) com[3 * s + a] = first[a] / mass;
+  }
+}
+
+/* Whole-body COM (n, 3) [m] for n samples from pelvis, left and right ankle positions (n, 3)
+ * each [m]: the leg IK (gr_mb_ik's cosines and sines) and gr_mb_com, sample by sample. */
+void gr_mb_com_ik(int n, const int* axes, const double* constants, const double* ik,
+                  const double* pelvis, const double* left, const double* right, double* com) {
+  for (int s = 0; s < n; s++) {
+    const double* p = pelvis + 3 * s;
+    double c[NJOINT * NLEG], sn[NJOINT * NLEG];   /* (joint, leg) */
+    for (int leg = 0; leg < NLEG; leg++) {
+      const double* ankle = (leg == 0 ? left : right) + 3 * s;
+      double offset = leg == 0 ? ik[IK_HIP_OFFSET] : -ik[IK_HIP_OFFSET], cl[NJOINT], sl[NJOINT];
+      leg_ik(ik, p[0] - ankle[0], p[1] + offset - ankle[1], p[2] - ankle[2], cl, sl);
+      for (int k = 0; k < NJOINT; k++) c[k * NLEG + leg] = cl[k], sn[k * NLEG + leg] = sl[k];
+    }
+    sample_com(axes, constants, p, c, sn, 1, com + 3 * s);
   }
 }
 
@@ -157,4 +253,14 @@ void gr_mb_momentum(int n, double dt, const int* axes, const double* constants,
       momentum[6 * s + 3 + a] = angular[a];
     }
   }
+}
+
+/* gr_mb_momentum from pelvis, left and right ankle positions (n, 3) each [m]: gr_mb_ik into the
+ * caller's scratch arrays angles, cosines, sines (12 n doubles each), then gr_mb_momentum. */
+void gr_mb_momentum_ik(int n, double dt, const int* axes, const double* constants,
+                       const double* ik, const double* pelvis, const double* left,
+                       const double* right, double* angles, double* cosines, double* sines,
+                       double* com, double* momentum) {
+  gr_mb_ik(n, ik, pelvis, left, right, angles, cosines, sines);
+  gr_mb_momentum(n, dt, axes, constants, pelvis, angles, cosines, sines, com, momentum);
 }

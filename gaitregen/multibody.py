@@ -21,9 +21,11 @@ Two implementations of the same computation:
   origin velocity ``v_child = v_parent + w_parent x (p_child - p_parent)``), then the COM and the
   centroidal momentum ``h = A(q) v``. It agrees with Pinocchio to floating-point round-off
   (tests/test_multibody.py).
-  Its per-sample kernel (chains, COM, momentum) runs in C (``_multibody.c``, compiled at first
-  use by :mod:`gaitregen.cbuild`, called through ctypes); without a C compiler, or if the build
-  fails, the numpy path (the kernel's reference, ``compiled=False``) runs instead.
+  Its per-sample kernel (leg IK, chains, COM, momentum) runs in C (``_multibody.c``, compiled at
+  first use by :mod:`gaitregen.cbuild`, called through ctypes); the kernel's IK takes the
+  joints' cosines and sines from the IK's intermediate quantities, with no cos/sin calls (and
+  the angles, for the rates, by atan2 of them). Without a C compiler, or if the build fails, the
+  numpy path (the kernel's reference, ``compiled=False``) runs instead.
 * the per-sample Pinocchio loop (``PinocchioMultiBody(..., vectorized=False)``), the reference:
   ``pin.centerOfMass`` and ``pin.computeCentroidalMomentum`` for every sample, about 15 us each.
 
@@ -45,7 +47,7 @@ import pinocchio as pin
 from gaitregen import cbuild
 from gaitregen.errors import ModelError
 from gaitregen.ik import leg_ik, legs_ik_upright_flat
-from gaitregen.model import SIDES, Robot, leg_joint_names
+from gaitregen.model import HIP_OFFSET_Y, SHANK_LENGTH, SIDES, THIGH_LENGTH, Robot, leg_joint_names
 
 log = logging.getLogger("gaitregen")
 
@@ -75,6 +77,12 @@ def _load_kernel():
             lib.gr_mb_momentum.restype = None
             lib.gr_mb_momentum.argtypes = [ctypes.c_int, ctypes.c_double, p, p, p, p, p, p, p,
                                            p]
+            lib.gr_mb_ik.restype = None
+            lib.gr_mb_ik.argtypes = [ctypes.c_int, *[p] * 7]
+            lib.gr_mb_com_ik.restype = None
+            lib.gr_mb_com_ik.argtypes = [ctypes.c_int, p, p, p, p, p, p, p]
+            lib.gr_mb_momentum_ik.restype = None
+            lib.gr_mb_momentum_ik.argtypes = [ctypes.c_int, ctypes.c_double, *[p] * 11]
             _kernel = lib
     return _kernel or None
 
@@ -278,28 +286,31 @@ class VectorizedMultiBody:
             self._constants = np.ascontiguousarray(np.concatenate(
                 [[self.mass, self._rigid_mass], self._rigid_com, *per_body]), dtype=float)
             self._axes_c = np.ascontiguousarray(self._axes, dtype=np.intc)
+            self._ik_constants = np.array([HIP_OFFSET_Y, THIGH_LENGTH, SHANK_LENGTH])
 
     def _compiled(self, dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world):
-        """COM (N, 3) [m], and for ``dt`` [s] not None also ``[P, L]`` (N, 6), from the C kernel."""
+        """COM (N, 3) [m], and for ``dt`` [s] not None also ``[P, L]`` (N, 6), from the C kernel,
+        the leg IK included (``_multibody.c``'s ``leg_ik``: legs_ik_upright_flat's formulas, the
+        joints' cosines and sines from its intermediate quantities)."""
         # the kernel walks the samples of the pelvis: all three inputs at one length
-        pelvis, left, right = np.broadcast_arrays(np.atleast_2d(pelvis_in_world),
-                                                  np.atleast_2d(l_ankle_in_world),
-                                                  np.atleast_2d(r_ankle_in_world))
-        pelvis = np.ascontiguousarray(pelvis, dtype=float)
-        angles, _ = legs_ik_upright_flat(pelvis, left, right)
-        angles = np.ascontiguousarray(angles)
-        cos, sin = np.cos(angles), np.sin(angles)     # numpy's: the numpy path's rotations
+        pelvis, left, right = (np.ascontiguousarray(a, dtype=float) for a in np.broadcast_arrays(
+            np.atleast_2d(pelvis_in_world), np.atleast_2d(l_ankle_in_world),
+            np.atleast_2d(r_ankle_in_world)))
         n = pelvis.shape[0]
         com = np.empty((n, 3))
         axes, constants = self._axes_c.ctypes.data, self._constants.ctypes.data
+        ik = self._ik_constants.ctypes.data
         if dt is None:
-            self._kernel.gr_mb_com(n, axes, constants, pelvis.ctypes.data, cos.ctypes.data,
-                                   sin.ctypes.data, com.ctypes.data)
+            self._kernel.gr_mb_com_ik(n, axes, constants, ik, pelvis.ctypes.data,
+                                      left.ctypes.data, right.ctypes.data, com.ctypes.data)
             return com
         momentum = np.empty((n, 6))
-        self._kernel.gr_mb_momentum(n, float(dt), axes, constants, pelvis.ctypes.data,
-                                    angles.ctypes.data, cos.ctypes.data, sin.ctypes.data,
-                                    com.ctypes.data, momentum.ctypes.data)
+        scratch = np.empty((3, 6, 2, n))   # angles, cosines, sines (joint, leg, sample)
+        self._kernel.gr_mb_momentum_ik(n, float(dt), axes, constants, ik, pelvis.ctypes.data,
+                                       left.ctypes.data, right.ctypes.data,
+                                       scratch[0].ctypes.data, scratch[1].ctypes.data,
+                                       scratch[2].ctypes.data, com.ctypes.data,
+                                       momentum.ctypes.data)
         return com, momentum
 
     def _chains(self, pelvis: np.ndarray, angles: np.ndarray, pelvis_velocity=None,

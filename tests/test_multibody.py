@@ -6,7 +6,8 @@ import pytest
 from gaitregen import cbuild, multibody
 from gaitregen.bench import EXPERIMENTS
 from gaitregen.experiment import build_planner
-from gaitregen.model import Robot
+from gaitregen.ik import legs_ik_upright_flat
+from gaitregen.model import HIP_OFFSET_Y, SHANK_LENGTH, THIGH_LENGTH, Robot
 from gaitregen.multibody import PinocchioMultiBody, VectorizedMultiBody
 from gaitregen.scenario import load_scenario
 
@@ -121,3 +122,47 @@ def test_fallback_without_compiler(robot, reference, walking, no_compiler, caplo
     assert "multi-body kernel unavailable" in caplog.text
     assert multibody._kernel is False
     _assert_agree(robot, reference, *(a[::5] for a in walking))
+
+
+def _kernel_ik(robot, pelvis, l_ankle, r_ankle):
+    """The C kernel's leg IK: angles, cosines, sines (6, 2, N)."""
+    model = VectorizedMultiBody(robot)
+    pelvis, l_ankle, r_ankle = (np.ascontiguousarray(a, dtype=float)
+                                for a in (pelvis, l_ankle, r_ankle))
+    out = np.empty((3, 6, 2, pelvis.shape[0]))
+    model._kernel.gr_mb_ik(pelvis.shape[0], model._ik_constants.ctypes.data, pelvis.ctypes.data,
+                           l_ankle.ctypes.data, r_ankle.ctypes.data, out[0].ctypes.data,
+                           out[1].ctypes.data, out[2].ctypes.data)
+    return out
+
+
+def test_kernel_ik_matches_legs_ik_upright_flat(robot, walking):
+    """The kernel's cosines and sines (no cos/sin calls) and angles against numpy's IK, on the
+    walking pattern, wide perturbations (many samples beyond reach, knee clamped, and bent far)
+    and degenerate poses (hip straight above the ankle, straight and folded legs; not the ankle
+    exactly at the hip centre, where numpy's angles are finite only by sin(pi) != 0)."""
+    if cbuild.compiler() is None:
+        pytest.skip("no C compiler")
+    rng = np.random.default_rng(7)
+    pelvis, l_ankle, r_ankle = walking
+    n = pelvis.shape[0]
+    hip = np.array([0.0, HIP_OFFSET_Y, 0.0])
+    straight = pelvis[:5] + hip - [0.0, 0.0, THIGH_LENGTH + SHANK_LENGTH]
+    # right ankle below the hip, folded (beyond reach the other way), and level with it to the
+    # side (r along y: atan2(0, 0) for the ankle pitch)
+    right = pelvis[:5] - hip - [[0.0, 0.0, 0.2], [0.0, 0.0, 0.5], [0.05, 0.0, 0.3],
+                                [0.0, 0.0, 0.01], [0.0, -0.3, 0.0]]
+    cases = [walking,
+             (pelvis + rng.normal(0.0, 0.05, (n, 3)), l_ankle + rng.normal(0.0, 0.05, (n, 3)),
+              r_ankle + rng.normal(0.0, 0.05, (n, 3))),
+             (pelvis[:5], straight, right)]
+    unreachable = 0
+    for case in cases:
+        angles, cos, sin = _kernel_ik(robot, *case)
+        with np.errstate(divide="ignore"):   # r along y: a sin(knee) / 0
+            expected, reachable = legs_ik_upright_flat(*case)
+        unreachable += np.count_nonzero(~reachable)
+        np.testing.assert_allclose(cos, np.cos(expected), rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(sin, np.sin(expected), rtol=0.0, atol=1e-12)
+        np.testing.assert_allclose(angles, expected, rtol=0.0, atol=1e-12)
+    assert unreachable > 0
