@@ -54,7 +54,7 @@ log = logging.getLogger("gaitregen")
 GRAVITY = 9.81  # [m/s^2]
 
 SOURCE = Path(__file__).with_name("_multibody.c")
-FLAGS = ("-O2", "-std=c11", "-ffp-contract=off", "-shared", "-fPIC")
+FLAGS = ("-O3", "-std=c11", "-ffp-contract=off", "-shared", "-fPIC")
 
 _kernel = None   # the loaded _multibody.c (once per process); False: unavailable
 
@@ -131,6 +131,14 @@ class PinocchioMultiBody:
                                                 r_ankle_in_world)
         q = self.configurations(pelvis_in_world, l_ankle_in_world, r_ankle_in_world)
         return np.array([pin.centerOfMass(self.model, self.data, qi, False) for qi in q])
+
+    def com_and_zmp_in_world(self, dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world):
+        """``(com_in_world(...), zmp_in_world(dt, ...))`` (one pass where the model has one)."""
+        if self.vectorized is not None:
+            return self.vectorized.com_and_zmp_in_world(dt, pelvis_in_world, l_ankle_in_world,
+                                                        r_ankle_in_world)
+        return (self.com_in_world(pelvis_in_world, l_ankle_in_world, r_ankle_in_world),
+                self.zmp_in_world(dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world))
 
     def zmp_in_world(self, dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world) -> np.ndarray:
         if self.vectorized is not None:
@@ -367,6 +375,16 @@ class VectorizedMultiBody:
         first = (np.stack(moment).sum(axis=1) + self._rigid_mass * self._rigid_com[:, None]
                  + self.mass * pelvis.T)
         return (first / self.mass).T
+
+    def com_and_zmp_in_world(self, dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world):
+        """``(com_in_world(...), zmp_in_world(dt, ...))``, the same floats: from one pass of the
+        C kernel (its momentum pass computes the COM as its COM pass does), else two calls."""
+        if self._kernel is not None:
+            com, momentum = self._compiled(dt, pelvis_in_world, l_ankle_in_world,
+                                           r_ankle_in_world)
+            return com, _zmp(dt, com, momentum, self.mass)
+        return (self.com_in_world(pelvis_in_world, l_ankle_in_world, r_ankle_in_world),
+                self.zmp_in_world(dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world))
 
     def zmp_in_world(self, dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world) -> np.ndarray:
         if self._kernel is not None:

@@ -529,13 +529,20 @@ def _correct_multibody_zmp(model: MultiBodyModel, preview: PreviewController,
     """
     pelvis = pelvis.copy()
     dt = preview.dt
-    zmp = np.asarray(model.zmp_in_world(dt, pelvis, l_ankle, r_ankle), dtype=float)
-    for _ in range(passes):
-        correction = preview.track(zmp_reference - zmp).position
-        pelvis[:, :2] += correction / sensitivity
-        zmp = np.asarray(model.zmp_in_world(dt, pelvis, l_ankle, r_ankle), dtype=float)
-    com = np.asarray(model.com_in_world(pelvis, l_ankle, r_ankle), dtype=float)
-    return pelvis, com, zmp
+    both = getattr(model, "com_and_zmp_in_world", None)   # the final COM from the ZMP's pass
+    com = None
+    for index in range(passes + 1):
+        if index > 0:
+            correction = preview.track(zmp_reference - zmp).position
+            pelvis[:, :2] += correction / sensitivity
+        if index == passes and both is not None:
+            com, zmp = both(dt, pelvis, l_ankle, r_ankle)
+        else:
+            zmp = model.zmp_in_world(dt, pelvis, l_ankle, r_ankle)
+        zmp = np.asarray(zmp, dtype=float)
+    if com is None:
+        com = model.com_in_world(pelvis, l_ankle, r_ankle)
+    return pelvis, np.asarray(com, dtype=float), zmp
 
 
 def _frozen_copy(value, dtype) -> np.ndarray:

@@ -166,3 +166,14 @@ def test_kernel_ik_matches_legs_ik_upright_flat(robot, walking):
         np.testing.assert_allclose(sin, np.sin(expected), rtol=0.0, atol=1e-12)
         np.testing.assert_allclose(angles, expected, rtol=0.0, atol=1e-12)
     assert unreachable > 0
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_com_and_zmp_in_one_pass_are_the_two_calls_floats(robot, walking, compiled):
+    """The final stage-3 pass takes the COM from the ZMP's kernel pass: the same floats."""
+    model = VectorizedMultiBody(robot, compiled=compiled)
+    pelvis, l_ankle, r_ankle = walking
+    shifted = pelvis + np.random.default_rng(3).normal(size=pelvis.shape) * 2e-3
+    com, zmp = model.com_and_zmp_in_world(DT, shifted, l_ankle, r_ankle)
+    assert np.array_equal(com, model.com_in_world(shifted, l_ankle, r_ankle))
+    assert np.array_equal(zmp, model.zmp_in_world(DT, shifted, l_ankle, r_ankle))
