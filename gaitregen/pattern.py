@@ -530,19 +530,20 @@ def _correct_multibody_zmp(model: MultiBodyModel, preview: PreviewController,
     pelvis = pelvis.copy()
     dt = preview.dt
     both = getattr(model, "com_and_zmp_in_world", None)   # the final COM from the ZMP's pass
-    com = None
-    for index in range(passes + 1):
-        if index > 0:
-            correction = preview.track(zmp_reference - zmp).position
-            pelvis[:, :2] += correction / sensitivity
-        if index == passes and both is not None:
-            com, zmp = both(dt, pelvis, l_ankle, r_ankle)
-        else:
-            zmp = model.zmp_in_world(dt, pelvis, l_ankle, r_ankle)
-        zmp = np.asarray(zmp, dtype=float)
+
+    def evaluate(last: bool):
+        if last and both is not None:
+            return both(dt, pelvis, l_ankle, r_ankle)
+        return None, model.zmp_in_world(dt, pelvis, l_ankle, r_ankle)
+
+    com, zmp = evaluate(passes == 0)
+    for index in range(passes):
+        correction = preview.track(zmp_reference - np.asarray(zmp, dtype=float)).position
+        pelvis[:, :2] += correction / sensitivity
+        com, zmp = evaluate(index == passes - 1)
     if com is None:
         com = model.com_in_world(pelvis, l_ankle, r_ankle)
-    return pelvis, np.asarray(com, dtype=float), zmp
+    return pelvis, np.asarray(com, dtype=float), np.asarray(zmp, dtype=float)
 
 
 def _frozen_copy(value, dtype) -> np.ndarray:
