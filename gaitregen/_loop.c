@@ -18,7 +18,7 @@
 
 #define NSAMPLED 17      /* pattern row: com 3, com velocity 3, zmp reference 2, pelvis 3, ankles 3+3 */
 #define MAX_JOINTS 64
-#define MAX_WINDOW 4096
+#define MAX_WINDOW 4096  /* samples of the estimator's velocity window (paper: 30) */
 
 enum { JOINT_RX = 0, JOINT_RY = 1, JOINT_RZ = 2, JOINT_UNALIGNED = 3 };
 
@@ -650,15 +650,12 @@ void gr_set_checks(Loop* L, int left_in_contact, int right_in_contact, int track
   L->nan_active = nan_active;
 }
 
-/* the estimator's and the feedback's state, the maxima and the IK counter:
- * [max_err, max_true_err, ik_unreachable_ticks, shift x, shift y, held count] */
+/* [max_err [m], max_true_err [m], ik_unreachable_ticks, sensors held in the last tick] */
 void gr_stats(const Loop* L, double* stats) {
   stats[0] = L->max_err;
   stats[1] = L->max_true_err;
   stats[2] = (double)L->ik_unreachable_ticks;
-  stats[3] = L->shift[0];
-  stats[4] = L->shift[1];
-  stats[5] = L->n_held;
+  stats[3] = L->n_held;
 }
 
 /* MuJoCo's fatal errors inside gr_advance: its default handler would exit the process (the Python

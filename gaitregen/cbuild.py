@@ -8,6 +8,7 @@ concurrent builders never load half a file.
 
 from __future__ import annotations
 
+import ctypes
 import hashlib
 import logging
 import os
@@ -17,10 +18,15 @@ import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 log = logging.getLogger("gaitregen")
 
 COMPILE_TIMEOUT = 120.0  # [s]
+
+# the project's own C (_loop.c, _multibody.c, _preview.c): C11, no fused multiply-add, so each
+# source gives the floats of the Python reference it follows, in the same order of operations
+C_FLAGS = ("-std=c11", "-ffp-contract=off", "-shared", "-fPIC")
 
 
 def cache_directory() -> Path:
@@ -77,4 +83,22 @@ def build_library(name: str, source: str, flags: Sequence[str], *, key: str | No
                        check=True, capture_output=True, timeout=COMPILE_TIMEOUT)
         os.replace(built, library)
     log.info("compiled %s in %.2f s", library, time.perf_counter() - started)
+    return library
+
+
+def load_library(name: str, source: Path, optimisation: str,
+                 signatures: dict[str, tuple[Any, Sequence[Any]]], *, flags: Sequence[str] = (),
+                 after: Sequence[str] = ("-lm",), key_extra: str = "") -> ctypes.CDLL:
+    """``source`` built with ``optimisation`` (e.g. "-O2"), :data:`C_FLAGS` and ``flags``, loaded,
+    its functions typed from ``signatures`` (name -> (restype, argtypes)).
+
+    Raises OSError or subprocess.SubprocessError as :func:`build_library`.
+    """
+    path = build_library(name, source.read_text(), (optimisation, *C_FLAGS, *flags),
+                         after=after, key_extra=key_extra)
+    library = ctypes.CDLL(str(path))
+    for function, (restype, argtypes) in signatures.items():
+        entry = getattr(library, function)
+        entry.restype = restype
+        entry.argtypes = list(argtypes)
     return library

@@ -48,7 +48,6 @@ from gaitregen.simulation import ClosedLoop, TickState
 log = logging.getLogger("gaitregen")
 
 SOURCE = Path(__file__).with_name("_loop.c")
-FLAGS = ("-O2", "-std=c11", "-D_DEFAULT_SOURCE", "-ffp-contract=off", "-shared", "-fPIC")
 
 # _loop.c's events (bits of gr_advance's result)
 EVENT_COUNT, EVENT_PUSH, EVENT_HELD, EVENT_WARNING, EVENT_ESTIMATE, EVENT_CONTACT = (
@@ -74,28 +73,18 @@ def _load_library():
         libraries = sorted(package.glob("libmujoco.so*"))
         if not libraries:
             raise OSError(f"no libmujoco.so in {package}")
-        mujoco_lib = libraries[-1]
-        path = cbuild.build_library(
-            "gaitregen_loop", SOURCE.read_text(), (*FLAGS, f"-I{package / 'include'}"),
-            after=(f"-L{package}", f"-l:{mujoco_lib.name}", f"-Wl,-rpath,{package}", "-lm"),
-            key_extra=mujoco.__version__)
-        lib = ctypes.CDLL(str(path))
         p, i, d = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
-        lib.gr_new.restype = p
-        lib.gr_free.argtypes = [p]
-        lib.gr_out.restype = ctypes.POINTER(ctypes.c_double)
-        lib.gr_out.argtypes = [p]
-        lib.gr_setup.restype = i
-        lib.gr_setup.argtypes = [p, p, p, p, p, p, p, p]
-        lib.gr_set_pattern.restype = i
-        lib.gr_set_pattern.argtypes = [p, i, p, p, i, d, d, d, d]
-        lib.gr_set_checks.argtypes = [p, i, i, i, i]
-        lib.gr_stats.argtypes = [p, p]
-        lib.gr_advance.restype = i
-        lib.gr_advance.argtypes = [p, i, d, p]
-        lib.gr_error.restype = ctypes.c_char_p
-        lib.gr_test_failing_control.argtypes = [i]
-        _library = lib
+        _library = cbuild.load_library(
+            "gaitregen_loop", SOURCE, "-O2", {
+                "gr_new": (p, []), "gr_free": (None, [p]),
+                "gr_out": (ctypes.POINTER(ctypes.c_double), [p]),
+                "gr_setup": (i, [p] * 8), "gr_set_pattern": (i, [p, i, p, p, i, d, d, d, d]),
+                "gr_set_checks": (None, [p, i, i, i, i]), "gr_stats": (None, [p, p]),
+                "gr_advance": (i, [p, i, d, p]), "gr_error": (ctypes.c_char_p, []),
+                "gr_test_failing_control": (None, [i])},
+            flags=("-D_DEFAULT_SOURCE", f"-I{package / 'include'}"),
+            after=(f"-L{package}", f"-l:{libraries[-1].name}", f"-Wl,-rpath,{package}", "-lm"),
+            key_extra=mujoco.__version__)
     return _library
 
 
@@ -176,7 +165,7 @@ class CompiledTicks:
         self._out = np.ctypeslib.as_array(out, shape=(64,))
         self._ran = ctypes.c_int()
         self._ran_ref = ctypes.byref(self._ran)
-        self._stats = np.zeros(6)
+        self._stats = np.zeros(4)   # gr_stats: maxima (2), IK misses, held sensors
         self._patterns = []      # the patterns whose arrays the C side reads: kept alive
         self._sensor_names = [m.sensor(i).name or f"sensor {i}" for i in range(m.nsensor)]
         self.events = 0
@@ -286,8 +275,8 @@ class CompiledTicks:
         """Names of the sensors the last tick held (SensorGuard.filter's result)."""
         if not self.events & EVENT_HELD:
             return ()
-        self._lib.gr_stats(self._handle, self._stats.ctypes.data)
-        return tuple(self._sensor_names[i] for i in self._held[:int(self._stats[5])].tolist())
+        count = int(self._read_stats()[3])
+        return tuple(self._sensor_names[i] for i in self._held[:count].tolist())
 
     @property
     def state(self) -> TickState:
@@ -318,7 +307,3 @@ class CompiledTicks:
     def ik_unreachable_ticks(self) -> int:
         return int(self._read_stats()[2])
 
-    @property
-    def pelvis_shift(self) -> np.ndarray:
-        """The feedback's integrated pelvis shift [m] (2,)."""
-        return self._read_stats()[3:5].copy()

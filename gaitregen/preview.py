@@ -55,7 +55,6 @@ from gaitregen.lip import GRAVITY
 log = logging.getLogger("gaitregen")
 
 _SOURCE = Path(__file__).with_name("_preview.c")
-_FLAGS = ("-O2", "-std=c11", "-ffp-contract=off", "-shared", "-fPIC")
 _kernel = None   # the loaded _preview.c, False when it cannot be built
 
 
@@ -63,17 +62,14 @@ def _load_kernel():
     """The compiled recursion (ctypes.CDLL), built at first use; None without a compiler."""
     global _kernel
     if _kernel is None:
+        p = ctypes.c_void_p
         try:
-            lib = ctypes.CDLL(str(cbuild.build_library("gaitregen_preview", _SOURCE.read_text(),
-                                                       _FLAGS)))
+            _kernel = cbuild.load_library(
+                "gaitregen_preview", _SOURCE, "-O2",
+                {"gr_preview_run": (None, [ctypes.c_int, p, p, ctypes.c_int, p, p, p])})
         except (OSError, subprocess.SubprocessError) as error:
             log.warning("compiled preview recursion unavailable (%s); using the modal form", error)
             _kernel = False
-        else:
-            p = ctypes.c_void_p
-            lib.gr_preview_run.restype = None
-            lib.gr_preview_run.argtypes = [ctypes.c_int, p, p, ctypes.c_int, p, p, p]
-            _kernel = lib
     return _kernel or None
 
 

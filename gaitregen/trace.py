@@ -853,10 +853,7 @@ class StateFrame:
         numbers from :attr:`values`."""
         writer = self._writer
         log_time_ns = writer._check_time("state frame", time_s)
-        seconds, nanos = divmod(log_time_ns, 1_000_000_000)
-        stamp = ((b"\x08" + _varint(seconds) if seconds else b"")
-                 + (b"\x10" + _varint(nanos) if nanos else b""))
-        stamp = b"\x0a" + _varint(len(stamp)) + stamp
+        stamp = _timestamp_field(log_time_ns)
         key = (tuple(present), tuple(strings), len(stamp))
         layout = self._layouts.get(key) or self._layout(key)
         data, value_index, byte_index, headers, tf = layout
@@ -961,10 +958,7 @@ class _FrameTransformsEncoder:
         """positions (n, 3) [m], quaternions (n, 4) (w, x, y, z), float arrays; time [ns] >= 0.
 
         The bytes of the ``struct`` layout, written into a template with two numpy scatters."""
-        seconds, nanos = divmod(time_ns, 1_000_000_000)
-        timestamp = ((b"\x08" + _varint(seconds) if seconds else b"")
-                     + (b"\x10" + _varint(nanos) if nanos else b""))
-        timestamp = b"\x0a" + _varint(len(timestamp)) + timestamp
+        timestamp = _timestamp_field(time_ns)
         data, stamps, doubles = self._template(len(timestamp))
         values = self._values
         values[:, :3] = positions
@@ -973,6 +967,15 @@ class _FrameTransformsEncoder:
         data[stamps] = np.frombuffer(timestamp, dtype=np.uint8)   # the same in every transform
         data[doubles] = values.view(np.uint8).ravel()
         return data.tobytes()
+
+
+def _timestamp_field(time_ns: int) -> bytes:
+    """A FrameTransform's ``timestamp`` (field 1, google.protobuf.Timestamp: seconds, nanos)
+    for a log time [ns] >= 0, tag and length included; zeros left out as the library does."""
+    seconds, nanos = divmod(time_ns, 1_000_000_000)
+    timestamp = ((b"\x08" + _varint(seconds) if seconds else b"")
+                 + (b"\x10" + _varint(nanos) if nanos else b""))
+    return b"\x0a" + _varint(len(timestamp)) + timestamp
 
 
 def _varint(value: int) -> bytes:
@@ -1056,7 +1059,7 @@ class _FixedEncoder:
             value = get(name)
             if value is None:
                 continue
-            if kind == 1:
+            if kind == self._REPEATED:
                 if not isinstance(value, list):
                     value = value.tolist() if isinstance(value, np.ndarray) else list(value)
                 count = len(value)
@@ -1065,7 +1068,7 @@ class _FixedEncoder:
                     if packer is None:
                         packer = _PACKED[count] = (_varint(8 * count), struct.Struct(f"<{count}d"))
                     parts += (tag, packer[0], packer[1].pack(*value))
-            elif kind == 0:
+            elif kind == self._DOUBLE:
                 if isinstance(value, str):
                     raise TypeError(name)
                 parts += (tag, _DOUBLE.pack(value))

@@ -117,19 +117,26 @@ def test_advance_stops_at_a_push_and_at_a_foot_contact_change(robot, patterns):
     assert lift_off - 0.2 < loop.d.time < lift_off + 0.2, (ran, loop.d.time, lift_off)
 
 
-def test_both_backends_run_the_experiment_alike(tmp_path, monkeypatch):
-    scenario = load_scenario(f"{EXPERIMENTS}/com_feedback.toml", ["duration=6"])
-    summaries = {}
+def _run_on_both_loops(scenario, tmp_path, monkeypatch):
+    """The summaries of ``scenario`` run on the Python loop and on the compiled ticks, after
+    checking that each ran where it should and that both made the same steps (1 ms)."""
+    summaries = []
     for backend in ("python", "compiled"):
         monkeypatch.setenv("GAITREGEN_LOOP", backend)
-        summaries[backend] = run_experiment(scenario, tmp_path / backend)
-    a, b = summaries["python"], summaries["compiled"]
-    assert (a["loop"], b["loop"]) == ("python", "compiled")
+        summaries.append(run_experiment(scenario, tmp_path / backend))
+        assert summaries[-1]["loop"] == backend
+    a, b = summaries
     assert [(s["index"], s["foot"]) for s in a["steps"]] == [(s["index"], s["foot"])
                                                              for s in b["steps"]]
-    assert len(a["steps"]) >= 3
     for x, y in zip(a["steps"], b["steps"]):
-        assert x["duration"] == pytest.approx(y["duration"], abs=1e-3)
+        assert x["duration"] == pytest.approx(y["duration"], abs=1e-3)   # [s]
+    return a, b
+
+
+def test_both_backends_run_the_experiment_alike(tmp_path, monkeypatch):
+    scenario = load_scenario(f"{EXPERIMENTS}/com_feedback.toml", ["duration=6"])
+    a, b = _run_on_both_loops(scenario, tmp_path, monkeypatch)
+    assert len(a["steps"]) >= 3
     # the maxima cover every tick, not only those the Python loop sees (they differ at 1e-6)
     assert a["max_com_error"] == pytest.approx(b["max_com_error"], abs=2e-6)
     assert a["max_true_com_error"] == pytest.approx(b["max_true_com_error"], abs=2e-6)
@@ -159,17 +166,8 @@ def test_the_python_loop_is_chosen_by_environment_or_without_a_compiler(robot, p
 
 def test_both_backends_agree_on_a_pushed_walk_with_regeneration(tmp_path, monkeypatch):
     scenario = load_scenario(f"{EXPERIMENTS}/push_walking.toml")
-    summaries = {}
-    for backend in ("python", "compiled"):
-        monkeypatch.setenv("GAITREGEN_LOOP", backend)
-        summaries[backend] = run_experiment(scenario, tmp_path / backend)
-    a, b = summaries["python"], summaries["compiled"]
-    assert (a["loop"], b["loop"]) == ("python", "compiled")
+    a, b = _run_on_both_loops(scenario, tmp_path, monkeypatch)
     assert a["fell"] == b["fell"] and len(a["pushes"]) == len(b["pushes"]) == 1
-    assert [(s["index"], s["foot"]) for s in a["steps"]] == [(s["index"], s["foot"])
-                                                             for s in b["steps"]]
-    for x, y in zip(a["steps"], b["steps"]):
-        assert x["duration"] == pytest.approx(y["duration"], abs=1e-3)
     assert [(r["time"], r["reason"]) for r in a["regenerations"]] == [
         (r["time"], r["reason"]) for r in b["regenerations"]]
     assert len(a["regenerations"]) >= 3   # the push was answered by regenerations
@@ -208,22 +206,16 @@ def test_a_mujoco_fatal_error_ends_the_run_with_an_exception_and_a_finished_trac
     monkeypatch.setenv("GAITREGEN_LOOP", backend)
     scenario = load_scenario(f"{EXPERIMENTS}/com_feedback.toml", ["duration=2"])
     library = compiled._load_library()
-    original = CompiledTicks.advance
 
-    def failing_after_half_a_second(self, count, next_push):
-        if self.loop.d.time > 0.5:
-            library.gr_test_failing_control(1)
-        return original(self, count, next_push)
+    def failing_after_half_a_second(advance):
+        def run(self, count, next_push):
+            if self.loop.d.time > 0.5:   # [s]
+                library.gr_test_failing_control(1)
+            return advance(self, count, next_push)
+        return run
 
-    original_tick = PythonTicks.advance
-
-    def failing_python(self, count, next_push):
-        if self.loop.d.time > 0.5:
-            library.gr_test_failing_control(1)
-        return original_tick(self, count, next_push)
-
-    monkeypatch.setattr(CompiledTicks, "advance", failing_after_half_a_second)
-    monkeypatch.setattr(PythonTicks, "advance", failing_python)
+    for ticks in (CompiledTicks, PythonTicks):
+        monkeypatch.setattr(ticks, "advance", failing_after_half_a_second(ticks.advance))
     try:
         with pytest.raises(mujoco.FatalError, match="injected MuJoCo error"):
             run_experiment(scenario, tmp_path / "run")
