@@ -11,6 +11,14 @@
  * algebraically from the IK's intermediate quantities (no cos/sin calls; round-off, about
  * 1e-16, against numpy's cos/sin of the angles).
  *
+ * Layout of the work: BLOCK consecutive samples at a time, every quantity of a block a lane
+ * array (one double per sample), so that each operation is a loop over the lanes, which the
+ * compiler turns into vector instructions (SSE2, or AVX2 / AVX-512 where the CPU has them: the
+ * exported functions are built for each, chosen at load time; -fno-math-errno lets sqrt be the
+ * vector instruction, which rounds as libm's does). Each lane does exactly the scalar
+ * arithmetic of one sample, in the same order (no fused multiply-add, no reassociation): the
+ * floats do not depend on the block size or the instruction set.
+ *
  * Units: SI throughout (m, s, rad, kg). Arrays are C-contiguous doubles:
  *   pelvis, left and right ankle (n, 3) [m]; angles (6, 2, n) [rad] (joint, leg, sample) and
  *   their cosines and sines (same layout); com (n, 3) [m];
@@ -20,6 +28,16 @@
 
 #define NJOINT 6
 #define NLEG 2
+#define BLOCK 16  /* samples per block [samples] */
+
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+#define EXPORT __attribute__((target_clones("avx512f", "avx2", "default")))
+#else
+#define EXPORT
+#endif
+#define INLINE static inline __attribute__((always_inline))
+
+typedef double lane[BLOCK];   /* one quantity of the BLOCK samples of a block */
 
 /* constants (doubles): total mass, rigid-body mass, rigid-body COM (3) in the pelvis frame,
  * then per leg and joint (leg-major): placement (3), mass, lever (3), inertia (9, row-major):
@@ -34,91 +52,105 @@ static const double* body(const double* constants, int leg, int k) {
   return constants + C_BODIES + (leg * NJOINT + k) * C_BODY;
 }
 
-/* r = R v for R row-major 3x3 */
-static void apply(const double R[9], const double v[3], double r[3]) {
-  for (int i = 0; i < 3; i++) r[i] = R[3 * i] * v[0] + R[3 * i + 1] * v[1] + R[3 * i + 2] * v[2];
+/* r = R v for R (9 lanes, row-major 3x3) and a constant v */
+INLINE void apply(const lane R[9], const double v[3], lane r[3]) {
+  for (int i = 0; i < 3; i++)
+    for (int j = 0; j < BLOCK; j++)
+      r[i][j] = R[3 * i][j] * v[0] + R[3 * i + 1][j] * v[1] + R[3 * i + 2][j] * v[2];
 }
 
-static void cross(const double a[3], const double b[3], double r[3]) {
-  r[0] = a[1] * b[2] - a[2] * b[1];
-  r[1] = a[2] * b[0] - a[0] * b[2];
-  r[2] = a[0] * b[1] - a[1] * b[0];
+INLINE void cross(const lane a[3], const lane b[3], lane r[3]) {
+  for (int j = 0; j < BLOCK; j++) {
+    r[0][j] = a[1][j] * b[2][j] - a[2][j] * b[1][j];
+    r[1][j] = a[2][j] * b[0][j] - a[0][j] * b[2][j];
+    r[2][j] = a[0][j] * b[1][j] - a[1][j] * b[0][j];
+  }
 }
 
 /* R = R R_axis(angle), in place (multibody.py's _rotated) */
-static void rotate(double R[9], int axis, double c, double s) {
-  int i = (axis + 1) % 3, j = (axis + 2) % 3;
-  for (int row = 0; row < 3; row++) {
-    double ri = R[3 * row + i], rj = R[3 * row + j];
-    R[3 * row + i] = c * ri + s * rj;
-    R[3 * row + j] = c * rj - s * ri;
+INLINE void rotate(lane R[9], int axis, const lane c, const lane s) {
+  int i = (axis + 1) % 3, k = (axis + 2) % 3;
+  for (int row = 0; row < 3; row++)
+    for (int j = 0; j < BLOCK; j++) {
+      double ri = R[3 * row + i][j], rk = R[3 * row + k][j];
+      R[3 * row + i][j] = c[j] * ri + s[j] * rk;
+      R[3 * row + k][j] = c[j] * rk - s[j] * ri;
+    }
+}
+
+INLINE void identity(lane R[9]) {
+  for (int a = 0; a < 9; a++)
+    for (int j = 0; j < BLOCK; j++) R[a][j] = (a % 4 == 0) ? 1.0 : 0.0;
+}
+
+/* the sample of lane j of the block at s0: the last sample for the lanes past the end (their
+ * results are computed and dropped) */
+INLINE int sample_of(int s0, int j, int n) { return s0 + j < n ? s0 + j : n - 1; }
+
+/* rates [1/s] at the block's samples of samples x[0], x[stride], ... (n of them) spaced dt:
+ * central differences, one-sided at the ends, zero for one sample (multibody.py's
+ * _central_difference) */
+INLINE void rates(const double* x, int stride, int n, int s0, double dt, lane out) {
+  for (int j = 0; j < BLOCK; j++) {
+    int i = sample_of(s0, j, n);
+    int after = i + 1 < n ? i + 1 : n - 1, before = i > 0 ? i - 1 : 0;
+    double step = (i == 0 || i == n - 1) ? dt : 2 * dt;
+    out[j] = n < 2 ? 0.0 : (x[after * stride] - x[before * stride]) / step;
   }
 }
 
-/* rate [1/s] of samples x[0], x[stride], ... (count of them) spaced dt at sample i: central
- * differences, one-sided at the ends, zero for one sample (multibody.py's _central_difference) */
-static double rate(const double* x, int stride, int count, int i, double dt) {
-  if (count < 2) return 0.0;
-  if (i == 0) return (x[stride] - x[0]) / dt;
-  if (i == count - 1) return (x[i * stride] - x[(i - 1) * stride]) / dt;
-  return (x[(i + 1) * stride] - x[(i - 1) * stride]) / (2 * dt);
-}
-
-/* Whole-body COM (3) [m] of one sample: pelvis p0 (3) [m]; the joints' cosines and sines at
- * cosines[(k * NLEG + leg) * stride] (joint k, leg). */
-static void sample_com(const int* axes, const double* constants, const double* p0,
-                       const double* cosines, const double* sines, int stride, double com[3]) {
+/* Whole-body COM (3 lanes) [m] of a block: pelvis p0 (3 lanes) [m]; the joints' cosines and
+ * sines c[k][leg], s[k][leg] (lanes). */
+INLINE void block_com(const int* axes, const double* constants, const lane p0[3],
+                      const lane c[NJOINT][NLEG], const lane s[NJOINT][NLEG], lane com[3]) {
   const double mass = constants[C_MASS], rigid_mass = constants[C_RIGID_MASS];
-  double first[3];
-  for (int a = 0; a < 3; a++) first[a] = rigid_mass * (p0[a] + constants[C_RIGID_COM + a]);
+  lane first[3];
+  for (int a = 0; a < 3; a++)
+    for (int j = 0; j < BLOCK; j++)
+      first[a][j] = rigid_mass * (p0[a][j] + constants[C_RIGID_COM + a]);
   for (int leg = 0; leg < NLEG; leg++) {
-    double R[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1}, p[3] = {p0[0], p0[1], p0[2]};
+    lane R[9], p[3], offset[3], lever[3];
+    identity(R);
+    for (int a = 0; a < 3; a++)
+      for (int j = 0; j < BLOCK; j++) p[a][j] = p0[a][j];
     for (int k = 0; k < NJOINT; k++) {
       const double* b = body(constants, leg, k);
-      double offset[3], lever[3];
-      apply(R, b + B_PLACEMENT, offset);
-      for (int a = 0; a < 3; a++) p[a] += offset[a];
-      int at = (k * NLEG + leg) * stride;
-      rotate(R, axes[k], cosines[at], sines[at]);
-      apply(R, b + B_LEVER, lever);
-      for (int a = 0; a < 3; a++) first[a] += b[B_MASS] * (p[a] + lever[a]);
+      apply((const lane*)R, b + B_PLACEMENT, offset);
+      for (int a = 0; a < 3; a++)
+        for (int j = 0; j < BLOCK; j++) p[a][j] += offset[a][j];
+      rotate(R, axes[k], c[k][leg], s[k][leg]);
+      apply((const lane*)R, b + B_LEVER, lever);
+      for (int a = 0; a < 3; a++)
+        for (int j = 0; j < BLOCK; j++) first[a][j] += b[B_MASS] * (p[a][j] + lever[a][j]);
     }
   }
-  for (int a = 0; a < 3; a++) com[a] = first[a] / mass;
-}
-
-/* Whole-body COM (n, 3) [m] for n samples. */
-void gr_mb_com(int n, const int* axes, const double* constants, const double* pelvis,
-               const double* cosines, const double* sines, double* com) {
-  for (int s = 0; s < n; s++)
-    sample_com(axes, constants, pelvis + 3 * s, cosines + s, sines + s, n, com + 3 * s);
+  for (int a = 0; a < 3; a++)
+    for (int j = 0; j < BLOCK; j++) com[a][j] = first[a][j] / mass;
 }
 
 /* sqrt(1 - x^2) for x in [-1, 1], as (1 - x)(1 + x): exact factors near |x| = 1 */
-static double cofactor(double x) { return sqrt((1.0 - x) * (1.0 + x)); }
+INLINE double cofactor(double x) { return sqrt((1.0 - x) * (1.0 + x)); }
 
 /* sqrt(x^2 + y^2): hypot without its overflow guard (lengths in metres, products of sines) */
-static double norm2(double x, double y) { return sqrt(x * x + y * y); }
+INLINE double norm2(double x, double y) { return sqrt(x * x + y * y); }
 
 /* cos, sin of atan2(y, x): (x, y) / |(x, y)|, and (1, 0) for atan2(0, 0) = 0 */
-static void direction(double y, double x, double* c, double* s) {
+INLINE void direction(double y, double x, double* c, double* s) {
   double h = norm2(x, y);
-  if (h == 0.0) {
-    *c = 1.0, *s = 0.0;
-  } else {
-    *c = x / h, *s = y / h;
-  }
+  double cx = x / h, sy = y / h;   /* both computed, one kept: the lanes stay branch-free */
+  *c = h == 0.0 ? 1.0 : cx;
+  *s = h == 0.0 ? 0.0 : sy;
 }
 
 /* np.clip(x, -1, 1) (NaN passes through) */
-static double clip1(double x) { return x > 1.0 ? 1.0 : (x < -1.0 ? -1.0 : x); }
+INLINE double clip1(double x) { return x > 1.0 ? 1.0 : (x < -1.0 ? -1.0 : x); }
 
-/* Leg IK of gaitregen/ik.py's legs_ik_upright_flat (upright pelvis, flat feet) for one leg,
- * r = hip centre - ankle [m], without the angles: their cosines c[k] and sines s[k] (joint
- * order hip pitch, hip roll, hip yaw, knee, ankle roll, ankle pitch), from the formulas'
+/* Leg IK of gaitregen/ik.py's legs_ik_upright_flat (upright pelvis, flat feet) for one leg and
+ * one sample, r = hip centre - ankle [m], without the angles: their cosines c[k] and sines s[k]
+ * (joint order hip pitch, hip roll, hip yaw, knee, ankle roll, ankle pitch), from the formulas'
  * intermediate quantities (the clips as in ik.py, so unreachable samples agree too). ik:
  * thigh length a, shank length b [m]. */
-static void leg_ik(const double* ik, double rx, double ry, double rz, double c[NJOINT],
+INLINE void leg_ik(const double* ik, double rx, double ry, double rz, double c[NJOINT],
                    double s[NJOINT]) {
   const double a = ik[IK_THIGH], b = ik[IK_SHANK];
   /* knee = acos(clip(cos_knee)) in [0, pi] */
@@ -142,125 +174,199 @@ static void leg_ik(const double* ik, double rx, double ry, double rz, double c[N
   c[5] = cp, s[5] = sp;
 }
 
-/* The leg IK of n samples from pelvis, left and right ankle positions (n, 3) each [m]: cosines
- * and sines (6, 2, n) (joint, leg, sample), and, unless angles is NULL, the angles [rad] (same
- * layout) as atan2(sin, cos). */
-void gr_mb_ik(int n, const double* ik, const double* pelvis, const double* left,
-              const double* right, double* angles, double* cosines, double* sines) {
-  for (int s = 0; s < n; s++) {
-    const double* p = pelvis + 3 * s;
-    for (int leg = 0; leg < NLEG; leg++) {
-      const double* ankle = (leg == 0 ? left : right) + 3 * s;
-      double offset = leg == 0 ? ik[IK_HIP_OFFSET] : -ik[IK_HIP_OFFSET], c[NJOINT], sn[NJOINT];
-      leg_ik(ik, p[0] - ankle[0], p[1] + offset - ankle[1], p[2] - ankle[2], c, sn);
-      for (int k = 0; k < NJOINT; k++) {
-        int at = (k * NLEG + leg) * n + s;
-        cosines[at] = c[k], sines[at] = sn[k];
-        if (angles) angles[at] = atan2(sn[k], c[k]);
-      }
+/* The block's pelvis (3 lanes) and the cosines and sines of both legs' IK (lanes). */
+INLINE void block_ik(int n, int s0, const double* ik, const double* pelvis, const double* left,
+                     const double* right, lane p0[3], lane c[NJOINT][NLEG],
+                     lane s[NJOINT][NLEG]) {
+  for (int a = 0; a < 3; a++)
+    for (int j = 0; j < BLOCK; j++) p0[a][j] = pelvis[3 * sample_of(s0, j, n) + a];
+  for (int leg = 0; leg < NLEG; leg++) {
+    const double* ankle = leg == 0 ? left : right;
+    double offset = leg == 0 ? ik[IK_HIP_OFFSET] : -ik[IK_HIP_OFFSET];
+    lane r[3];
+    for (int a = 0; a < 3; a++)
+      for (int j = 0; j < BLOCK; j++) r[a][j] = ankle[3 * sample_of(s0, j, n) + a];
+    for (int j = 0; j < BLOCK; j++) {
+      r[0][j] = p0[0][j] - r[0][j];
+      r[1][j] = p0[1][j] + offset - r[1][j];
+      r[2][j] = p0[2][j] - r[2][j];
+    }
+    for (int j = 0; j < BLOCK; j++) {
+      double cl[NJOINT], sl[NJOINT];
+      leg_ik(ik, r[0][j], r[1][j], r[2][j], cl, sl);
+      for (int k = 0; k < NJOINT; k++) c[k][leg][j] = cl[k], s[k][leg][j] = sl[k];
     }
   }
 }
 
+/* the block's lanes of a (6, 2, n) array, and back (the lanes past the end are not stored) */
+INLINE void load_joints(const double* x, int n, int s0, lane out[NJOINT][NLEG]) {
+  for (int k = 0; k < NJOINT; k++)
+    for (int leg = 0; leg < NLEG; leg++)
+      for (int j = 0; j < BLOCK; j++) out[k][leg][j] = x[(k * NLEG + leg) * n + sample_of(s0, j, n)];
+}
+
+INLINE void store_joints(const lane in[NJOINT][NLEG], int n, int s0, double* x) {
+  int count = n - s0 < BLOCK ? n - s0 : BLOCK;
+  for (int k = 0; k < NJOINT; k++)
+    for (int leg = 0; leg < NLEG; leg++)
+      for (int j = 0; j < count; j++) x[(k * NLEG + leg) * n + s0 + j] = in[k][leg][j];
+}
+
+/* rows (count of them) of an (n, width) array from lanes */
+INLINE void store_rows(const lane* in, int width, int count, double* x) {
+  for (int a = 0; a < width; a++)
+    for (int j = 0; j < count; j++) x[width * j + a] = in[a][j];
+}
+
+/* Whole-body COM (n, 3) [m] for n samples. */
+EXPORT void gr_mb_com(int n, const int* axes, const double* constants, const double* pelvis,
+                      const double* cosines, const double* sines, double* com) {
+  for (int s0 = 0; s0 < n; s0 += BLOCK) {
+    lane p0[3], c[NJOINT][NLEG], s[NJOINT][NLEG], out[3];
+    for (int a = 0; a < 3; a++)
+      for (int j = 0; j < BLOCK; j++) p0[a][j] = pelvis[3 * sample_of(s0, j, n) + a];
+    load_joints(cosines, n, s0, c);
+    load_joints(sines, n, s0, s);
+    block_com(axes, constants, (const lane*)p0, (const lane(*)[NLEG])c,
+              (const lane(*)[NLEG])s, out);
+    store_rows((const lane*)out, 3, n - s0 < BLOCK ? n - s0 : BLOCK, com + 3 * s0);
+  }
+}
+
+/* The leg IK of n samples from pelvis, left and right ankle positions (n, 3) each [m]: cosines
+ * and sines (6, 2, n) (joint, leg, sample), and, unless angles is NULL, the angles [rad] (same
+ * layout) as atan2(sin, cos). */
+EXPORT void gr_mb_ik(int n, const double* ik, const double* pelvis, const double* left,
+                     const double* right, double* angles, double* cosines, double* sines) {
+  for (int s0 = 0; s0 < n; s0 += BLOCK) {
+    lane p0[3], c[NJOINT][NLEG], s[NJOINT][NLEG];
+    block_ik(n, s0, ik, pelvis, left, right, p0, c, s);
+    store_joints((const lane(*)[NLEG])c, n, s0, cosines);
+    store_joints((const lane(*)[NLEG])s, n, s0, sines);
+  }
+  if (angles)
+    for (int at = 0; at < NJOINT * NLEG * n; at++) angles[at] = atan2(sines[at], cosines[at]);
+}
+
 /* Whole-body COM (n, 3) [m] for n samples from pelvis, left and right ankle positions (n, 3)
- * each [m]: the leg IK (gr_mb_ik's cosines and sines) and gr_mb_com, sample by sample. */
-void gr_mb_com_ik(int n, const int* axes, const double* constants, const double* ik,
-                  const double* pelvis, const double* left, const double* right, double* com) {
-  for (int s = 0; s < n; s++) {
-    const double* p = pelvis + 3 * s;
-    double c[NJOINT * NLEG], sn[NJOINT * NLEG];   /* (joint, leg) */
-    for (int leg = 0; leg < NLEG; leg++) {
-      const double* ankle = (leg == 0 ? left : right) + 3 * s;
-      double offset = leg == 0 ? ik[IK_HIP_OFFSET] : -ik[IK_HIP_OFFSET], cl[NJOINT], sl[NJOINT];
-      leg_ik(ik, p[0] - ankle[0], p[1] + offset - ankle[1], p[2] - ankle[2], cl, sl);
-      for (int k = 0; k < NJOINT; k++) c[k * NLEG + leg] = cl[k], sn[k * NLEG + leg] = sl[k];
-    }
-    sample_com(axes, constants, p, c, sn, 1, com + 3 * s);
+ * each [m]: the leg IK (gr_mb_ik's cosines and sines) and gr_mb_com, block by block. */
+EXPORT void gr_mb_com_ik(int n, const int* axes, const double* constants, const double* ik,
+                         const double* pelvis, const double* left, const double* right,
+                         double* com) {
+  for (int s0 = 0; s0 < n; s0 += BLOCK) {
+    lane p0[3], c[NJOINT][NLEG], s[NJOINT][NLEG], out[3];
+    block_ik(n, s0, ik, pelvis, left, right, p0, c, s);
+    block_com(axes, constants, (const lane*)p0, (const lane(*)[NLEG])c,
+              (const lane(*)[NLEG])s, out);
+    store_rows((const lane*)out, 3, n - s0 < BLOCK ? n - s0 : BLOCK, com + 3 * s0);
   }
 }
 
 /* Whole-body COM (n, 3) [m] and centroidal momentum (n, 6) [P, L about the COM] for n samples
  * spaced dt [s], velocities from central differences of the pelvis positions and angles. */
-void gr_mb_momentum(int n, double dt, const int* axes, const double* constants,
-                    const double* pelvis, const double* angles, const double* cosines,
-                    const double* sines, double* com, double* momentum) {
+EXPORT void gr_mb_momentum(int n, double dt, const int* axes, const double* constants,
+                           const double* pelvis, const double* angles, const double* cosines,
+                           const double* sines, double* com, double* momentum) {
   const double mass = constants[C_MASS], rigid_mass = constants[C_RIGID_MASS];
-  double body_com[NLEG][NJOINT][3], body_velocity[NLEG][NJOINT][3];
-  double body_rotation[NLEG][NJOINT][9], body_angular[NLEG][NJOINT][3];
-  for (int s = 0; s < n; s++) {
-    const double* p0 = pelvis + 3 * s;
-    double v0[3], rigid_com[3], first[3], linear[3];
+  for (int s0 = 0; s0 < n; s0 += BLOCK) {
+    lane body_com[NLEG][NJOINT][3], body_velocity[NLEG][NJOINT][3];
+    lane body_rotation[NLEG][NJOINT][9], body_angular[NLEG][NJOINT][3];
+    lane p0[3], v0[3], rigid_com[3], first[3], linear[3], cs[NJOINT][NLEG], sn[NJOINT][NLEG];
     for (int a = 0; a < 3; a++) {
-      v0[a] = rate(pelvis + a, 3, n, s, dt);
-      rigid_com[a] = p0[a] + constants[C_RIGID_COM + a];
-      first[a] = rigid_mass * rigid_com[a];
-      linear[a] = rigid_mass * v0[a];
+      rates(pelvis + a, 3, n, s0, dt, v0[a]);
+      for (int j = 0; j < BLOCK; j++) {
+        p0[a][j] = pelvis[3 * sample_of(s0, j, n) + a];
+        rigid_com[a][j] = p0[a][j] + constants[C_RIGID_COM + a];
+        first[a][j] = rigid_mass * rigid_com[a][j];
+        linear[a][j] = rigid_mass * v0[a][j];
+      }
     }
+    load_joints(cosines, n, s0, cs);
+    load_joints(sines, n, s0, sn);
     for (int leg = 0; leg < NLEG; leg++) {
-      double R[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1}, p[3], v[3], w[3] = {0, 0, 0};
-      for (int a = 0; a < 3; a++) p[a] = p0[a], v[a] = v0[a];
+      lane R[9], p[3], v[3], w[3];
+      identity(R);
+      for (int a = 0; a < 3; a++)
+        for (int j = 0; j < BLOCK; j++) p[a][j] = p0[a][j], v[a][j] = v0[a][j], w[a][j] = 0.0;
       for (int k = 0; k < NJOINT; k++) {
         const double* b = body(constants, leg, k);
-        int row = (k * NLEG + leg) * n;
-        const double* q = angles + row;
-        double offset[3], lever[3], turn[3];
-        apply(R, b + B_PLACEMENT, offset);
-        for (int a = 0; a < 3; a++) p[a] += offset[a];
+        lane offset[3], lever[3], turn[3], qd;
+        apply((const lane*)R, b + B_PLACEMENT, offset);
+        for (int a = 0; a < 3; a++)
+          for (int j = 0; j < BLOCK; j++) p[a][j] += offset[a][j];
         if (k > 0) {
-          cross(w, offset, turn);
-          for (int a = 0; a < 3; a++) v[a] += turn[a];
+          cross((const lane*)w, (const lane*)offset, turn);
+          for (int a = 0; a < 3; a++)
+            for (int j = 0; j < BLOCK; j++) v[a][j] += turn[a][j];
         }
-        rotate(R, axes[k], cosines[row + s], sines[row + s]);
-        apply(R, b + B_LEVER, lever);
-        double qd = rate(q, 1, n, s, dt);
-        for (int a = 0; a < 3; a++) w[a] += R[3 * a + axes[k]] * qd;
-        cross(w, lever, turn);
-        for (int a = 0; a < 3; a++) {
-          body_com[leg][k][a] = p[a] + lever[a];
-          body_velocity[leg][k][a] = v[a] + turn[a];
-          body_angular[leg][k][a] = w[a];
-          first[a] += b[B_MASS] * body_com[leg][k][a];
-          linear[a] += b[B_MASS] * body_velocity[leg][k][a];
-        }
-        for (int a = 0; a < 9; a++) body_rotation[leg][k][a] = R[a];
+        rotate(R, axes[k], cs[k][leg], sn[k][leg]);
+        apply((const lane*)R, b + B_LEVER, lever);
+        rates(angles + (k * NLEG + leg) * n, 1, n, s0, dt, qd);
+        for (int a = 0; a < 3; a++)
+          for (int j = 0; j < BLOCK; j++) w[a][j] += R[3 * a + axes[k]][j] * qd[j];
+        cross((const lane*)w, (const lane*)lever, turn);
+        for (int a = 0; a < 3; a++)
+          for (int j = 0; j < BLOCK; j++) {
+            body_com[leg][k][a][j] = p[a][j] + lever[a][j];
+            body_velocity[leg][k][a][j] = v[a][j] + turn[a][j];
+            body_angular[leg][k][a][j] = w[a][j];
+            first[a][j] += b[B_MASS] * body_com[leg][k][a][j];
+            linear[a][j] += b[B_MASS] * body_velocity[leg][k][a][j];
+          }
+        for (int a = 0; a < 9; a++)
+          for (int j = 0; j < BLOCK; j++) body_rotation[leg][k][a][j] = R[a][j];
       }
     }
-    double c[3], relative[3], angular[3];
-    for (int a = 0; a < 3; a++) {
-      c[a] = first[a] / mass;
-      relative[a] = rigid_com[a] - c[a];
-    }
-    cross(relative, v0, angular);
-    for (int a = 0; a < 3; a++) angular[a] *= rigid_mass;
+    lane c[3], relative[3], angular[3];
+    for (int a = 0; a < 3; a++)
+      for (int j = 0; j < BLOCK; j++) {
+        c[a][j] = first[a][j] / mass;
+        relative[a][j] = rigid_com[a][j] - c[a][j];
+      }
+    cross((const lane*)relative, (const lane*)v0, angular);
+    for (int a = 0; a < 3; a++)
+      for (int j = 0; j < BLOCK; j++) angular[a][j] *= rigid_mass;
     for (int leg = 0; leg < NLEG; leg++) {
       for (int k = 0; k < NJOINT; k++) {
         const double* b = body(constants, leg, k);
-        const double* Rk = body_rotation[leg][k];
-        const double* w = body_angular[leg][k];
-        double local[3], spin[3], world[3], orbit[3];
+        const lane* Rk = (const lane*)body_rotation[leg][k];
+        const lane* w = (const lane*)body_angular[leg][k];
+        lane local[3], spin[3], world[3], orbit[3];
         for (int a = 0; a < 3; a++)   /* R^T w */
-          local[a] = Rk[a] * w[0] + Rk[3 + a] * w[1] + Rk[6 + a] * w[2];
-        apply(b + B_INERTIA, local, spin);
-        apply(Rk, spin, world);
-        for (int a = 0; a < 3; a++) relative[a] = body_com[leg][k][a] - c[a];
-        cross(relative, body_velocity[leg][k], orbit);
-        for (int a = 0; a < 3; a++) angular[a] += b[B_MASS] * orbit[a] + world[a];
+          for (int j = 0; j < BLOCK; j++)
+            local[a][j] = Rk[a][j] * w[0][j] + Rk[3 + a][j] * w[1][j] + Rk[6 + a][j] * w[2][j];
+        for (int a = 0; a < 3; a++)   /* I local, I constant */
+          for (int j = 0; j < BLOCK; j++)
+            spin[a][j] = b[B_INERTIA + 3 * a] * local[0][j] + b[B_INERTIA + 3 * a + 1] * local[1][j]
+                         + b[B_INERTIA + 3 * a + 2] * local[2][j];
+        for (int a = 0; a < 3; a++)   /* R spin */
+          for (int j = 0; j < BLOCK; j++)
+            world[a][j] = Rk[3 * a][j] * spin[0][j] + Rk[3 * a + 1][j] * spin[1][j]
+                          + Rk[3 * a + 2][j] * spin[2][j];
+        for (int a = 0; a < 3; a++)
+          for (int j = 0; j < BLOCK; j++) relative[a][j] = body_com[leg][k][a][j] - c[a][j];
+        cross((const lane*)relative, (const lane*)body_velocity[leg][k], orbit);
+        for (int a = 0; a < 3; a++)
+          for (int j = 0; j < BLOCK; j++) angular[a][j] += b[B_MASS] * orbit[a][j] + world[a][j];
       }
     }
-    for (int a = 0; a < 3; a++) {
-      com[3 * s + a] = c[a];
-      momentum[6 * s + a] = linear[a];
-      momentum[6 * s + 3 + a] = angular[a];
-    }
+    int count = n - s0 < BLOCK ? n - s0 : BLOCK;
+    store_rows((const lane*)c, 3, count, com + 3 * s0);
+    for (int a = 0; a < 3; a++)
+      for (int j = 0; j < count; j++) {
+        momentum[6 * (s0 + j) + a] = linear[a][j];
+        momentum[6 * (s0 + j) + 3 + a] = angular[a][j];
+      }
   }
 }
 
 /* gr_mb_momentum from pelvis, left and right ankle positions (n, 3) each [m]: gr_mb_ik into the
  * caller's scratch arrays angles, cosines, sines (12 n doubles each), then gr_mb_momentum. */
-void gr_mb_momentum_ik(int n, double dt, const int* axes, const double* constants,
-                       const double* ik, const double* pelvis, const double* left,
-                       const double* right, double* angles, double* cosines, double* sines,
-                       double* com, double* momentum) {
+EXPORT void gr_mb_momentum_ik(int n, double dt, const int* axes, const double* constants,
+                              const double* ik, const double* pelvis, const double* left,
+                              const double* right, double* angles, double* cosines,
+                              double* sines, double* com, double* momentum) {
   gr_mb_ik(n, ik, pelvis, left, right, angles, cosines, sines);
   gr_mb_momentum(n, dt, axes, constants, pelvis, angles, cosines, sines, com, momentum);
 }

@@ -61,6 +61,8 @@ _SIGNATURES = {"gr_mb_com": (None, [_INT, *[_P] * 6]),
                "gr_mb_com_ik": (None, [_INT, *[_P] * 7]),
                "gr_mb_momentum_ik": (None, [_INT, _DBL, *[_P] * 11])}
 
+# sqrt as the (vector) instruction and speculative lanes: neither changes a float
+KERNEL_FLAGS = ("-fno-math-errno", "-fno-trapping-math")
 _kernel = None   # the loaded _multibody.c (once per process); False: unavailable
 
 
@@ -71,7 +73,8 @@ def _load_kernel():
     global _kernel
     if _kernel is None:
         try:
-            _kernel = cbuild.load_library("gaitregen_multibody", SOURCE, "-O3", _SIGNATURES)
+            _kernel = cbuild.load_library("gaitregen_multibody", SOURCE, "-O3", _SIGNATURES,
+                                          flags=KERNEL_FLAGS)
         except (OSError, subprocess.SubprocessError) as error:
             log.warning("compiled multi-body kernel unavailable (%s); using numpy", error)
             _kernel = False

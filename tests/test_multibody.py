@@ -177,3 +177,23 @@ def test_com_and_zmp_in_one_pass_are_the_two_calls_floats(robot, walking, compil
     com, zmp = model.com_and_zmp_in_world(DT, shifted, l_ankle, r_ankle)
     assert np.array_equal(com, model.com_in_world(shifted, l_ankle, r_ankle))
     assert np.array_equal(zmp, model.zmp_in_world(DT, shifted, l_ankle, r_ankle))
+
+
+def test_kernel_floats_do_not_depend_on_the_block(robot, walking):
+    """The kernel works BLOCK samples at a time, as vector lanes: a sample's COM and momentum are
+    the same floats wherever it falls in a block, and for every length, tails included."""
+    if cbuild.compiler() is None:
+        pytest.skip("no C compiler")
+    model = VectorizedMultiBody(robot)
+    pelvis, l_ankle, r_ankle = walking
+    pelvis = pelvis + np.random.default_rng(5).normal(size=pelvis.shape) * 2e-3
+    whole_com = model.com_in_world(pelvis, l_ankle, r_ankle)
+    whole = model._compiled(DT, pelvis, l_ankle, r_ankle)
+    for start, count in ((0, 1), (3, 2), (5, 7), (11, 16), (13, 17), (40, 33), (100, 101)):
+        part = slice(start, start + count)
+        assert np.array_equal(model.com_in_world(pelvis[part], l_ankle[part], r_ankle[part]),
+                              whole_com[part])
+        com, momentum = model._compiled(DT, pelvis[part], l_ankle[part], r_ankle[part])
+        assert np.array_equal(com, whole[0][part])
+        inner = slice(1, count - 1)   # the ends' rates are one-sided in the part
+        assert np.array_equal(momentum[inner], whole[1][part][inner])
