@@ -6,7 +6,9 @@
  *
  * Same formulas as VectorizedMultiBody._chains / zmp_in_world (forward kinematics from the joint
  * placements, velocities propagated down the chains), sample by sample; only the order of some
- * sums differs (round-off, about 1e-16 m). The *_ik entry points also solve the leg IK
+ * sums differs (round-off, about 1e-16 m), and the joint rates come from the angle between
+ * neighbouring samples' directions rather than from differences of angles (angle_rates;
+ * round-off, about 1e-16 rad, in the difference). The *_ik entry points also solve the leg IK
  * (gaitregen/ik.py's legs_ik_upright_flat) in C: the joints' cosines and sines follow
  * algebraically from the IK's intermediate quantities (no cos/sin calls; round-off, about
  * 1e-16, against numpy's cos/sin of the angles).
@@ -97,6 +99,61 @@ INLINE void rates(const double* x, int stride, int n, int s0, double dt, lane ou
     double step = (i == 0 || i == n - 1) ? dt : 2 * dt;
     out[j] = n < 2 ? 0.0 : (x[after * stride] - x[before * stride]) / step;
   }
+}
+
+/* atan(x) for |x| <= SERIES_LIMIT: its Taylor series to x^17, Horner's scheme; the first term
+ * left out, x^19 / 19, is below 1.5e-19 |x| there (under an ulp of the result) */
+#define SERIES_LIMIT 0.125
+INLINE double small_atan(double x) {
+  double x2 = x * x;
+  double p = 1.0 / 17.0;
+  p = -1.0 / 15.0 + x2 * p;
+  p = 1.0 / 13.0 + x2 * p;
+  p = -1.0 / 11.0 + x2 * p;
+  p = 1.0 / 9.0 + x2 * p;
+  p = -1.0 / 7.0 + x2 * p;
+  p = 1.0 / 5.0 + x2 * p;
+  p = -1.0 / 3.0 + x2 * p;
+  p = 1.0 + x2 * p;
+  return x * p;
+}
+
+/* joint rates [rad/s] at the block's samples of a joint whose cosines and sines are c[0], c[1],
+ * ... and s[...] (n samples spaced dt): the differences of rates(), of the angles, taken as the
+ * angle between the neighbouring samples' directions, atan2(sin d, cos d) with
+ * sin d = s_a c_b - c_a s_b, cos d = c_a c_b + s_a s_b: the series small_atan(sin d / cos d) for
+ * the small angles between samples, atan2 itself (one lane at a time) for any other. No angle
+ * is needed (and none wraps at +-pi). */
+INLINE void angle_rates(const double* c, const double* s, int n, int s0, double dt, lane out) {
+  lane sin_d, cos_d, step;
+  int large = 0;
+  if (s0 >= 1 && s0 + BLOCK < n) {   /* inside the samples: the same, on contiguous neighbours */
+    const double *ca = c + s0 + 1, *sa = s + s0 + 1, *cb = c + s0 - 1, *sb = s + s0 - 1;
+    for (int j = 0; j < BLOCK; j++) {
+      step[j] = 2 * dt;
+      sin_d[j] = sa[j] * cb[j] - ca[j] * sb[j];
+      cos_d[j] = ca[j] * cb[j] + sa[j] * sb[j];
+    }
+  } else {
+    for (int j = 0; j < BLOCK; j++) {
+      int i = sample_of(s0, j, n);
+      int after = i + 1 < n ? i + 1 : n - 1, before = i > 0 ? i - 1 : 0;
+      step[j] = (i == 0 || i == n - 1) ? dt : 2 * dt;
+      sin_d[j] = s[after] * c[before] - c[after] * s[before];
+      cos_d[j] = c[after] * c[before] + s[after] * s[before];
+    }
+  }
+  for (int j = 0; j < BLOCK; j++) {
+    double x = sin_d[j] / cos_d[j];
+    int small = cos_d[j] > 0.0 && fabs(x) <= SERIES_LIMIT;
+    large |= !small;
+    out[j] = n < 2 ? 0.0 : (small ? small_atan(x) : 0.0) / step[j];
+  }
+  if (large && n >= 2)
+    for (int j = 0; j < BLOCK; j++) {
+      double x = sin_d[j] / cos_d[j];
+      if (!(cos_d[j] > 0.0 && fabs(x) <= SERIES_LIMIT)) out[j] = atan2(sin_d[j], cos_d[j]) / step[j];
+    }
 }
 
 /* Whole-body COM (3 lanes) [m] of a block: pelvis p0 (3 lanes) [m]; the joints' cosines and
@@ -264,10 +321,11 @@ EXPORT void gr_mb_com_ik(int n, const int* axes, const double* constants, const 
 }
 
 /* Whole-body COM (n, 3) [m] and centroidal momentum (n, 6) [P, L about the COM] for n samples
- * spaced dt [s], velocities from central differences of the pelvis positions and angles. */
+ * spaced dt [s], velocities from central differences of the pelvis positions and of the joint
+ * angles (angle_rates, from the cosines and sines). */
 EXPORT void gr_mb_momentum(int n, double dt, const int* axes, const double* constants,
-                           const double* pelvis, const double* angles, const double* cosines,
-                           const double* sines, double* com, double* momentum) {
+                           const double* pelvis, const double* cosines, const double* sines,
+                           double* com, double* momentum) {
   const double mass = constants[C_MASS], rigid_mass = constants[C_RIGID_MASS];
   for (int s0 = 0; s0 < n; s0 += BLOCK) {
     lane body_com[NLEG][NJOINT][3], body_velocity[NLEG][NJOINT][3];
@@ -302,7 +360,7 @@ EXPORT void gr_mb_momentum(int n, double dt, const int* axes, const double* cons
         }
         rotate(R, axes[k], cs[k][leg], sn[k][leg]);
         apply((const lane*)R, b + B_LEVER, lever);
-        rates(angles + (k * NLEG + leg) * n, 1, n, s0, dt, qd);
+        angle_rates(cosines + (k * NLEG + leg) * n, sines + (k * NLEG + leg) * n, n, s0, dt, qd);
         for (int a = 0; a < 3; a++)
           for (int j = 0; j < BLOCK; j++) w[a][j] += R[3 * a + axes[k]][j] * qd[j];
         cross((const lane*)w, (const lane*)lever, turn);
@@ -361,12 +419,58 @@ EXPORT void gr_mb_momentum(int n, double dt, const int* axes, const double* cons
   }
 }
 
-/* gr_mb_momentum from pelvis, left and right ankle positions (n, 3) each [m]: gr_mb_ik into the
- * caller's scratch arrays angles, cosines, sines (12 n doubles each), then gr_mb_momentum. */
+/* gr_mb_momentum from pelvis, left and right ankle positions (n, 3) each [m]: gr_mb_ik (no
+ * angles) into the caller's scratch arrays cosines, sines (12 n doubles each), then
+ * gr_mb_momentum. */
 EXPORT void gr_mb_momentum_ik(int n, double dt, const int* axes, const double* constants,
                               const double* ik, const double* pelvis, const double* left,
-                              const double* right, double* angles, double* cosines,
-                              double* sines, double* com, double* momentum) {
-  gr_mb_ik(n, ik, pelvis, left, right, angles, cosines, sines);
-  gr_mb_momentum(n, dt, axes, constants, pelvis, angles, cosines, sines, com, momentum);
+                              const double* right, double* cosines, double* sines, double* com,
+                              double* momentum) {
+  gr_mb_ik(n, ik, pelvis, left, right, 0, cosines, sines);
+  gr_mb_momentum(n, dt, axes, constants, pelvis, cosines, sines, com, momentum);
+}
+
+/* The multi-body ZMP (n, 2) [m] on the ground from COM (n, 3) [m] and [P, L] (n, 6) of samples
+ * spaced dt [s] (multibody.py's _zmp, the same floats: rates as numpy.gradient's, central
+ * differences, one-sided at the ends, zero for one sample); weight = m g [N]. */
+EXPORT void gr_mb_zmp(int n, double dt, double weight, const double* com, const double* momentum,
+                      double* zmp) {
+  for (int s = 0; s < n; s++) {
+    double rate[6];
+    int after = s + 1 < n ? s + 1 : n - 1, before = s > 0 ? s - 1 : 0;
+    double step = (s == 0 || s == n - 1) ? dt : 2. * dt;
+    for (int a = 0; a < 6; a++)
+      rate[a] = n < 2 ? 0.0 : (momentum[6 * after + a] - momentum[6 * before + a]) / step;
+    double denominator = weight + rate[2];
+    const double* c = com + 3 * s;
+    zmp[2 * s] = c[0] - (c[2] * rate[0] + rate[4]) / denominator;
+    zmp[2 * s + 1] = c[1] - (c[2] * rate[1] - rate[3]) / denominator;
+  }
+}
+
+/* Stage 2's chord iteration (gaitregen/pattern.py _match_multibody_com's loop, the same floats):
+ * at most max_iterations times, error = target (n, 2) - com[:, :2]; stop when the largest
+ * |error| is below tolerance [m]; else pelvis[:, :2] += error / sensitivity (2) and com =
+ * gr_mb_com_ik(pelvis). pelvis (n, 3) [m] and com (n, 3) [m] (of that pelvis on entry) are
+ * updated in place. Returns 1 when it stopped on the tolerance, 0 when the iterations ran out. */
+EXPORT int gr_mb_match_com(int n, const int* axes, const double* constants, const double* ik,
+                           const double* target, const double* sensitivity, double tolerance,
+                           int max_iterations, double* pelvis, const double* left,
+                           const double* right, double* com) {
+  for (int iteration = 0; iteration < max_iterations; iteration++) {
+    double worst = 0.0;
+    int unordered = 0;   /* a NaN error: np.max is NaN, never below the tolerance */
+    for (int s = 0; s < n; s++)
+      for (int a = 0; a < 2; a++) {
+        double e = fabs(target[2 * s + a] - com[3 * s + a]);
+        unordered |= e != e;
+        worst = e > worst ? e : worst;
+      }
+    if (!unordered && worst < tolerance) return 1;
+    for (int s = 0; s < n; s++)
+      for (int a = 0; a < 2; a++)
+        pelvis[3 * s + a] += (target[2 * s + a] - com[3 * s + a]) / sensitivity[a];
+    gr_mb_com_ik(n, axes, constants, ik, pelvis, left, right, com);
+  }
+  return 0;
 }

@@ -23,9 +23,10 @@ Two implementations of the same computation:
   (tests/test_multibody.py).
   Its per-sample kernel (leg IK, chains, COM, momentum) runs in C (``_multibody.c``, compiled at
   first use by :mod:`gaitregen.cbuild`, called through ctypes); the kernel's IK takes the
-  joints' cosines and sines from the IK's intermediate quantities, with no cos/sin calls (and
-  the angles, for the rates, by atan2 of them). Without a C compiler, or if the build fails, the
-  numpy path (the kernel's reference, ``compiled=False``) runs instead.
+  joints' cosines and sines from the IK's intermediate quantities, with no cos/sin calls, and
+  the joint rates from the angle between neighbouring samples' (cos, sin), a short series for
+  the small angles, with no atan2 calls for them. Without a C compiler, or if the build fails,
+  the numpy path (the kernel's reference, ``compiled=False``) runs instead.
 * the per-sample Pinocchio loop (``PinocchioMultiBody(..., vectorized=False)``), the reference:
   ``pin.centerOfMass`` and ``pin.computeCentroidalMomentum`` for every sample, about 15 us each.
 
@@ -56,10 +57,12 @@ GRAVITY = 9.81  # [m/s^2]
 SOURCE = Path(__file__).with_name("_multibody.c")
 _P, _INT, _DBL = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
 _SIGNATURES = {"gr_mb_com": (None, [_INT, *[_P] * 6]),
-               "gr_mb_momentum": (None, [_INT, _DBL, *[_P] * 8]),
+               "gr_mb_momentum": (None, [_INT, _DBL, *[_P] * 7]),
                "gr_mb_ik": (None, [_INT, *[_P] * 7]),
                "gr_mb_com_ik": (None, [_INT, *[_P] * 7]),
-               "gr_mb_momentum_ik": (None, [_INT, _DBL, *[_P] * 11])}
+               "gr_mb_momentum_ik": (None, [_INT, _DBL, *[_P] * 10]),
+               "gr_mb_zmp": (None, [_INT, _DBL, _DBL, *[_P] * 3]),
+               "gr_mb_match_com": (_INT, [_INT, *[_P] * 5, _DBL, _INT, *[_P] * 4])}
 
 # sqrt as the (vector) instruction and speculative lanes: neither changes a float
 KERNEL_FLAGS = ("-fno-math-errno", "-fno-trapping-math")
@@ -133,6 +136,10 @@ class PinocchioMultiBody:
                                                         r_ankle_in_world)
         return (self.com_in_world(pelvis_in_world, l_ankle_in_world, r_ankle_in_world),
                 self.zmp_in_world(dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world))
+
+    def match_com(self, *args, **kwargs):
+        """:meth:`VectorizedMultiBody.match_com`, or None (the caller's loop) without it."""
+        return None if self.vectorized is None else self.vectorized.match_com(*args, **kwargs)
 
     def zmp_in_world(self, dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world) -> np.ndarray:
         if self.vectorized is not None:
@@ -290,14 +297,19 @@ class VectorizedMultiBody:
             self._axes_c = np.ascontiguousarray(self._axes, dtype=np.intc)
             self._ik_constants = np.array([HIP_OFFSET_Y, THIGH_LENGTH, SHANK_LENGTH])
 
-    def _compiled(self, dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world):
-        """COM (N, 3) [m], and for ``dt`` [s] not None also ``[P, L]`` (N, 6), from the C kernel,
-        the leg IK included (``_multibody.c``'s ``leg_ik``: legs_ik_upright_flat's formulas, the
-        joints' cosines and sines from its intermediate quantities)."""
-        # the kernel walks the samples of the pelvis: all three inputs at one length
-        pelvis, left, right = (np.ascontiguousarray(a, dtype=float) for a in np.broadcast_arrays(
-            np.atleast_2d(pelvis_in_world), np.atleast_2d(l_ankle_in_world),
-            np.atleast_2d(r_ankle_in_world)))
+    def _compiled(self, dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world, zmp=False):
+        """COM (N, 3) [m], and for ``dt`` [s] not None also ``[P, L]`` (N, 6), or with ``zmp``
+        the ZMP (N, 2) [m] (``_zmp``'s floats), from the C kernel, the leg IK included
+        (``_multibody.c``'s ``leg_ik``: legs_ik_upright_flat's formulas, the joints' cosines and
+        sines from its intermediate quantities)."""
+        inputs = (pelvis_in_world, l_ankle_in_world, r_ankle_in_world)
+        if all(type(a) is np.ndarray and a.ndim == 2 and a.dtype == np.float64
+               and a.flags.c_contiguous for a in inputs) and (
+                pelvis_in_world.shape == l_ankle_in_world.shape == r_ankle_in_world.shape):
+            pelvis, left, right = inputs   # the patterns' own arrays: as they are
+        else:   # the kernel walks the samples of the pelvis: all three inputs at one length
+            pelvis, left, right = (np.ascontiguousarray(a, dtype=float) for a in
+                                   np.broadcast_arrays(*(np.atleast_2d(a) for a in inputs)))
         n = pelvis.shape[0]
         com = np.empty((n, 3))
         axes, constants = self._axes_c.ctypes.data, self._constants.ctypes.data
@@ -307,13 +319,38 @@ class VectorizedMultiBody:
                                       left.ctypes.data, right.ctypes.data, com.ctypes.data)
             return com
         momentum = np.empty((n, 6))
-        scratch = np.empty((3, 6, 2, n))   # angles, cosines, sines (joint, leg, sample)
+        scratch = np.empty((2, 6, 2, n))   # cosines, sines (joint, leg, sample)
         self._kernel.gr_mb_momentum_ik(n, float(dt), axes, constants, ik, pelvis.ctypes.data,
                                        left.ctypes.data, right.ctypes.data,
                                        scratch[0].ctypes.data, scratch[1].ctypes.data,
-                                       scratch[2].ctypes.data, com.ctypes.data,
-                                       momentum.ctypes.data)
-        return com, momentum
+                                       com.ctypes.data, momentum.ctypes.data)
+        if not zmp:
+            return com, momentum
+        out = np.empty((n, 2))
+        self._kernel.gr_mb_zmp(n, float(dt), self.mass * GRAVITY, com.ctypes.data,
+                               momentum.ctypes.data, out.ctypes.data)
+        return com, out
+
+    def match_com(self, com_target_xy, pelvis, l_ankle, r_ankle, com, sensitivity,
+                  tolerance: float, max_iterations: int):
+        """Stage 2's chord iteration (:func:`gaitregen.pattern._match_multibody_com`'s loop,
+        the same floats) in one kernel call, or None without the kernel: ``pelvis`` (N, 3) [m]
+        and its ``com`` (N, 3) [m] updated in place, True when the COM reached the target
+        (N, 2) [m] to ``tolerance`` [m] within ``max_iterations``."""
+        if self._kernel is None:
+            return None
+        target = np.ascontiguousarray(com_target_xy, dtype=float)
+        sensitivity = np.ascontiguousarray(sensitivity, dtype=float)
+        left, right = (np.ascontiguousarray(a, dtype=float) for a in (l_ankle, r_ankle))
+        n = pelvis.shape[0]
+        if not (pelvis.flags.c_contiguous and com.flags.c_contiguous and pelvis.shape == com.shape
+                == left.shape == right.shape == (n, 3) and target.shape == (n, 2)):
+            return None
+        return bool(self._kernel.gr_mb_match_com(
+            n, self._axes_c.ctypes.data, self._constants.ctypes.data,
+            self._ik_constants.ctypes.data, target.ctypes.data, sensitivity.ctypes.data,
+            float(tolerance), int(max_iterations), pelvis.ctypes.data, left.ctypes.data,
+            right.ctypes.data, com.ctypes.data))
 
     def _chains(self, pelvis: np.ndarray, angles: np.ndarray, pelvis_velocity=None,
                 rates=None):
@@ -374,17 +411,15 @@ class VectorizedMultiBody:
         """``(com_in_world(...), zmp_in_world(dt, ...))``, the same floats: from one pass of the
         C kernel (its momentum pass computes the COM as its COM pass does), else two calls."""
         if self._kernel is not None:
-            com, momentum = self._compiled(dt, pelvis_in_world, l_ankle_in_world,
-                                           r_ankle_in_world)
-            return com, _zmp(dt, com, momentum, self.mass)
+            return self._compiled(dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world,
+                                  zmp=True)
         return (self.com_in_world(pelvis_in_world, l_ankle_in_world, r_ankle_in_world),
                 self.zmp_in_world(dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world))
 
     def zmp_in_world(self, dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world) -> np.ndarray:
         if self._kernel is not None:
-            com, momentum = self._compiled(dt, pelvis_in_world, l_ankle_in_world,
-                                           r_ankle_in_world)
-            return _zmp(dt, com, momentum, self.mass)
+            return self._compiled(dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world,
+                                  zmp=True)[1]
         pelvis = np.atleast_2d(np.asarray(pelvis_in_world, dtype=float))
         angles, _ = legs_ik_upright_flat(pelvis, np.atleast_2d(l_ankle_in_world),
                                          np.atleast_2d(r_ankle_in_world))

@@ -236,7 +236,8 @@ class GaitPattern:
         if time.ndim != 1 or count < 2:
             raise GaitregenError(f"GaitPattern.time must have shape (N,), N >= 2, got {time.shape}")
         dt = (time[-1] - time[0]) / (count - 1)
-        if not dt > 0.0 or not np.allclose(np.diff(time), dt, rtol=0.0, atol=1e-9):
+        # (np.allclose(np.diff(time), dt, rtol=0, atol=1e-9), without its overhead; NaN fails)
+        if not dt > 0.0 or not np.max(np.abs(np.diff(time) - dt)) <= 1e-9:
             raise GaitregenError("GaitPattern.time must be uniformly spaced and increasing")
         object.__setattr__(self, "time", time)
         widths = dict(_SAMPLED, multibody_zmp_in_world=2, multibody_com_in_world=3,
@@ -502,13 +503,19 @@ def _match_multibody_com(model: MultiBodyModel, com_target_xy: np.ndarray, pelvi
     if not np.all(sensitivity > 0.05):
         raise GaitregenError(f"multi-body COM barely follows the pelvis (d com / d pelvis = "
                              f"{sensitivity}); is com_in_world using the pelvis?")
-    for _ in range(max_iterations):
-        error = com_target_xy - com[:, :2]
-        if np.max(np.abs(error)) < tolerance:
-            break
-        pelvis[:, :2] += error / sensitivity
-        com = np.asarray(model.com_in_world(pelvis, l_ankle, r_ankle), dtype=float)
-    else:
+    fused = getattr(model, "match_com", None)   # the loop below in one compiled call
+    converged = None if fused is None else fused(com_target_xy, pelvis, l_ankle, r_ankle, com,
+                                                 sensitivity, tolerance, max_iterations)
+    if converged is None:
+        converged = False
+        for _ in range(max_iterations):
+            error = com_target_xy - com[:, :2]
+            if np.max(np.abs(error)) < tolerance:
+                converged = True
+                break
+            pelvis[:, :2] += error / sensitivity
+            com = np.asarray(model.com_in_world(pelvis, l_ankle, r_ankle), dtype=float)
+    if not converged:
         logging.getLogger("gaitregen").warning(
             "multi-body COM matched to %.2e m only after %d iterations",
             np.max(np.abs(com_target_xy - com[:, :2])), max_iterations)

@@ -26,9 +26,10 @@ constructor; :meth:`PreviewController.track` only runs the recursion.
 
 The recursion is linear and time-invariant in ``z(k) = [sum_{i<k} e(i), c(k), c'(k), c''(k)]``
 driven by ``[p_ref(k), sum_j G_p(j) p_ref(k+j)]``: ``z(k+1) = F z(k) + G u(k)``. ``track`` runs
-the plain-float recursion compiled (``_preview.c``: the same operations as the Python reference,
-so the same floats, ~5 us for 700 samples) where a C compiler is present; without one, it runs
-it in the eigenbasis of ``F`` (four first-order recursions ``w(k+1) = lambda w(k) + g u(k)``, one
+the feedforward sums and the plain-float recursion compiled (``_preview.c``: the same operations
+in the same order as the Python reference, so the same floats on every machine; about 25 us for
+600 samples and two axes) where a C compiler is present; without one, it takes the feedforward
+from a numpy product (BLAS) and runs the recursion in the eigenbasis of ``F`` (four first-order recursions ``w(k+1) = lambda w(k) + g u(k)``, one
 ``scipy.signal.lfilter`` call each, in compiled code) instead of a Python loop over samples; it
 agrees with the plain-float recursion (``track(..., recursion=True)``, the reference) to a few
 1e-13 m for the patterns' references (tests/test_preview.py), the eigenvector matrix of ``F``
@@ -63,10 +64,11 @@ def _load_kernel():
     global _kernel
     if _kernel is None:
         p = ctypes.c_void_p
+        integer = ctypes.c_int
         try:
             _kernel = cbuild.load_library(
-                "gaitregen_preview", _SOURCE, "-O2",
-                {"gr_preview_run": (None, [ctypes.c_int, p, p, ctypes.c_int, p, p, p])})
+                "gaitregen_preview", _SOURCE, "-O3",   # -O3: the feedforward's loop vectorised
+                {"gr_preview_track": (integer, [integer, integer, p, integer, p, p, p, p])})
         except (OSError, subprocess.SubprocessError) as error:
             log.warning("compiled preview recursion unavailable (%s); using the modal form", error)
             _kernel = False
@@ -238,35 +240,29 @@ class PreviewController:
             raise GaitregenError("zmp_reference contains non-finite values")
         columns = reference.reshape(reference.shape[0], -1)
         count, axes = columns.shape
-        initial = np.broadcast_to(
-            np.stack(np.broadcast_arrays(
-                *(np.asarray(value, dtype=float)
-                  for value in (initial_position, initial_velocity, initial_acceleration))),
-                axis=-1),
-            (axes, 3))
-
-        padded = np.concatenate([columns, np.repeat(columns[-1:], self._preview_steps, axis=0)])
-        # feedforward[k] = sum_j G_p(j) p_ref(k + j), all k at once
-        windows = sliding_window_view(padded[1:], self._preview_steps, axis=0)  # (N, d, N_L)
-        feedforward = windows @ self._preview_gains  # (N, d)
+        initial = np.empty((axes, 3))   # [position, velocity, acceleration] per axis
+        for i, value in enumerate((initial_position, initial_velocity, initial_acceleration)):
+            initial[:, i] = value
 
         states = np.empty((axes, 3, count))
         kernel = None if recursion else _load_kernel()
         if kernel is not None:
             columns = np.ascontiguousarray(columns)
-            feedforward = np.ascontiguousarray(feedforward)
-            for axis in range(axes):
-                start = np.ascontiguousarray(initial[axis], dtype=float)
-                kernel.gr_preview_run(count, columns[:, axis:].ctypes.data,
-                                      feedforward[:, axis:].ctypes.data, axes,
-                                      self._recursion_parameters.ctypes.data, start.ctypes.data,
-                                      states[axis].ctypes.data)
+            if kernel.gr_preview_track(count, axes, columns.ctypes.data, self._preview_steps,
+                                       self._preview_gains.ctypes.data,
+                                       self._recursion_parameters.ctypes.data,
+                                       initial.ctypes.data, states.ctypes.data) != 0:
+                raise MemoryError("preview control: no memory for the feedforward")
         for axis in range(axes if kernel is None else 0):
             if recursion:
-                states[axis] = self._run_axis(columns[:, axis].tolist(),
-                                              feedforward[:, axis].tolist(), initial[axis])
+                column = columns[:, axis].tolist()
+                states[axis] = self._run_axis(column, self._feedforward(column), initial[axis])
             else:
-                states[axis] = self._run_axis_modal(columns[:, axis], feedforward[:, axis],
+                padded = np.concatenate([columns[:, axis],
+                                         np.full(self._preview_steps, columns[-1, axis])])
+                feedforward = (sliding_window_view(padded[1:], self._preview_steps)
+                               @ self._preview_gains)
+                states[axis] = self._run_axis_modal(columns[:, axis], feedforward,
                                                     initial[axis])
         position, velocity, acceleration = (states[:, i, :].T.reshape(reference.shape)
                                             for i in range(3))
@@ -286,6 +282,20 @@ class PreviewController:
         states = (self._eigenvectors[1:] @ modes).real
         states[:, 0] = initial   # sample 0 is the initial state itself, not its round trip
         return states
+
+    def _feedforward(self, reference: list) -> list:
+        """``sum_j G_p(j) p_ref(k + j)`` for every k in plain floats (the reference): the reference
+        continued by its last value, each sum from 0 in the order of j (as ``_preview.c``)."""
+        steps = self._preview_steps
+        padded = reference + [reference[-1]] * steps
+        gains = self._preview_gains.tolist()
+        out = []
+        for k in range(len(reference)):
+            total = 0.0
+            for gain, value in zip(gains, padded[k + 1:k + 1 + steps]):
+                total += gain * value
+            out.append(total)
+        return out
 
     def _run_axis(self, reference: list, feedforward: list, initial: np.ndarray) -> np.ndarray:
         """Closed-loop recursion of one axis in plain floats (fast for ~1e3..1e4 samples)."""

@@ -197,3 +197,48 @@ def test_kernel_floats_do_not_depend_on_the_block(robot, walking):
         assert np.array_equal(com, whole[0][part])
         inner = slice(1, count - 1)   # the ends' rates are one-sided in the part
         assert np.array_equal(momentum[inner], whole[1][part][inner])
+
+
+@pytest.mark.parametrize("count", [1, 2, 3, 50])
+def test_kernel_zmp_is_the_numpy_formula(robot, walking, count):
+    """The kernel's ZMP from its COM and momentum is multibody._zmp's, float for float."""
+    if cbuild.compiler() is None:
+        pytest.skip("no C compiler")
+    model = VectorizedMultiBody(robot)
+    pelvis, l_ankle, r_ankle = (a[100:100 + count] for a in walking)
+    com, momentum = model._compiled(DT, pelvis, l_ankle, r_ankle)
+    assert np.array_equal(model.zmp_in_world(DT, pelvis, l_ankle, r_ankle),
+                          multibody._zmp(DT, com, momentum, model.mass))
+
+
+class _OnlyTheProtocol:
+    """A model with only MultiBodyModel's two methods: _match_multibody_com runs its own loop."""
+
+    def __init__(self, model):
+        self.com_in_world, self.zmp_in_world = model.com_in_world, model.zmp_in_world
+
+
+@pytest.mark.parametrize("iterations", [1, 2, 10])
+def test_compiled_chord_iteration_is_the_python_loop(robot, walking, iterations, caplog):
+    """Stage 2's loop in one kernel call (match_com) gives the Python loop's floats and
+    verdict, also when the iterations run out."""
+    from gaitregen.pattern import _match_multibody_com
+
+    if cbuild.compiler() is None:
+        pytest.skip("no C compiler")
+    model = PinocchioMultiBody(robot)
+    pelvis, l_ankle, r_ankle = walking
+    target = (model.com_in_world(pelvis, l_ankle, r_ankle)[:, :2]
+              + np.random.default_rng(7).normal(size=(pelvis.shape[0], 2)) * 5e-3)
+    start = pelvis.copy()
+    start[:, :2] -= 0.01
+    with caplog.at_level("WARNING", logger="gaitregen"):
+        fused = _match_multibody_com(model, target, start, l_ankle, r_ankle,
+                                     max_iterations=iterations)
+        fused_log = caplog.text
+        caplog.clear()
+        loop = _match_multibody_com(_OnlyTheProtocol(model), target, start, l_ankle, r_ankle,
+                                    max_iterations=iterations)
+        assert caplog.text.replace("\n", "") == fused_log.replace("\n", "")
+    assert ("only after" in fused_log) == (iterations < 10)
+    assert np.array_equal(fused[0], loop[0]) and np.array_equal(fused[1], loop[1])
