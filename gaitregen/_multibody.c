@@ -152,7 +152,8 @@ INLINE void angle_rates(const double* c, const double* s, int n, int s0, double 
   if (large && n >= 2)
     for (int j = 0; j < BLOCK; j++) {
       double x = sin_d[j] / cos_d[j];
-      if (!(cos_d[j] > 0.0 && fabs(x) <= SERIES_LIMIT)) out[j] = atan2(sin_d[j], cos_d[j]) / step[j];
+      if (!(cos_d[j] > 0.0 && fabs(x) <= SERIES_LIMIT))
+        out[j] = atan2(sin_d[j], cos_d[j]) / step[j];
     }
 }
 
@@ -260,7 +261,8 @@ INLINE void block_ik(int n, int s0, const double* ik, const double* pelvis, cons
 INLINE void load_joints(const double* x, int n, int s0, lane out[NJOINT][NLEG]) {
   for (int k = 0; k < NJOINT; k++)
     for (int leg = 0; leg < NLEG; leg++)
-      for (int j = 0; j < BLOCK; j++) out[k][leg][j] = x[(k * NLEG + leg) * n + sample_of(s0, j, n)];
+      for (int j = 0; j < BLOCK; j++)
+        out[k][leg][j] = x[(k * NLEG + leg) * n + sample_of(s0, j, n)];
 }
 
 INLINE void store_joints(const lane in[NJOINT][NLEG], int n, int s0, double* x) {

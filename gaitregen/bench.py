@@ -64,17 +64,19 @@ def sample_run_states(min_states: int = MIN_STATES):
 
 def bench_regeneration(snapshots, count: int = REGENERATION_SAMPLES) -> dict:
     picks = np.linspace(0, len(snapshots) - 1, min(count, len(snapshots))).astype(int)
-    times, ok = [], 0
+    times, built = [], []
     for i in picks:
         regenerator, t, pattern, pos, vel = snapshots[i]
         regenerator.last_time = -math.inf
         started = time.perf_counter()
         outcome = regenerator.regenerate(t, pattern, pos, vel)
         times.append((time.perf_counter() - started) * 1e3)
-        ok += outcome is not None and outcome.pattern is not None
-    times = np.array(times)
-    return {"samples": len(picks), "succeeded": ok, "median_ms": float(np.median(times)),
-            "p99_ms": float(np.percentile(times, 99))}
+        built.append(outcome is not None and outcome.pattern is not None)
+    times, built = np.array(times), np.array(built, dtype=bool)
+    # all regenerations (a failed solve builds no pattern and is quick), and those that built one
+    return {"samples": len(picks), "succeeded": int(built.sum()),
+            "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
+            "built_median_ms": float(np.median(times[built])) if built.any() else None}
 
 
 def bench_closed_loop(name: str = "push_stepping", repeats: int = CLOSED_LOOP_REPEATS) -> dict:
@@ -159,7 +161,9 @@ def format_table(result: dict) -> str:
     r = result.get("regeneration")
     if r:
         lines.append(f"regeneration ({r['samples']} samples): median {r['median_ms']:.2f} ms, "
-                     f"p99 {r['p99_ms']:.2f} ms")
+                     f"p99 {r['p99_ms']:.2f} ms"
+                     + (f"; the {r['succeeded']} that built a pattern: median "
+                        f"{r['built_median_ms']:.2f} ms" if r.get("built_median_ms") else ""))
     c = result.get("closed_loop")
     if c:
         lines.append(f"closed loop {c['scenario']} ({c['sim_time']:.1f} s simulated, {c['loop']} "

@@ -29,9 +29,9 @@ driven by ``[p_ref(k), sum_j G_p(j) p_ref(k+j)]``: ``z(k+1) = F z(k) + G u(k)``.
 the feedforward sums and the plain-float recursion compiled (``_preview.c``: the same operations
 in the same order as the Python reference, so the same floats on every machine; about 25 us for
 600 samples and two axes) where a C compiler is present; without one, it takes the feedforward
-from a numpy product (BLAS) and runs the recursion in the eigenbasis of ``F`` (four first-order recursions ``w(k+1) = lambda w(k) + g u(k)``, one
-``scipy.signal.lfilter`` call each, in compiled code) instead of a Python loop over samples; it
-agrees with the plain-float recursion (``track(..., recursion=True)``, the reference) to a few
+from a numpy product (BLAS) and runs the recursion in the eigenbasis of ``F`` (four first-order
+recursions ``w(k+1) = lambda w(k) + g u(k)``, one ``scipy.signal.lfilter`` call each, in
+compiled code) instead of a Python loop over samples; it agrees with the plain-float recursion (``track(..., recursion=True)``, the reference) to a few
 1e-13 m for the patterns' references (tests/test_preview.py), the eigenvector matrix of ``F``
 having a condition number of about 2e4.
 """

@@ -286,11 +286,13 @@ def test_bench_table_shows_every_part():
                    "fast": {"name": "sqp", "median_ms": 0.03, "p99_ms": 0.4},
                    "speedup_median": 85.0, "max_rel_cost_gap": 1e-12, "fast_failures": 3,
                    "reference_failures": 3},
-        "regeneration": {"samples": 200, "median_ms": 25.0, "p99_ms": 28.0},
+        "regeneration": {"samples": 200, "median_ms": 25.0, "p99_ms": 28.0, "succeeded": 150,
+                         "built_median_ms": 26.0},
         "closed_loop": {"scenario": "push_stepping", "sim_time": 14.9, "realtime_factor": 6.7,
                         "physics_only_realtime_factor": 43.0, "overhead_ratio": 6.5,
                         "loop": "compiled", "repeats": 3}})
     for needle in ("2000 states", "median 2.500 ms", "median 0.0300 ms", "85.0x",
-                   "regeneration (200 samples): median 25.00 ms", "6.7x real time",
+                   "regeneration (200 samples): median 25.00 ms",
+                   "the 150 that built a pattern: median 26.00 ms", "6.7x real time",
                    "overhead ratio 6.50", "compiled ticks, median of 3"):
         assert needle in text, needle

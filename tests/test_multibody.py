@@ -242,3 +242,26 @@ def test_compiled_chord_iteration_is_the_python_loop(robot, walking, iterations,
         assert caplog.text.replace("\n", "") == fused_log.replace("\n", "")
     assert ("only after" in fused_log) == (iterations < 10)
     assert np.array_equal(fused[0], loop[0]) and np.array_equal(fused[1], loop[1])
+
+
+def test_kernel_joint_rates_for_large_angles_between_samples(robot, walking, monkeypatch):
+    """Joint rates: the kernel's series (small angles between samples) and its atan2 lanes
+    (large ones) against the numpy path's differences of angles, on a trajectory whose pelvis
+    jumps by up to 6 cm between samples every few samples."""
+    if cbuild.compiler() is None:
+        pytest.skip("no C compiler")
+    fast, numpy_path = VectorizedMultiBody(robot), VectorizedMultiBody(robot, compiled=False)
+    pelvis, l_ankle, r_ankle = (a[:300].copy() for a in walking)
+    pelvis[::7, :2] += np.random.default_rng(11).uniform(-0.06, 0.06, size=(43, 2))
+    angles, _ = legs_ik_upright_flat(pelvis, l_ankle, r_ankle)
+    steps = np.abs(np.diff(angles, axis=-1))
+    assert steps.max() > 0.125 * 2 and np.median(steps) < 0.05   # both kinds of lanes
+    _, momentum = fast._compiled(DT, pelvis, l_ankle, r_ankle)
+    captured = []   # the numpy path's [P, L], on its way into the ZMP formula
+    zmp = multibody._zmp
+    monkeypatch.setattr(multibody, "_zmp", lambda dt, com, h, mass: captured.append(h)
+                        or zmp(dt, com, h, mass))
+    numpy_zmp = numpy_path.zmp_in_world(DT, pelvis, l_ankle, r_ankle)
+    np.testing.assert_allclose(momentum, captured[0], rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(fast.zmp_in_world(DT, pelvis, l_ankle, r_ankle), numpy_zmp,
+                               rtol=0.0, atol=1e-12)
