@@ -30,9 +30,13 @@
 
 #define NJOINT 6
 #define NLEG 2
+#ifndef BLOCK   /* (tests build it with -DBLOCK=1 -DGR_NO_CLONES -O0: the same floats) */
 #define BLOCK 16  /* samples per block [samples] */
+#endif
 
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+/* one build per instruction set, chosen at load time (an ifunc: GCC on x86-64 with glibc) */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__GLIBC__) \
+    && !defined(GR_NO_CLONES)
 #define EXPORT __attribute__((target_clones("avx512f", "avx2", "default")))
 #else
 #define EXPORT
@@ -102,7 +106,7 @@ INLINE void rates(const double* x, int stride, int n, int s0, double dt, lane ou
 }
 
 /* atan(x) for |x| <= SERIES_LIMIT: its Taylor series to x^17, Horner's scheme; the first term
- * left out, x^19 / 19, is below 1.5e-19 |x| there (under an ulp of the result) */
+ * left out, x^19 / 19, is below 2.9e-18 |x| there (under a fortieth of an ulp of the result) */
 #define SERIES_LIMIT 0.125
 INLINE double small_atan(double x) {
   double x2 = x * x;

@@ -5,7 +5,8 @@
  * units (m, s). */
 #include <stdlib.h>
 
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__)
+/* one build per instruction set, chosen at load time (an ifunc: GCC on x86-64 with glibc) */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__GLIBC__)
 #define EXPORT __attribute__((target_clones("avx512f", "avx2", "default")))
 #else
 #define EXPORT

@@ -303,13 +303,16 @@ class VectorizedMultiBody:
         (``_multibody.c``'s ``leg_ik``: legs_ik_upright_flat's formulas, the joints' cosines and
         sines from its intermediate quantities)."""
         inputs = (pelvis_in_world, l_ankle_in_world, r_ankle_in_world)
-        if all(type(a) is np.ndarray and a.ndim == 2 and a.dtype == np.float64
-               and a.flags.c_contiguous for a in inputs) and (
+        if all(type(a) is np.ndarray and a.ndim == 2 and a.shape[1] == 3
+               and a.dtype == np.float64 and a.flags.c_contiguous for a in inputs) and (
                 pelvis_in_world.shape == l_ankle_in_world.shape == r_ankle_in_world.shape):
-            pelvis, left, right = inputs   # the patterns' own arrays: as they are
+            pelvis, left, right = inputs   # the patterns' own arrays: as they are (read only)
         else:   # the kernel walks the samples of the pelvis: all three inputs at one length
             pelvis, left, right = (np.ascontiguousarray(a, dtype=float) for a in
                                    np.broadcast_arrays(*(np.atleast_2d(a) for a in inputs)))
+            if pelvis.ndim != 2 or pelvis.shape[1] != 3:
+                raise ValueError(f"multi-body model: positions must be (N, 3) [m], got "
+                                 f"{pelvis.shape}")
         n = pelvis.shape[0]
         com = np.empty((n, 3))
         axes, constants = self._axes_c.ctypes.data, self._constants.ctypes.data
@@ -343,9 +346,11 @@ class VectorizedMultiBody:
         sensitivity = np.ascontiguousarray(sensitivity, dtype=float)
         left, right = (np.ascontiguousarray(a, dtype=float) for a in (l_ankle, r_ankle))
         n = pelvis.shape[0]
-        if not (pelvis.flags.c_contiguous and com.flags.c_contiguous and pelvis.shape == com.shape
-                == left.shape == right.shape == (n, 3) and target.shape == (n, 2)):
-            return None
+        written = all(type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous
+                      and a.flags.writeable and a.flags.aligned for a in (pelvis, com))
+        if not (written and pelvis.shape == com.shape == left.shape == right.shape == (n, 3)
+                and target.shape == (n, 2) and sensitivity.shape == (2,)):
+            return None   # not arrays the kernel can update in place: the caller's loop
         return bool(self._kernel.gr_mb_match_com(
             n, self._axes_c.ctypes.data, self._constants.ctypes.data,
             self._ik_constants.ctypes.data, target.ctypes.data, sensitivity.ctypes.data,

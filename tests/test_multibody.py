@@ -218,10 +218,12 @@ class _OnlyTheProtocol:
         self.com_in_world, self.zmp_in_world = model.com_in_world, model.zmp_in_world
 
 
-@pytest.mark.parametrize("iterations", [1, 2, 10])
-def test_compiled_chord_iteration_is_the_python_loop(robot, walking, iterations, caplog):
+@pytest.mark.parametrize("iterations, nan_target", [(1, False), (2, False), (10, False),
+                                                    (10, True)])
+def test_compiled_chord_iteration_is_the_python_loop(robot, walking, iterations, nan_target,
+                                                     caplog):
     """Stage 2's loop in one kernel call (match_com) gives the Python loop's floats and
-    verdict, also when the iterations run out."""
+    verdict, also when the iterations run out, and for a NaN in the target (never converged)."""
     from gaitregen.pattern import _match_multibody_com
 
     if cbuild.compiler() is None:
@@ -230,6 +232,8 @@ def test_compiled_chord_iteration_is_the_python_loop(robot, walking, iterations,
     pelvis, l_ankle, r_ankle = walking
     target = (model.com_in_world(pelvis, l_ankle, r_ankle)[:, :2]
               + np.random.default_rng(7).normal(size=(pelvis.shape[0], 2)) * 5e-3)
+    if nan_target:
+        target[40, 1] = np.nan
     start = pelvis.copy()
     start[:, :2] -= 0.01
     with caplog.at_level("WARNING", logger="gaitregen"):
@@ -240,8 +244,33 @@ def test_compiled_chord_iteration_is_the_python_loop(robot, walking, iterations,
         loop = _match_multibody_com(_OnlyTheProtocol(model), target, start, l_ankle, r_ankle,
                                     max_iterations=iterations)
         assert caplog.text.replace("\n", "") == fused_log.replace("\n", "")
-    assert ("only after" in fused_log) == (iterations < 10)
-    assert np.array_equal(fused[0], loop[0]) and np.array_equal(fused[1], loop[1])
+    assert ("only after" in fused_log) == (iterations < 10 or nan_target)
+    assert np.array_equal(fused[0], loop[0], equal_nan=True)
+    assert np.array_equal(fused[1], loop[1])
+
+
+def test_match_com_declines_arrays_it_cannot_update(robot, walking):
+    """match_com writes pelvis and com in place: for anything but writable float64 (N, 3)
+    arrays and a (2,) sensitivity it returns None (the caller's loop runs) and writes nothing."""
+    if cbuild.compiler() is None:
+        pytest.skip("no C compiler")
+    model = VectorizedMultiBody(robot)
+    pelvis, l_ankle, r_ankle = (a[:20].copy() for a in walking)
+    com = model.com_in_world(pelvis, l_ankle, r_ankle)
+    target = com[:, :2] + 1e-3
+    frozen = pelvis.copy()
+    frozen.setflags(write=False)
+    for bad_pelvis, bad_com, sensitivity in ((pelvis.astype(np.float32), com, [0.7, 0.7]),
+                                             (frozen, com, [0.7, 0.7]),
+                                             (pelvis, com[:, :2].copy(), [0.7, 0.7]),
+                                             (pelvis, com, [0.7])):
+        before = (np.array(bad_pelvis), np.array(bad_com))
+        assert model.match_com(target, bad_pelvis, l_ankle, r_ankle, bad_com, sensitivity,
+                               1e-6, 10) is None
+        assert np.array_equal(bad_pelvis, before[0]) and np.array_equal(bad_com, before[1])
+    assert model.match_com(target, pelvis, l_ankle, r_ankle, com, [0.7, 0.7], 1e-6, 10)
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        model.com_in_world(pelvis[:, :2], l_ankle[:, :2], r_ankle[:, :2])
 
 
 def test_kernel_joint_rates_for_large_angles_between_samples(robot, walking, monkeypatch):
@@ -265,3 +294,27 @@ def test_kernel_joint_rates_for_large_angles_between_samples(robot, walking, mon
     np.testing.assert_allclose(momentum, captured[0], rtol=0.0, atol=1e-12)
     np.testing.assert_allclose(fast.zmp_in_world(DT, pelvis, l_ankle, r_ankle), numpy_zmp,
                                rtol=0.0, atol=1e-12)
+
+
+def test_kernel_floats_are_those_of_a_scalar_build(robot, walking):
+    """The vectorised kernel (BLOCK lanes, the CPU's instruction set) against the same source
+    built one sample at a time, unoptimised, without instruction-set versions: the same bytes,
+    on a trajectory with NaN, unreachable and jumping samples (tails of every length)."""
+    if cbuild.compiler() is None:
+        pytest.skip("no C compiler")
+    scalar = cbuild.load_library("gaitregen_multibody_scalar", multibody.SOURCE, "-O0",
+                                 multibody._SIGNATURES,
+                                 flags=(*multibody.KERNEL_FLAGS, "-DBLOCK=1", "-DGR_NO_CLONES"))
+    fast = VectorizedMultiBody(robot)
+    slow = VectorizedMultiBody(robot)
+    slow._kernel = scalar
+    pelvis, l_ankle, r_ankle = (a[:203].copy() for a in walking)
+    pelvis[::9, :2] += np.random.default_rng(13).uniform(-0.08, 0.08, size=(23, 2))
+    pelvis[50, 2] = 2.0          # out of the legs' reach
+    pelvis[77, 0] = np.nan
+    for count in (1, 2, 15, 16, 17, 203):
+        part = (pelvis[:count], l_ankle[:count], r_ankle[:count])
+        for a, b in ((fast.com_in_world(*part), slow.com_in_world(*part)),
+                     (fast._compiled(DT, *part)[1], slow._compiled(DT, *part)[1]),
+                     (fast.zmp_in_world(DT, *part), slow.zmp_in_world(DT, *part))):
+            assert a.tobytes() == b.tobytes(), count
