@@ -441,7 +441,7 @@ class Regenerator:
         if solution is None:
             solution = self._checked(self.optimizer, state, self.solver)
         if (not solution.success and self.fallback and self.solver != "ipopt"
-                and _width_violation(solution.status) < HOPELESS_VIOLATION):
+                and not _hopeless(solution.status)):
             retry = self._checked(self.optimizer, state, "ipopt")
             if retry.success:
                 return retry
@@ -656,6 +656,16 @@ HOPELESS_VIOLATION = 1e-3  # [m] the fast solver ended this far outside the widt
 #                          states of `gaitregen bench`: IPOPT solved none of the 807 the fast
 #                          solver failed on, all of them with such violations)
 _VIOLATION = re.compile(r"width violation ([0-9.eE+-]+)")
+
+
+def _hopeless(status: str) -> bool:
+    """A fast-solver failure that IPOPT is not tried on (``fallback_to_ipopt``): an end this far
+    outside the width limits (HOPELESS_VIOLATION), or an evaluation that failed (the SQP's
+    iterates went non-finite). Measured on the 2213 states of `gaitregen bench`: 25 evaluation
+    failures, IPOPT found every one of them infeasible (Infeasible_Problem_Detected) and took
+    6-8 ms to say so, the 1 % tail of the whole regeneration's time."""
+    return (_width_violation(status) >= HOPELESS_VIOLATION
+            or (status.startswith("solver error") and "Evaluation failed" in status))
 
 
 def _width_violation(status: str) -> float:

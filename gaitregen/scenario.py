@@ -280,7 +280,9 @@ class RegenerationConfig:
     fallback_to_ipopt: bool = _param(
         True, "",
         "when the fast solver fails, try IPOPT (the paper's solver, Sec. II-B) before giving "
-        "up; no effect with solver = 'ipopt' (assumed)",
+        "up, except where IPOPT measured no better: an end over 1 mm outside the width limits "
+        "or non-finite iterates (regeneration.py, _hopeless); no effect with solver = 'ipopt' "
+        "(assumed)",
     )
 
     def _problems(self) -> Iterator[tuple[str, str]]:

@@ -233,3 +233,34 @@ def test_extension_replan_reoptimises_from_the_estimate(planner):
     outcome = regenerator.regenerate(t, plan, position, velocity, reason="horizon")
     assert outcome.record["solver"] != "extension"
     assert abs(outcome.record["T"][0] - (present.exchange_end - t)) > 0.1
+
+
+@pytest.mark.parametrize("status, retried", [
+    ("solver error: Evaluation failed (generated code)", False),
+    ("not converged: bound or width violation 2.24e-01 s or m", False),
+    ("not converged: bound or width violation 4.00e-04 s or m", True),
+    ("not converged: KKT residuals 1.0e-03 (stationarity), 0.0e+00 (complementarity)", True),
+])
+def test_ipopt_is_tried_only_where_it_can_help(planner, regenerator, status, retried):
+    """fallback_to_ipopt: a fast-solver failure is retried with IPOPT unless it is hopeless
+    (far outside the width limits, or non-finite iterates: IPOPT found all such infeasible)."""
+    _, pattern, _, _ = planner
+    optimizer = regenerator.optimizer
+    real = optimizer.solve
+    calls = []
+
+    def fast_fails(state, solver="fast", **kwargs):
+        calls.append(solver)
+        solution = real(state, solver=solver)
+        return solution if solver == "ipopt" else dataclasses.replace(solution, success=False,
+                                                                      status=status)
+
+    regenerator.optimizer = type("FastFails", (), {"solve": staticmethod(fast_fails),
+                                                   "evaluate": staticmethod(optimizer.evaluate)})()
+    regenerator.unconstrained = None
+    position, velocity = _pattern_state(pattern, 3.0)
+    outcome = regenerator.regenerate(3.0, pattern, position, velocity)
+    assert ("ipopt" in calls) == retried
+    assert (outcome.pattern is not None) == retried   # the undisturbed state is solvable
+    if retried:
+        assert outcome.record["solver"] == "ipopt"
