@@ -93,14 +93,22 @@ INLINE void identity(lane R[9]) {
  * results are computed and dropped) */
 INLINE int sample_of(int s0, int j, int n) { return s0 + j < n ? s0 + j : n - 1; }
 
-/* rates [1/s] at the block's samples of samples x[0], x[stride], ... (n of them) spaced dt:
- * central differences, one-sided at the ends, zero for one sample (multibody.py's
- * _central_difference) */
+/* the samples a rate at sample i of n is taken between, and their time apart [s] (samples
+ * spaced dt): central differences, one-sided at the ends (multibody.py's _central_difference,
+ * numpy.gradient) */
+INLINE void neighbours(int i, int n, double dt, int* after, int* before, double* step) {
+  *after = i + 1 < n ? i + 1 : n - 1;
+  *before = i > 0 ? i - 1 : 0;
+  *step = (i == 0 || i == n - 1) ? dt : 2 * dt;
+}
+
+/* rates [1/s] at the block's samples of samples x[0], x[stride], ... (n of them) spaced dt,
+ * between the neighbours(); zero for one sample */
 INLINE void rates(const double* x, int stride, int n, int s0, double dt, lane out) {
   for (int j = 0; j < BLOCK; j++) {
-    int i = sample_of(s0, j, n);
-    int after = i + 1 < n ? i + 1 : n - 1, before = i > 0 ? i - 1 : 0;
-    double step = (i == 0 || i == n - 1) ? dt : 2 * dt;
+    int after, before;
+    double step;
+    neighbours(sample_of(s0, j, n), n, dt, &after, &before, &step);
     out[j] = n < 2 ? 0.0 : (x[after * stride] - x[before * stride]) / step;
   }
 }
@@ -108,6 +116,7 @@ INLINE void rates(const double* x, int stride, int n, int s0, double dt, lane ou
 /* atan(x) for |x| <= SERIES_LIMIT: its Taylor series to x^17, Horner's scheme; the first term
  * left out, x^19 / 19, is below 2.9e-18 |x| there (under a fortieth of an ulp of the result) */
 #define SERIES_LIMIT 0.125
+INLINE int in_series(double cos_d, double x) { return cos_d > 0.0 && fabs(x) <= SERIES_LIMIT; }
 INLINE double small_atan(double x) {
   double x2 = x * x;
   double p = 1.0 / 17.0;
@@ -140,25 +149,21 @@ INLINE void angle_rates(const double* c, const double* s, int n, int s0, double 
     }
   } else {
     for (int j = 0; j < BLOCK; j++) {
-      int i = sample_of(s0, j, n);
-      int after = i + 1 < n ? i + 1 : n - 1, before = i > 0 ? i - 1 : 0;
-      step[j] = (i == 0 || i == n - 1) ? dt : 2 * dt;
+      int after, before;
+      neighbours(sample_of(s0, j, n), n, dt, &after, &before, &step[j]);
       sin_d[j] = s[after] * c[before] - c[after] * s[before];
       cos_d[j] = c[after] * c[before] + s[after] * s[before];
     }
   }
   for (int j = 0; j < BLOCK; j++) {
     double x = sin_d[j] / cos_d[j];
-    int small = cos_d[j] > 0.0 && fabs(x) <= SERIES_LIMIT;
+    int small = in_series(cos_d[j], x);
     large |= !small;
     out[j] = n < 2 ? 0.0 : (small ? small_atan(x) : 0.0) / step[j];
   }
   if (large && n >= 2)
-    for (int j = 0; j < BLOCK; j++) {
-      double x = sin_d[j] / cos_d[j];
-      if (!(cos_d[j] > 0.0 && fabs(x) <= SERIES_LIMIT))
-        out[j] = atan2(sin_d[j], cos_d[j]) / step[j];
-    }
+    for (int j = 0; j < BLOCK; j++)
+      if (!in_series(cos_d[j], sin_d[j] / cos_d[j])) out[j] = atan2(sin_d[j], cos_d[j]) / step[j];
 }
 
 /* Whole-body COM (3 lanes) [m] of a block: pelvis p0 (3 lanes) [m]; the joints' cosines and
@@ -442,9 +447,9 @@ EXPORT void gr_mb_momentum_ik(int n, double dt, const int* axes, const double* c
 EXPORT void gr_mb_zmp(int n, double dt, double weight, const double* com, const double* momentum,
                       double* zmp) {
   for (int s = 0; s < n; s++) {
-    double rate[6];
-    int after = s + 1 < n ? s + 1 : n - 1, before = s > 0 ? s - 1 : 0;
-    double step = (s == 0 || s == n - 1) ? dt : 2. * dt;
+    double rate[6], step;
+    int after, before;
+    neighbours(s, n, dt, &after, &before, &step);
     for (int a = 0; a < 6; a++)
       rate[a] = n < 2 ? 0.0 : (momentum[6 * after + a] - momentum[6 * before + a]) / step;
     double denominator = weight + rate[2];

@@ -12,38 +12,34 @@
 #define EXPORT
 #endif
 
-/* The closed-loop recursion of AXES axes at once (their dependency chains interleave; each
- * axis's floats are those of running it alone): axis i's reference[k * stride + i] [m] and
- * feedforward[i][k] for k < n, initial + 3 i = [c, c', c''], out + 3 n i = rows c [m],
- * c' [m/s], c'' [m/s^2]. params: dt [s], dt^2/2, dt^3/6, zmp lever z/g [s^2], G_I, G_x (3). */
-#define RUN(AXES)                                                                              \
-  static void run##AXES(int n, const double* reference, double* const* feedforward, int stride, \
-                        const double* params, const double* initial, double* out) {            \
-    const double dt = params[0], half_dt2 = params[1], sixth_dt3 = params[2];                  \
-    const double lever = params[3], g_i = params[4], g_c = params[5], g_v = params[6];         \
-    const double g_a = params[7];                                                              \
-    double c[AXES], v[AXES], a[AXES], error_sum[AXES];                                         \
-    for (int i = 0; i < AXES; ++i)                                                             \
-      c[i] = initial[3 * i], v[i] = initial[3 * i + 1], a[i] = initial[3 * i + 2],             \
-      error_sum[i] = 0.0;                                                                      \
-    for (int k = 0; k < n; ++k)                                                                \
-      for (int i = 0; i < AXES; ++i) {                                                         \
-        double* o = out + 3 * n * i;                                                           \
-        o[k] = c[i];                                                                           \
-        o[n + k] = v[i];                                                                       \
-        o[2 * n + k] = a[i];                                                                   \
-        error_sum[i] += c[i] - lever * a[i] - reference[k * stride + i];                       \
-        double jerk = -g_i * error_sum[i] - g_c * c[i] - g_v * v[i] - g_a * a[i]               \
-                      - feedforward[i][k];                                                     \
-        double c_next = c[i] + dt * v[i] + half_dt2 * a[i] + sixth_dt3 * jerk;                 \
-        double v_next = v[i] + dt * a[i] + half_dt2 * jerk;                                    \
-        a[i] = a[i] + dt * jerk;                                                               \
-        c[i] = c_next;                                                                         \
-        v[i] = v_next;                                                                         \
-      }                                                                                        \
-  }
-RUN(1)
-RUN(2)
+/* The closed-loop recursion of `together` (1 or 2) axes at once (their dependency chains
+ * interleave; each axis's floats are those of running it alone): axis i's
+ * reference[k * stride + i] [m] and feedforward[i][k] for k < n, initial + 3 i = [c, c', c''],
+ * out + 3 n i = rows c [m], c' [m/s], c'' [m/s^2]. params: dt [s], dt^2/2, dt^3/6, zmp lever
+ * z/g [s^2], G_I, G_x (3). Inlined with a constant `together`, so the axis loop unrolls. */
+static inline __attribute__((always_inline)) void run(
+    int together, int n, const double* reference, double* const* feedforward, int stride,
+    const double* params, const double* initial, double* out) {
+  const double dt = params[0], half_dt2 = params[1], sixth_dt3 = params[2], lever = params[3];
+  const double g_i = params[4], g_c = params[5], g_v = params[6], g_a = params[7];
+  double c[2], v[2], a[2], error_sum[2];
+  for (int i = 0; i < together; ++i)
+    c[i] = initial[3 * i], v[i] = initial[3 * i + 1], a[i] = initial[3 * i + 2], error_sum[i] = 0.0;
+  for (int k = 0; k < n; ++k)
+    for (int i = 0; i < together; ++i) {
+      double* o = out + 3 * n * i;
+      o[k] = c[i];
+      o[n + k] = v[i];
+      o[2 * n + k] = a[i];
+      error_sum[i] += c[i] - lever * a[i] - reference[k * stride + i];
+      double jerk = -g_i * error_sum[i] - g_c * c[i] - g_v * v[i] - g_a * a[i] - feedforward[i][k];
+      double c_next = c[i] + dt * v[i] + half_dt2 * a[i] + sixth_dt3 * jerk;
+      double v_next = v[i] + dt * a[i] + half_dt2 * jerk;
+      a[i] = a[i] + dt * jerk;
+      c[i] = c_next;
+      v[i] = v_next;
+    }
+}
 
 /* feedforward[k] = sum_{j < steps} gains[j] p[k + 1 + j] for k < n, each sum from 0 in the
  * order of j, with p the reference of one axis (reference[i * stride], i < n) continued by its
@@ -62,8 +58,8 @@ static inline __attribute__((always_inline)) void feedforward_of(
 }
 
 /* track for `axes` axes: reference (n, axes) row-major [m], the preview gains (steps), params
- * as run's, initial (axes, 3), out (axes, 3, n). Returns 0, or -1 when out of
- * memory (nothing written). */
+ * as run's, initial (axes, 3), out (axes, 3, n). Returns 0, or -1 when out of memory
+ * (nothing written). */
 EXPORT int gr_preview_track(int n, int axes, const double* reference, int steps,
                             const double* gains, const double* params, const double* initial,
                             double* out) {
@@ -80,9 +76,9 @@ EXPORT int gr_preview_track(int n, int axes, const double* reference, int steps,
     for (int i = 0; i < 1 + pair; ++i)
       feedforward_of(n, reference + axis + i, axes, steps, gains, padded, ff[i]);
     if (pair)
-      run2(n, reference + axis, ff, axes, params, initial + 3 * axis, out + 3 * n * axis);
+      run(2, n, reference + axis, ff, axes, params, initial + 3 * axis, out + 3 * n * axis);
     else
-      run1(n, reference + axis, ff, axes, params, initial + 3 * axis, out + 3 * n * axis);
+      run(1, n, reference + axis, ff, axes, params, initial + 3 * axis, out + 3 * n * axis);
   }
   free(padded);
   free(sums);

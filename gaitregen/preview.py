@@ -31,9 +31,9 @@ in the same order as the Python reference, so the same floats on every machine; 
 600 samples and two axes) where a C compiler is present; without one, it takes the feedforward
 from a numpy product (BLAS) and runs the recursion in the eigenbasis of ``F`` (four first-order
 recursions ``w(k+1) = lambda w(k) + g u(k)``, one ``scipy.signal.lfilter`` call each, in
-compiled code) instead of a Python loop over samples; it agrees with the plain-float recursion (``track(..., recursion=True)``, the reference) to a few
-1e-13 m for the patterns' references (tests/test_preview.py), the eigenvector matrix of ``F``
-having a condition number of about 2e4.
+compiled code) instead of a Python loop over samples; it agrees with the plain-float recursion
+(``track(..., recursion=True)``, the reference) to a few 1e-13 m for the patterns' references
+(tests/test_preview.py), the eigenvector matrix of ``F`` having a condition number of about 2e4.
 """
 
 from __future__ import annotations
