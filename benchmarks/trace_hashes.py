@@ -9,7 +9,9 @@ compare:
 
 ``--messages`` hashes the messages only (topic, log time, bytes), not the metadata: the
 scenario text as run and its file's path are in the metadata, so a new scenario key, or a
-checkout at another path, changes the file but not the messages.
+checkout at another path, changes the file but not the messages. ``--topics`` prints one
+message hash per topic (a change that should move one topic shows which ones it moved).
+``--set KEY=VALUE`` (repeatable) adds a scenario override to every run.
 
 Runs from any working directory; about 10 s on the compiled loop.
 """
@@ -35,29 +37,38 @@ RUNS = [
 ]
 
 
-def _message_digest(path: Path) -> str:
+def _message_digests(path: Path) -> dict[str, str]:
+    """SHA-256 of the messages of each topic, and of all of them ("*"), in file order."""
     from mcap.reader import make_reader
 
-    digest = hashlib.sha256()
+    digests = {"*": hashlib.sha256()}
     with open(path, "rb") as stream:
         for _, channel, message in make_reader(stream).iter_messages(log_time_order=False):
-            digest.update(channel.topic.encode())
-            digest.update(message.log_time.to_bytes(8, "little"))
-            digest.update(len(message.data).to_bytes(8, "little"))
-            digest.update(message.data)
-    return digest.hexdigest()
+            record = (channel.topic.encode() + message.log_time.to_bytes(8, "little")
+                      + len(message.data).to_bytes(8, "little") + message.data)
+            digests["*"].update(record)
+            digests.setdefault(channel.topic, hashlib.sha256()).update(record)
+    return {topic: digest.hexdigest() for topic, digest in digests.items()}
 
 
 def main() -> int:
-    messages_only = "--messages" in sys.argv[1:]
+    args = sys.argv[1:]
+    per_topic = "--topics" in args
+    messages_only = per_topic or "--messages" in args
+    extra = [args[i + 1] for i, a in enumerate(args) if a == "--set"]
     with tempfile.TemporaryDirectory() as tmp:
         for k, (name, overrides) in enumerate(RUNS):
             out = Path(tmp) / str(k)
+            overrides = [*overrides, *extra]
             summary = run_experiment(load_scenario(EXPERIMENTS / f"{name}.toml", overrides), out)
             trace = out / "trace.mcap"
-            digest = (_message_digest(trace) if messages_only
-                      else hashlib.sha256(trace.read_bytes()).hexdigest())
             label = " ".join([name, *overrides])
+            if per_topic:
+                for topic, digest in sorted(_message_digests(trace).items()):
+                    print(f"{digest}  {topic:15}  {label}", flush=True)
+                continue
+            digest = (_message_digests(trace)["*"] if messages_only
+                      else hashlib.sha256(trace.read_bytes()).hexdigest())
             print(f"{digest}  fell={summary['fell']!s:5}  {label}", flush=True)
     return 0
 

@@ -211,7 +211,7 @@ def bench_closed_loop(name: str = "push_stepping", repeats: int = CLOSED_LOOP_RE
     for the same simulated time, ``repeats`` times in turn; medians of the walls and of the
     per-repeat ratios (this shared machine drifts by tens of percent between runs)."""
     scenario = load_scenario(EXPERIMENTS / f"{name}.toml")
-    robot = Robot.load()
+    robot = Robot.load(config=scenario.robot)
     m = robot.mj_model
     runs = []
     for _ in range(repeats):
@@ -227,8 +227,7 @@ def bench_closed_loop(name: str = "push_stepping", repeats: int = CLOSED_LOOP_RE
         m.opt.timestep = scenario.sim.timestep
         d = mujoco.MjData(m)
         d.qpos[:] = robot.standing_qpos()
-        d.ctrl[:] = d.qpos[robot.actuator_qpos_adr]
-        d.act[:] = d.ctrl
+        robot.set_joint_positions(d, d.qpos[robot.link_qpos_adr])
         steps = round(sim_time / m.opt.timestep)
         started = time.perf_counter()
         for _ in range(steps):

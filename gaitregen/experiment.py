@@ -147,7 +147,7 @@ class Experiment:
         self.progress, self.reference_hook, self.state_hook = progress, reference_hook, state_hook
         self.wall_start = wallclock.perf_counter()
         self.compile_start = cbuild.compile_time()   # first-use C compilation: not in wall_time
-        self.robot = robot = Robot.load()
+        self.robot = robot = Robot.load(config=scenario.robot)
         apply_model_error(robot, scenario.model_error)   # the simulated robot only
         if scenario.estimator.model == "lumped":   # the controller's model: 7 masses
             self.robot = robot = lumped_robot(robot)
@@ -178,7 +178,8 @@ class Experiment:
         self.d = d = loop.d
         m = loop.m
         self.pelvis_id, self.foot_ids = robot.pelvis_body_id, robot.foot_body_id
-        bodies = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i) for i in range(1, m.nbody)]
+        bodies = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, i)
+                  for i in range(1, robot.robot_body_count + 1)]   # not the motor model's rotors
         self.n_ticks = math.floor(scenario.duration / timing.control_period + 1e-9)
         self.ref_every = timing.ticks_per_reference
         self.progress_every = max(1, round(PROGRESS_INTERVAL / timing.control_period))
@@ -466,7 +467,8 @@ def state_topics(joints: int, sensors: bool = False) -> list[tuple[str, dict]]:
                    "right_measured_in_sim": 3, "support": str, "left_force": 0,
                    "right_force": 0}),
         ("/controller", {"zmp_modified": 2, "pelvis_shift": 2, "com_error": 2}),
-        ("/joints", {"link_position": joints, "motor_position": joints, "spring_torque": joints}),
+        ("/joints", {"link_position": joints, "motor_position": joints, "spring_torque": joints,
+                     "motor_torque": joints}),
     ]
     if sensors:
         topics.append(("/sensors", dict(zip(SENSOR_FIELDS, (4, 4, joints, joints, 2, 2)))))
@@ -492,7 +494,8 @@ class _StateRecorder:
             ("/feet", "left_force"), ("/feet", "right_force"),
             ("/controller", "zmp_modified"), ("/controller", "pelvis_shift"),
             ("/controller", "com_error"), ("/joints", "link_position"),
-            ("/joints", "motor_position"), ("/joints", "spring_torque")]}
+            ("/joints", "motor_position"), ("/joints", "spring_torque"),
+            ("/joints", "motor_torque")]}
         self._sensor_slots = ([frame.slot("/sensors", field) for field in SENSOR_FIELDS]
                               if sensors else [])
         # /sensors' fields side by side in SENSOR_FIELDS' order (the frame's layout): the
@@ -537,14 +540,15 @@ class _StateRecorder:
             v[slot["/controller", "zmp_modified"]] = ref.zmp_reference_in_world
             v[slot["/controller", "pelvis_shift"]] = 0.0
             v[slot["/controller", "com_error"]] = state.com_error
-        s = d.sensordata
-        v[slot["/joints", "link_position"]] = s[robot.link_encoder_adr]
-        v[slot["/joints", "motor_position"]] = d.act
-        v[slot["/joints", "spring_torque"]] = s[robot.spring_torque_adr]
-        poses = self._poses   # every body but the world, on /tf (foxglove.FrameTransform), MuJoCo's
-        poses[:, :3] = d.xpos[1:]
-        poses[:, 3:6] = d.xquat[1:, 1:]
-        poses[:, 6] = d.xquat[1:, 0]
+        v[slot["/joints", "link_position"]] = d.sensordata[robot.link_encoder_adr]
+        v[slot["/joints", "motor_position"]] = robot.motor_positions(d)
+        v[slot["/joints", "spring_torque"]] = robot.spring_torques(d)
+        v[slot["/joints", "motor_torque"]] = d.actuator_force
+        poses = self._poses   # the robot's bodies, on /tf (foxglove.FrameTransform), MuJoCo's
+        end = robot.robot_body_count + 1
+        poses[:, :3] = d.xpos[1:end]
+        poses[:, 3:6] = d.xquat[1:end, 1:]
+        poses[:, 6] = d.xquat[1:end, 0]
         present = (True, True, True, True, measured, True, True, True)
         if self._sensors:   # the readings' fields, in SensorReadings' order
             if self._sensor_span is not None:

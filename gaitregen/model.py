@@ -49,9 +49,10 @@ def apply_model_error(robot: Robot, error) -> None:
 
     In this order: every body's mass and inertia times ``mass_scale``; the torso's mass plus
     ``torso_mass_offset`` [kg] (its inertia scaled with it) and its centre of mass moved by
-    ``torso_com_offset`` [m] (body frame); the SEA springs' stiffness (each position actuator's
-    kp, FACTS.md sec. 4) times ``stiffness_scale``; the floor's and soles' sliding friction set
-    to ``friction``. Then MuJoCo's derived constants are recomputed (mj_setConst). Nothing is
+    ``torso_com_offset`` [m] (body frame); the springs' stiffness times ``stiffness_scale``
+    (the servo model's position actuators' kp; the motor model's spring tendons, locked ones
+    included: gaitregen.actuation); the floor's and soles' sliding friction set to
+    ``friction``. Then MuJoCo's derived constants are recomputed (mj_setConst). Nothing is
     touched when ``error`` is the default. Raises ModelError if the torso's mass would not be
     positive."""
     if error.nominal:
@@ -74,6 +75,7 @@ def apply_model_error(robot: Robot, error) -> None:
         position = m.actuator_biastype == mujoco.mjtBias.mjBIAS_AFFINE
         m.actuator_gainprm[position, 0] *= error.stiffness_scale    # kp
         m.actuator_biasprm[position, 1] *= error.stiffness_scale    # -kp
+        m.tendon_stiffness[:] *= error.stiffness_scale              # the rotors' springs
     if error.friction != float(m.geom_friction[robot.floor_geom_id, 0]) or any(
             error.friction != float(m.geom_friction[robot.sole_geom_id[s], 0]) for s in SIDES):
         for geom in (robot.floor_geom_id, *robot.sole_geom_id.values()):
@@ -127,7 +129,8 @@ def lumped_robot(robot: Robot) -> Robot:
 
 
 def model_hash() -> str:
-    """SHA-256 of the robot and scene MJCF files, so a trace names the model it ran on."""
+    """SHA-256 of the robot and scene MJCF files, so a trace names the model it ran on (the
+    actuator variant it ran with is the scenario's ``[robot]``, in the trace's metadata)."""
     digest = hashlib.sha256()
     for path in (ROBOT_XML, SCENE_XML):
         digest.update(path.read_bytes())
@@ -154,19 +157,27 @@ def _id(m: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
     return i
 
 
-_SCENES: dict[tuple, mujoco.MjModel] = {}   # (path, its folder's files' mtime, size) -> model
+_SCENES: dict[tuple, mujoco.MjModel] = {}   # (path, files' mtime and size, variant) -> model
 
 
-def _compiled_scene(scene: Path) -> mujoco.MjModel:
-    """A copy of the scene's compiled MjModel, compiled once a process per version of the files
-    in its folder (a sweep's worker runs many cells: the MJCF compile is ~0.06 s, the copy
-    ~0.01 s). Each caller gets its own copy, so changing one changes no other run."""
+def _compiled_scene(scene: Path, actuator: str, springs: str) -> mujoco.MjModel:
+    """A copy of the scene's compiled MjModel with the actuator variant (gaitregen.actuation),
+    compiled once a process per version of the files in its folder (a sweep's worker runs many
+    cells: the MJCF compile is ~0.06 s, the copy ~0.01 s). Each caller gets its own copy, so
+    changing one changes no other run."""
+    from gaitregen import actuation
+
     scene = scene.resolve()
     stats = ((f.name, f.stat()) for f in scene.parent.iterdir() if f.is_file())
-    key = (str(scene), tuple(sorted((name, st.st_mtime_ns, st.st_size) for name, st in stats)))
+    key = (str(scene), tuple(sorted((name, st.st_mtime_ns, st.st_size) for name, st in stats)),
+           actuator, springs)
     if key not in _SCENES:
-        _SCENES.clear()
-        _SCENES[key] = setupcache.compiled_scene(scene)   # from an MJB memo on disk if any
+        if len(_SCENES) >= 4:   # the variants of one version of the files
+            _SCENES.clear()
+        # from an MJB memo on disk if any
+        _SCENES[key] = setupcache.compiled_scene(
+            scene, f"{actuator} {springs}".encode(), Path(actuation.__file__),
+            lambda: actuation.build_spec(scene, actuator, springs).compile())
     return copy.deepcopy(_SCENES[key])
 
 
@@ -174,15 +185,27 @@ def _compiled_scene(scene: Path) -> mujoco.MjModel:
 class Robot:
     """The MuJoCo scene and the Pinocchio robot model with every index the stack needs.
 
-    Index arrays are in actuator order (``actuator_names``): one SEA per actuated joint.
+    Index arrays are in actuator order (``actuator_names``): one series-elastic actuator per
+    actuated joint, named as its (link-side) joint. ``actuator`` and ``springs`` are the MuJoCo
+    model's variant (scenario ``[robot]``, gaitregen.actuation); the Pinocchio model is the
+    link-side robot of ``coman.xml`` whatever they are.
     """
 
     mj_model: mujoco.MjModel
     pin_model: pin.Model
+    actuator: str = "servo"
+    springs: str = "free"
 
     @classmethod
-    def load(cls, scene: Path = SCENE_XML, robot: Path = ROBOT_XML) -> Robot:
-        return cls(_compiled_scene(Path(scene)), pin.buildModelFromMJCF(str(robot)))
+    def load(cls, scene: Path = SCENE_XML, robot: Path = ROBOT_XML, config=None) -> Robot:
+        """The scene and the robot model; ``config``: the scenario's ``[robot]``
+        (gaitregen.scenario.RobotConfig), its defaults if None."""
+        if config is None:
+            from gaitregen.scenario import RobotConfig
+
+            config = RobotConfig()
+        return cls(_compiled_scene(Path(scene), config.actuator, config.springs),
+                   pin.buildModelFromMJCF(str(robot)), config.actuator, config.springs)
 
     # ---- MuJoCo lookups ----------------------------------------------------------------------
     @cached_property
@@ -191,15 +214,69 @@ class Robot:
         return tuple(m.actuator(i).name for i in range(m.nu))
 
     @cached_property
-    def actuator_qpos_adr(self) -> np.ndarray:
-        """qpos address of the joint each actuator drives."""
+    def link_qpos_adr(self) -> np.ndarray:
+        """qpos address of each actuator's (link-side) joint."""
         m = self.mj_model
+        return np.array([m.jnt_qposadr[_id(m, mujoco.mjtObj.mjOBJ_JOINT, j)]
+                         for j in self.actuator_names])
+
+    @cached_property
+    def link_dof_adr(self) -> np.ndarray:
+        m = self.mj_model
+        return np.array([m.jnt_dofadr[_id(m, mujoco.mjtObj.mjOBJ_JOINT, j)]
+                         for j in self.actuator_names])
+
+    @cached_property
+    def motor_qpos_adr(self) -> np.ndarray | None:
+        """qpos address of the joint each actuator drives: the rotor's of a joint with a spring
+        in the motor model, else the link's; None in the servo model, whose motor position is
+        its activation (``mjData.act``)."""
+        m = self.mj_model
+        if self.actuator == "servo":
+            return None
         return np.array([m.jnt_qposadr[m.actuator_trnid[i, 0]] for i in range(m.nu)])
 
     @cached_property
-    def actuator_dof_adr(self) -> np.ndarray:
+    def spring_stiffness(self) -> np.ndarray:
+        """[N m/rad] each actuator's spring between motor and link (the servo model's kp, the
+        motor model's tendon); 0 for a joint with the gearbox only in the motor model."""
         m = self.mj_model
-        return np.array([m.jnt_dofadr[m.actuator_trnid[i, 0]] for i in range(m.nu)])
+        if self.actuator == "servo":
+            return np.array(m.actuator_gainprm[:, 0])
+        stiffness = np.zeros(m.nu)
+        for i, joint in enumerate(self.actuator_names):
+            tendon = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TENDON, f"{joint}_spring")
+            if tendon >= 0:
+                stiffness[i] = m.tendon_stiffness[tendon]
+        return stiffness
+
+    def motor_positions(self, d: mujoco.MjData) -> np.ndarray:
+        """[rad] the motor side of each joint (actuator order), reflected to the joint."""
+        return np.array(d.act) if self.motor_qpos_adr is None else d.qpos[self.motor_qpos_adr]
+
+    def spring_torques(self, d: mujoco.MjData) -> np.ndarray:
+        """[N m] the torque each spring puts on its link, ``K (motor - link)``; a joint with the
+        gearbox only (the motor model's rigid joints) gets its motor's torque."""
+        link = d.qpos[self.link_qpos_adr]
+        torque = self.spring_stiffness * (self.motor_positions(d) - link)
+        return np.where(self.spring_stiffness > 0.0, torque, d.actuator_force)
+
+    def set_joint_positions(self, d: mujoco.MjData, q: np.ndarray) -> None:
+        """Put every joint, motor side and link side, at ``q`` [rad] (actuator order), springs
+        relaxed, and the commands there too (``ctrl``; the servo model's activation)."""
+        d.qpos[self.link_qpos_adr] = q
+        if self.motor_qpos_adr is not None:
+            d.qpos[self.motor_qpos_adr] = q
+        d.ctrl[:] = q
+        if self.mj_model.na:
+            d.act[:] = q
+
+    @cached_property
+    def robot_body_count(self) -> int:
+        """The robot's bodies are 1 .. this (MuJoCo ids): the motor model's rotors come after
+        them (gaitregen.actuation)."""
+        m = self.mj_model
+        return int(np.count_nonzero(m.body_rootid[1:] == self.pelvis_body_id))
 
     def actuator_index(self, joint: str) -> int:
         return self.actuator_names.index(joint)
@@ -213,10 +290,6 @@ class Robot:
     def link_encoder_adr(self) -> np.ndarray:
         """sensordata addresses of the link-side encoders, actuator order."""
         return np.array([_sensor_slice(self.mj_model, f"{j}_link").start for j in self.actuator_names])
-
-    @cached_property
-    def spring_torque_adr(self) -> np.ndarray:
-        return np.array([_sensor_slice(self.mj_model, f"{j}_spring").start for j in self.actuator_names])
 
     @cached_property
     def imu_quat_slice(self) -> slice:
@@ -288,8 +361,9 @@ class Robot:
         return np.array([pm.joints[pm.getJointId(j)].idx_q for j in self.actuator_names])
 
     def mj_to_pin_q(self, qpos: np.ndarray) -> np.ndarray:
-        """MuJoCo qpos [x y z, qw qx qy qz, joints] -> Pinocchio q [x y z, qx qy qz qw, joints]."""
-        q = np.array(qpos, dtype=float)
+        """MuJoCo qpos [x y z, qw qx qy qz, joints, (the motor model's rotors)] -> Pinocchio q
+        [x y z, qx qy qz qw, joints]: the link-side robot's, the rotors left out."""
+        q = np.array(qpos[:self.pin_model.nq], dtype=float)
         q[3:7] = qpos[[4, 5, 6, 3]]
         return q
 
@@ -304,7 +378,9 @@ class Robot:
         qpos = m.qpos0.copy()
         for side in SIDES:
             for suffix, angle in posture.items():
-                qpos[self.actuator_qpos_adr[self.actuator_index(_PREFIX[side] + suffix)]] = angle
+                qpos[self.link_qpos_adr[self.actuator_index(_PREFIX[side] + suffix)]] = angle
+        if self.motor_qpos_adr is not None:   # the rotors with their links: springs relaxed
+            qpos[self.motor_qpos_adr] = qpos[self.link_qpos_adr]
         d.qpos[:] = qpos
         mujoco.mj_kinematics(m, d)
         soles = [d.site(f"{s[0]}_sole").xpos for s in SIDES]

@@ -174,6 +174,10 @@ class Playback:
             raise TraceError(f"{data.path}: metadata joints.names: not in the model: "
                                  f"{', '.join(unknown)}")
         self._joint_qpos_adr = np.array([m.jnt_qposadr[m.joint(n).id] for n in names])
+        # the motor model's rotors (not drawn) from the motor positions, for a complete qpos
+        self._motors = None
+        if robot.motor_qpos_adr is not None and list(names) == list(robot.actuator_names):
+            self._motors = data.series("/joints", "motor_position")
         pelvis = robot.pelvis_body_id
         free = m.body_jntadr[pelvis]
         if free < 0 or m.jnt_type[free] != mujoco.mjtJoint.mjJNT_FREE:
@@ -193,6 +197,9 @@ class Playback:
     def qpos(self, time: float) -> np.ndarray:
         qpos = self.robot.mj_model.qpos0.copy()
         qpos[self._joint_qpos_adr] = self._joints.values[_latest(self._joints.time, time)]
+        if self._motors is not None:
+            qpos[self.robot.motor_qpos_adr] = self._motors.values[_latest(self._motors.time,
+                                                                          time)]
         free = slice(self._free_qpos_adr, self._free_qpos_adr + 7)
         if self._pose is not None:
             i = _latest(self._pose.time, time)

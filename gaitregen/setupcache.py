@@ -1,7 +1,8 @@
 """An on-disk memo of two deterministic set-up steps every run repeats (issue 11, start-up):
 
 * the scene's MJCF compile (~35 ms): the compiled model is saved as MJB, keyed by the content of
-  every file in the scene's folder and MuJoCo's version; loading it takes ~7 ms;
+  every file in the scene's folder, the actuator variant and the source of the module that
+  builds it (gaitregen/actuation.py), and MuJoCo's version; loading it takes ~7 ms;
 * the settle (:meth:`gaitregen.simulation.ClosedLoop.settle`, 1.5 s of heavily damped physics,
   ~50 ms): the MuJoCo integration state it ends in (``mjSTATE_INTEGRATION``: time, qpos, qvel,
   act, the constraint solver's warm start, ctrl, applied forces, ... -- what MuJoCo needs to
@@ -48,20 +49,24 @@ def model_bytes(m: mujoco.MjModel) -> bytes:
     return buffer.tobytes()
 
 
-def compiled_scene(scene: Path) -> mujoco.MjModel:
-    """``mujoco.MjModel.from_xml_path(scene)``, from the MJB memo when its key matches."""
+def compiled_scene(scene: Path, variant: bytes, builder: Path,
+                   build: Callable[[], mujoco.MjModel]) -> mujoco.MjModel:
+    """``build()``, the scene's model in the actuator ``variant``, from the MJB memo when its key
+    matches: the files of the scene's folder, ``variant`` and the text of ``builder``, the
+    module ``build`` comes from."""
     if not enabled():
-        return mujoco.MjModel.from_xml_path(str(scene))
+        return build()
     digest = hashlib.sha256(_VERSION + mujoco.__version__.encode() + str(scene).encode())
     for file in sorted(f for f in scene.parent.iterdir() if f.is_file()):
         digest.update(file.name.encode() + b"\0" + file.read_bytes())
+    digest.update(b"\0variant\0" + variant + b"\0" + builder.read_bytes())
     path = _directory() / f"scene_{digest.hexdigest()[:24]}.mjb"
     if path.exists():
         try:
             return mujoco.MjModel.from_binary_path(str(path))
         except Exception as error:  # noqa: BLE001 -- any unreadable MJB: compile, rewrite
             log.debug("setup cache: %s unreadable (%s); compiling", path, error)
-    model = mujoco.MjModel.from_xml_path(str(scene))
+    model = build()
     cbuild.write_atomically(path, lambda p: mujoco.mj_saveModel(model, str(p), None))
     return model
 

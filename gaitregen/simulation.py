@@ -272,9 +272,7 @@ class ClosedLoop:
         mujoco.mj_resetData(m, d)
         d.qpos[:3] = first.pelvis_in_world   # MuJoCo's world = the pattern's here (then drifts)
         d.qpos[3:7] = [1.0, 0.0, 0.0, 0.0]
-        d.qpos[self.robot.actuator_qpos_adr] = ctrl
-        d.ctrl[:] = ctrl
-        d.act[:] = ctrl
+        self.robot.set_joint_positions(d, ctrl)   # motor and link sides, springs relaxed
         mujoco.mj_forward(m, d)
         # The soles start exactly on the floor (ankle z = ankle height in the pattern).
 

@@ -173,6 +173,11 @@ CASES = {
                                              "push.0.duration", ("sim.control_period",)),
     "push force beyond the robot": Case(replace("force = 80.0", "force = 1e9"), "push.0.force",
                                         ("<= 3000.0 N",)),
+    # the robot's actuator variant
+    "unknown actuator model": Case(BASE + '\n[robot]\nactuator = "hydraulic"\n', "robot.actuator",
+                                   ("must be one of", "'motor'", "'servo'", "'hydraulic'")),
+    "--set unknown springs": Case(BASE, "robot.springs", ("must be one of", "'locked'"),
+                                  ("--set", "robot.springs=welded")),
     # values that make the run pointless or unbounded
     "duration in ms by mistake": Case(replace("duration = 10.0", "duration = 10000.0"),
                                       "duration", ("<= 3600.0 s",)),

@@ -20,7 +20,8 @@ from gaitregen.errors import GaitregenError
 from gaitregen.experiment import build_pattern, run_experiment
 from gaitregen.feedback import FeedbackGains
 from gaitregen.pattern import RunningPattern
-from gaitregen.scenario import SimConfig, load_scenario
+from gaitregen.model import Robot
+from gaitregen.scenario import RobotConfig, SimConfig, load_scenario
 from gaitregen.simulation import ClosedLoop, LoopTiming, SensorGuard
 from conftest import EXPERIMENTS, run_on_both_loops
 
@@ -51,9 +52,24 @@ def _difference(a, b) -> float:
     return float(np.max(np.abs(np.asarray(a, dtype=float) - np.asarray(b, dtype=float))))
 
 
+@pytest.fixture(scope="module")
+def servo_patterns():
+    """patterns() on the servo model (robot.actuator = "servo"), with its robot."""
+    servo = Robot.load(config=RobotConfig(actuator="servo", springs="free"))
+    scenario = load_scenario(f"{EXPERIMENTS}/walk.toml", ["duration=6"])
+    other = load_scenario(f"{EXPERIMENTS}/walk.toml", ["duration=6", "gait.step_width=0.16"])
+    return servo, (scenario, build_pattern(servo, scenario), build_pattern(servo, other))
+
+
 @pytest.mark.slow
+@pytest.mark.parametrize("actuator", ["motor", "servo"])
 @pytest.mark.parametrize("feedback", [True, False])
-def test_compiled_ticks_give_the_python_loops_commands(robot, patterns, feedback):
+def test_compiled_ticks_give_the_python_loops_commands(robot, patterns, servo_patterns, feedback,
+                                                       actuator):
+    """The default robot (the motor model: rotors behind springs) and the servo model."""
+    if actuator == "servo":
+        robot, patterns = servo_patterns
+    assert robot.actuator == actuator
     scenario, first, second = patterns
     python_loop, c_loop = _loop(robot, scenario, first, feedback), _loop(robot, scenario, first,
                                                                           feedback)
@@ -116,8 +132,10 @@ def test_advance_stops_at_a_push_and_at_a_foot_contact_change(robot, patterns):
 
 
 @pytest.mark.slow
-def test_both_backends_run_the_experiment_alike(tmp_path, monkeypatch):
-    scenario = load_scenario(f"{EXPERIMENTS}/com_feedback.toml", ["duration=6"])
+@pytest.mark.parametrize("actuator", ["motor", "servo"])
+def test_both_backends_run_the_experiment_alike(tmp_path, monkeypatch, actuator):
+    scenario = load_scenario(f"{EXPERIMENTS}/com_feedback.toml",
+                             ["duration=6", f"robot.actuator={actuator}"])
     a, b = run_on_both_loops(scenario, tmp_path, monkeypatch)
     assert len(a["steps"]) >= 3
     assert a["backends"]["loop"] == "python" and b["backends"]["loop"] == "compiled"
@@ -125,7 +143,7 @@ def test_both_backends_run_the_experiment_alike(tmp_path, monkeypatch):
     # the maxima cover every tick, not only those the Python loop sees (they differ at 1e-6)
     assert a["max_com_error"] == pytest.approx(b["max_com_error"], abs=2e-6)
     assert a["max_true_com_error"] == pytest.approx(b["max_true_com_error"], abs=2e-6)
-    assert a["max_com_error"] > 0.005
+    assert a["max_com_error"] > 0.003   # a run with an error to compare (4.5 mm on the motor model)
 
 
 def test_the_python_loop_is_chosen_by_environment_or_without_a_compiler(robot, patterns,

@@ -21,7 +21,7 @@ def mujoco_truth(robot, rng):
     m = robot.mj_model
     d = mujoco.MjData(m)
     qpos = robot.standing_qpos().copy()
-    joints = robot.actuator_qpos_adr
+    joints = robot.link_qpos_adr
     qpos[joints] += rng.normal(size=joints.size) * 0.05               # [rad]
     adr = m.jnt_qposadr[m.body_jntadr[robot.pelvis_body_id]]
     quat = np.array([1.0, 0.0, 0.0, 0.0]) + rng.normal(size=4) * 0.08

@@ -12,7 +12,7 @@ def test_scene_steps_two_seconds_without_warnings(robot):
     m = robot.mj_model
     d = mujoco.MjData(m)
     d.qpos[:] = robot.standing_qpos()
-    d.ctrl[:] = d.act[:] = d.qpos[robot.actuator_qpos_adr]
+    robot.set_joint_positions(d, d.qpos[robot.link_qpos_adr])
     for _ in range(round(2.0 / m.opt.timestep)):
         mujoco.mj_step(m, d)
     assert all(w.number == 0 for w in d.warning), [(i, w.number) for i, w in enumerate(d.warning)]

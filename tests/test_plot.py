@@ -66,8 +66,11 @@ def posture(robot, standing, t):
     pitch = 0.05 * math.sin(2.0 * math.pi * t)
     qpos[3:7] = [math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0]
     for joint in ("LKneeSag", "RKneeSag"):
-        qpos[robot.actuator_qpos_adr[robot.actuator_index(joint)]] += 0.2 * math.sin(
-            2.0 * math.pi * t)
+        i = robot.actuator_index(joint)
+        bend = 0.2 * math.sin(2.0 * math.pi * t)
+        qpos[robot.link_qpos_adr[i]] += bend
+        if robot.motor_qpos_adr is not None:   # the motor model's rotor: springs relaxed
+            qpos[robot.motor_qpos_adr[i]] += bend
     return qpos
 
 
@@ -77,7 +80,7 @@ def write_trace(path, *, duration=1.0, regeneration=True, name="synthetic", pose
     m = robot.mj_model
     d = mujoco.MjData(m)
     standing = robot.standing_qpos()
-    bodies = [m.body(i).name for i in range(1, m.nbody)]
+    bodies = [m.body(i).name for i in range(1, robot.robot_body_count + 1)]
     metadata = {
         "scenario": {"name": name, "toml": scenario_toml(
             name, duration, regeneration)},
@@ -111,13 +114,15 @@ def write_trace(path, *, duration=1.0, regeneration=True, name="synthetic", pose
                 "support": support(t), "left_force": 160.0, "right_force": 170.0})
             qpos = posture(robot, standing, t)
             qpos_at[t] = qpos
-            link = qpos[robot.actuator_qpos_adr]
+            link = qpos[robot.link_qpos_adr]
             trace.write("/joints", t, {"link_position": link, "motor_position": link,
-                                       "spring_torque": np.zeros_like(link)})
+                                       "spring_torque": np.zeros_like(link),
+                                       "motor_torque": np.zeros_like(link)})
             if poses:
                 d.qpos[:] = qpos
                 mujoco.mj_kinematics(m, d)
-                trace.write_body_poses(t, bodies, d.xpos[1:], d.xquat[1:])
+                n = len(bodies) + 1
+                trace.write_body_poses(t, bodies, d.xpos[1:n], d.xquat[1:n])
             if abs(t - PUSH[0]) < 1e-9:
                 trace.write("/push", t, {"event": "start", "force": PUSH[2], "body": "pelvis"})
             if abs(t - PUSH[1]) < 1e-9:
@@ -169,7 +174,7 @@ def test_trace_data_series_and_events(trace_path):
     assert push.active(0.25) and not push.active(0.3) and not push.active(0.1)
     assert [m["status"] for _, m in data.regenerations] == ["ok", "max_iterations"]
     poses = data.poses()
-    assert len(poses) == Robot.load().mj_model.nbody - 1
+    assert len(poses) == Robot.load().robot_body_count
     assert poses["Waist"].translation.shape == (100, 3)
 
 

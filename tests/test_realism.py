@@ -21,7 +21,7 @@ from gaitregen.errors import ScenarioError
 from gaitregen.experiment import build_pattern, run_experiment
 from gaitregen.model import Robot, apply_model_error
 from gaitregen.pattern import RunningPattern
-from gaitregen.scenario import ModelErrorConfig, SensorsConfig, load_scenario
+from gaitregen.scenario import ModelErrorConfig, RobotConfig, SensorsConfig, load_scenario
 from gaitregen.sensors import CHUNK_TICKS, SensorNoise, first_order_filter, quantise, row_layout
 from gaitregen.simulation import ClosedLoop, SensorGuard
 from gaitregen.trace import read_trace
@@ -122,14 +122,21 @@ def _loop(robot, overrides):
 
 
 @pytest.mark.slow
-def test_the_compiled_ticks_read_the_python_loops_noise_and_delay(robot):
+@pytest.mark.parametrize(("actuator", "ticks"), [("servo", 2500), ("motor", 1000)])
+def test_the_compiled_ticks_read_the_python_loops_noise_and_delay(actuator, ticks):
+    """``ticks`` [1 ms]: the motor model with the 3-tick delay shakes (the COM feedback's ZMP
+    stage through the delay: vertical foot forces with a standard deviation of ~100 N, against
+    ~5 N without the delay), and its contacts amplify the two loops' last-bit differences (the
+    largest qpos difference: 5e-15 at 0.3 s, 5e-12 at 1 s, 1e-9 at 1.5 s, 4e-7 at 2.5 s; the
+    servo model's stays under 2e-14); 1 s checks the ticks before that."""
+    robot = Robot.load(config=RobotConfig(actuator=actuator))
     overrides = ["sensors.noise=true", "controller.delay_ticks=3"]
     python_loop, c_loop = _loop(robot, overrides), _loop(robot, overrides)
     python = PythonTicks(python_loop, SensorGuard(python_loop.m, python_loop.d))
     fast = CompiledTicks(c_loop, SensorGuard(c_loop.m, c_loop.d))
     fast.set_checks((True, True), True, False)
     worst = {"force": 0.0, "other": 0.0}
-    for k in range(2500):
+    for k in range(ticks):
         assert python.advance(1, math.inf) == 1 and fast.advance(1, math.inf) == 1
         a, b = python.state, fast.state
         if k == 0:   # the same state: the same measured readings, to the bit
@@ -204,11 +211,13 @@ def test_noise_on_is_seeded_byte_for_byte_and_traced(tmp_path):
 
 
 # ---- model error ---------------------------------------------------------------------------
-def test_each_model_error_changes_the_simulated_model_only():
-    nominal = Robot.load()
+@pytest.mark.parametrize("actuator", ["servo", "motor"])
+def test_each_model_error_changes_the_simulated_model_only(actuator):
+    config = RobotConfig(actuator=actuator)
+    nominal = Robot.load(config=config)
     error = ModelErrorConfig(torso_mass_offset=2.0, torso_com_offset=(0.01, -0.02, 0.03),
                              mass_scale=1.1, stiffness_scale=0.8, friction=0.6)
-    robot = Robot.load()
+    robot = Robot.load(config=config)
     pin_inertias = [(i.mass, i.lever.copy()) for i in robot.pin_model.inertias]
     apply_model_error(robot, error)
     m, m0, torso = robot.mj_model, nominal.mj_model, robot.torso_body_id
@@ -217,9 +226,15 @@ def test_each_model_error_changes_the_simulated_model_only():
     assert m.body_mass[torso] == pytest.approx(1.1 * m0.body_mass[torso] + 2.0)
     assert np.allclose(m.body_ipos[torso], m0.body_ipos[torso] + [0.01, -0.02, 0.03])
     assert robot.total_mass == pytest.approx(1.1 * nominal.total_mass + 2.0)
-    assert np.allclose(m.actuator_gainprm[:, 0], 0.8 * m0.actuator_gainprm[:, 0])
-    assert np.allclose(m.actuator_biasprm[:, 1], 0.8 * m0.actuator_biasprm[:, 1])
-    assert np.allclose(m.actuator_biasprm[:, 2], m0.actuator_biasprm[:, 2])   # damping kept
+    if actuator == "servo":   # the springs are the position actuators' kp
+        assert np.allclose(m.actuator_gainprm[:, 0], 0.8 * m0.actuator_gainprm[:, 0])
+        assert np.allclose(m.actuator_biasprm[:, 1], 0.8 * m0.actuator_biasprm[:, 1])
+        assert np.allclose(m.actuator_biasprm[:, 2], m0.actuator_biasprm[:, 2])   # damping kept
+    else:                     # the springs are the rotors' tendons; the motors are unchanged
+        assert m.ntendon == 14
+        assert np.allclose(m.tendon_stiffness, 0.8 * m0.tendon_stiffness)
+        assert np.array_equal(m.actuator_gainprm, m0.actuator_gainprm)
+        assert np.allclose(robot.spring_stiffness, 0.8 * nominal.spring_stiffness)
     for geom in (robot.floor_geom_id, *robot.sole_geom_id.values()):
         assert m.geom_friction[geom, 0] == 0.6
     # the controller's model (Pinocchio, built from the MJCF) is untouched

@@ -41,7 +41,7 @@ def write_frame(trace, i):
     t = i * 0.01
     trace.write("/com/true", t, {"position": [0.001 * i, 0.0, 0.5], "velocity": [0.1, 0.0, 0.0]})
     trace.write("/joints", t, {"link_position": [0.01 * i] * 12, "motor_position": [0.0] * 12,
-                               "spring_torque": [1.0] * 12})
+                               "spring_torque": [1.0] * 12, "motor_torque": [1.0] * 12})
     trace.write_body_poses(t, BODIES, np.full((3, 3), 0.001 * i), np.tile([1.0, 0, 0, 0], (3, 1)))
 
 

@@ -66,7 +66,7 @@ def test_fit_pelvis_pose_recovers_a_known_pose(robot):
     m = robot.mj_model
     d = mujoco.MjData(m)
     qpos = robot.standing_qpos()
-    qpos[robot.actuator_qpos_adr[robot.actuator_index("LHipLat")]] = 0.15
+    qpos[robot.link_qpos_adr[robot.actuator_index("LHipLat")]] = 0.15
     qpos[0:3] = [0.3, -0.2, 0.45]
     axis, angle = np.array([0.3, 1.0, 0.2]) / np.linalg.norm([0.3, 1.0, 0.2]), 0.4
     qpos[3:7] = np.r_[math.cos(angle / 2), math.sin(angle / 2) * axis]

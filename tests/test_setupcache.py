@@ -3,11 +3,13 @@ computes, a changed model or parameter is a miss, a bad file is ignored."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
 
-from gaitregen import setupcache
+from gaitregen import actuation, setupcache
 from gaitregen.model import SCENE_XML
 
 
@@ -21,12 +23,22 @@ def _files(tmp_path, pattern):
     return sorted((tmp_path / "cache" / "setup").glob(pattern))
 
 
+def _scene(actuator="servo", springs="free"):
+    """The scene in one actuator variant, through the memo (as gaitregen.model loads it)."""
+    return setupcache.compiled_scene(
+        SCENE_XML, f"{actuator} {springs}".encode(), Path(actuation.__file__),
+        lambda: actuation.build_spec(SCENE_XML, actuator, springs).compile())
+
+
 def test_the_scene_from_the_memo_is_the_compiled_scene(tmp_path):
-    compiled = setupcache.compiled_scene(SCENE_XML)
+    compiled = _scene()
     assert len(_files(tmp_path, "scene_*.mjb")) == 1
-    loaded = setupcache.compiled_scene(SCENE_XML)
+    loaded = _scene()
     assert setupcache.model_bytes(loaded) == setupcache.model_bytes(compiled)
     assert loaded is not compiled
+    motor = _scene("motor", "locked")            # another variant: its own memo file
+    assert len(_files(tmp_path, "scene_*.mjb")) == 2 and motor.nv > compiled.nv
+    assert setupcache.model_bytes(_scene("motor", "locked")) == setupcache.model_bytes(motor)
 
 
 def _settled(m, steps, calls):
@@ -68,10 +80,10 @@ def test_a_bad_memo_file_is_recomputed_and_rewritten(tmp_path):
     path.write_bytes(b"not a numpy file")
     assert np.array_equal(_settled(m, 100, calls), first) and calls == [100, 100]
     assert np.array_equal(np.load(path), first)
-    setupcache.compiled_scene(SCENE_XML)
+    _scene()
     (scene,) = _files(tmp_path, "scene_*.mjb")
     scene.write_bytes(b"truncated")
-    assert setupcache.model_bytes(setupcache.compiled_scene(SCENE_XML)) == \
+    assert setupcache.model_bytes(_scene()) == \
         setupcache.model_bytes(mujoco.MjModel.from_xml_path(str(SCENE_XML)))
 
 
@@ -81,5 +93,5 @@ def test_switched_off_it_writes_nothing(tmp_path, monkeypatch):
     calls = []
     _settled(m, 50, calls)
     _settled(m, 50, calls)
-    setupcache.compiled_scene(SCENE_XML)
+    _scene()
     assert calls == [50, 50] and not (tmp_path / "cache" / "setup").exists()

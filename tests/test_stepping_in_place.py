@@ -61,13 +61,14 @@ def _errors(rows, support, corrected=False):
                      for _, phase, error, feet in rows if phase == support])
 
 
-# [m] per axis (x, y, z). Measured in this run (seed 0): |mean| (1.27, 0.03, 0.87) mm in single
-# support, (1.97, 0.84, 0.54) mm in double; max |error| (2.51, 1.41, 1.02) mm and (3.83, 2.99,
-# 0.83) mm. Bounds: 1.5 times the measured value, at least 0.5 mm, rounded up to 0.1 mm.
-MEAN_BOUND = {"single": [0.0020, 0.0005, 0.0014], "double": [0.0030, 0.0013, 0.0009]}
-MAX_BOUND = {"single": [0.0038, 0.0022, 0.0016], "double": [0.0058, 0.0045, 0.0013]}
-# [m] the error less the reference feet's offset: measured max (0.06, 0.21, 0.04) mm single,
-# (0.08, 0.27, 0.04) mm double; bound 0.5 mm (about twice the largest), a tenth of MAX_BOUND's x.
+# [m] per axis (x, y, z). Measured in this run (seed 0, the default robot: motor model, springs
+# locked): |mean| (0.28, 1.69, 0.85) mm in single support, (0.16, 1.77, 0.57) mm in double; max
+# |error| (1.01, 3.66, 0.88) mm and (1.40, 4.05, 0.82) mm. Bounds: 1.5 times the measured value,
+# at least 0.5 mm, rounded up to 0.1 mm.
+MEAN_BOUND = {"single": [0.0005, 0.0026, 0.0013], "double": [0.0005, 0.0027, 0.0009]}
+MAX_BOUND = {"single": [0.0016, 0.0055, 0.0014], "double": [0.0021, 0.0061, 0.0013]}
+# [m] the error less the reference feet's offset: measured max (0.005, 0.24, 0.014) mm single,
+# (0.011, 0.27, 0.010) mm double; bound 0.5 mm (about twice the largest).
 RESIDUAL_BOUND = 0.0005
 
 
@@ -75,9 +76,8 @@ RESIDUAL_BOUND = 0.0005
 def test_com_estimate_bias_against_the_true_com(estimate_and_truth, support):
     """The estimate minus MuJoCo's COM, per support phase, over BIAS_RUN s: its mean (the bias)
     and its largest value within MEAN_BOUND / MAX_BOUND (measured values beside them). Most of it
-    is in x and grows while stepping (about 1 mm/s over 12 s): the feet creep backward, and the
-    estimator, which places the COM from the *reference* ankles (paper Sec. III-A), cannot see
-    it (next test)."""
+    is lateral (y): the feet land off their references, and the estimator, which places the COM
+    from the *reference* ankles (paper Sec. III-A), cannot see it (next test)."""
     errors = _errors(estimate_and_truth, support)
     assert len(errors) > 100, "too few samples in this support phase"
     mean, worst = errors.mean(axis=0), np.abs(errors).max(axis=0)

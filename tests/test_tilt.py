@@ -29,7 +29,7 @@ def standing_truth(robot):
     mujoco.mju_mat2Quat(imu, (d.xmat[robot.pelvis_body_id].reshape(3, 3)
                               @ robot.imu_in_pelvis).ravel())
     ankles = np.array([d.xpos[robot.foot_body_id[s]] for s in ("left", "right")])
-    return imu, d.qpos[robot.actuator_qpos_adr].copy(), ankles
+    return imu, d.qpos[robot.link_qpos_adr].copy(), ankles
 
 
 def rotation(axis, angle):

@@ -181,7 +181,8 @@ def test_numpy_values_are_written(tmp_path):
     with TraceWriter(path, {}) as trace:
         trace.write("/joints", np.float64(0.5), {"link_position": np.arange(3.0),
                                                  "motor_position": np.zeros(3, np.float32),
-                                                 "spring_torque": [np.float32(1.5)] * 3})
+                                                 "spring_torque": [np.float32(1.5)] * 3,
+                                                 "motor_torque": [2.0] * 3})
         trace.write("/regeneration", 0.5, {**REGENERATION, "iterations": np.int64(5),
                                            "T": np.array([0.4, 0.9, 1.0])})
         trace.write_body_poses(0.5, tuple(BODIES), *(a.tolist() for a in body_poses(0)))
@@ -587,7 +588,8 @@ _FRAME_TOPICS = [
     ("/zmp/measured", {"position": 2}),
     ("/feet", {"left_reference": 3, "right_reference": 3, "left_measured_in_sim": 3,
                "right_measured_in_sim": 3, "support": str, "left_force": 0, "right_force": 0}),
-    ("/joints", {"link_position": 23, "motor_position": 23, "spring_torque": 23}),
+    ("/joints", {"link_position": 23, "motor_position": 23, "spring_torque": 23,
+                 "motor_torque": 23}),
 ]
 
 

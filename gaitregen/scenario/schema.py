@@ -513,6 +513,34 @@ class SensorsConfig:
     )
 
 
+ACTUATOR_CHOICES = ("motor", "servo")   # gaitregen.actuation.ACTUATORS
+SPRING_CHOICES = ("free", "locked")     # gaitregen.actuation.SPRINGS
+
+
+@dataclass(frozen=True, kw_only=True)
+class RobotConfig:
+    """The simulated robot's actuators (gaitregen.actuation; models/coman_mjcf/README.md
+    "Actuation"). The controller's model is the link-side robot whatever these are."""
+
+    actuator: str = param(
+        "motor", "",
+        "'motor': COMAN's drive, a rotor with the reflected motor and gearbox inertia, the spring "
+        "between rotor and link, a DC motor with back-EMF and the 40 V supply's voltage limit and "
+        "a position loop with the COMAN Robotran model's gains; 'servo': a position actuator with "
+        "a 5 ms lag whose kp is the spring, no rotor (the model of earlier results, kept to "
+        "reproduce them)",
+        choices=ACTUATOR_CHOICES,
+    )
+    springs: str = param(
+        "locked", "",
+        "'locked': the lower body's springs (hip, knee and ankle pitch, waist pitch and yaw) "
+        "locked to the gearbox's 8,400 N m/rad, as the paper's experiments (Sec. IV: 'we "
+        "partially locked the elastic elements of the lower body actuators'); 'free': every "
+        "spring as designed (395.46 N m/rad)",
+        choices=SPRING_CHOICES,
+    )
+
+
 ESTIMATOR_MODELS = ("exact", "lumped")
 TILT_CORRECTIONS = ("none", "kinematic")   # gaitregen.estimator.TILT_CORRECTIONS
 
@@ -692,6 +720,7 @@ class Scenario:
     controller: ControllerConfig  # [controller] is required (SPEC)
     regeneration: RegenerationConfig = field(default_factory=RegenerationConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
     fall: FallConfig = field(default_factory=FallConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)

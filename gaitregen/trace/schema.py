@@ -182,8 +182,15 @@ TOPIC_SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
         "joint states; the joint order is the metadata record 'joints', key 'names' "
         "(a JSON array of names)",
         link_position=_vector(None, "link-side joint positions [rad]"),
-        motor_position=_vector(None, "motor-side joint positions [rad]"),
-        spring_torque=_vector(None, "spring torques [N m]"),
+        motor_position=_vector(None, "motor-side joint positions, reflected to the joint [rad] "
+                                     "(robot.actuator 'motor': the rotor's; 'servo': the "
+                                     "position actuator's lagged activation)"),
+        spring_torque=_vector(None, "spring torques on the links, K (motor - link) [N m]; a "
+                                    "joint with the gearbox only ('motor' model) has its motor "
+                                    "torque here"),
+        motor_torque=_vector(None, "the actuators' torques [N m] ('motor': the DC motor's on the "
+                                   "rotor, reflected to the joint; 'servo': the position "
+                                   "actuator's, its damping and 50 N m clamp included)"),
     ),
     "/sensors": _record(
         "gaitregen.Sensors",
