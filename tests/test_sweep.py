@@ -165,6 +165,18 @@ def test_results_columns_types_and_values(local_sweep):
         assert r["max_com_error"] == summary["max_com_error"]
 
 
+def test_results_name_the_code_that_made_them(local_sweep):
+    import gaitregen
+    from gaitregen import provenance
+    from gaitregen.sweep.results import read_results
+
+    _, meta = read_results(local_sweep)
+    assert meta["gaitregen"] == gaitregen.__version__
+    assert meta["commit"] == provenance.commit() and meta["commits"] == [meta["commit"]]
+    if meta["commit"] is not None:   # a git checkout: 40 hex digits, maybe "-dirty"
+        assert len(meta["commit"].removesuffix("-dirty")) == 40
+
+
 def test_row_matches_a_plain_run(local_sweep, tmp_path):
     from gaitregen.experiment import run_experiment
     from gaitregen.scenario import load_scenario

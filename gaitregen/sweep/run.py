@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from gaitregen import provenance
 from gaitregen.sweep.columns import RESULTS_FILE, RUNS_SUBDIR
 from gaitregen.sweep.envelope import ENVELOPE_MD, ENVELOPE_PNG, write_envelope
 from gaitregen.sweep.grid import (
@@ -66,7 +67,9 @@ def prepare(scenario_path: str | os.PathLike[str], grids: Sequence[str],
                 "scenario_sha256": hashlib.sha256(text.encode()).hexdigest(),
                 "sets": list(sets), "grid_keys": [a.key for a in axes],
                 "variants": {v.name: [f"{k}={t}" for k, t in v.overrides]
-                             for v in parsed_variants}}
+                             for v in parsed_variants},
+                **provenance.stamp()}   # the code that runs these cells
+    metadata["commits"] = [metadata["commit"]]    # and, resumed, every one that added cells
     schema = results_schema(cells)
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
@@ -76,6 +79,7 @@ def prepare(scenario_path: str | os.PathLike[str], grids: Sequence[str],
         schema = widen_schema(schema, table.schema)
         check_resume(out_dir / RESULTS_FILE, meta, table, schema, metadata)
         metadata["variants"] = {**meta.get("variants", {}), **metadata["variants"]}
+        metadata["commits"] = list(dict.fromkeys([*meta.get("commits", []), metadata["commit"]]))
         metadata["grid_keys"] = sorted(set(meta.get("grid_keys", [])) | set(metadata["grid_keys"]),
                                        key=(meta.get("grid_keys", []) + metadata["grid_keys"]).index)
     elif out_dir.is_dir():
