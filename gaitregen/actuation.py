@@ -94,7 +94,8 @@ ARM_SPRING_STIFFNESS = 120.0
 """[N m/rad] the arms' springs, shoulder pitch and roll and elbow (init_actuator_model.c line 68:
 ``Actuator_KKs[R_SH_SAG] = 120``)."""
 ARM_SPRING_DAMPING = 0.198
-"""[N m s/rad] their damping (init_actuator_model.c, the arms' ``Actuator_DDs``)."""
+"""[N m s/rad] their damping (init_actuator_model.c line 131:
+``Actuator_DDs[R_SH_SAG] = 0.198``)."""
 
 LOWER_BODY_SPRINGS = ("HipSag", "KneeSag", "AnkSag", "WaistSag", "WaistYaw")
 """Joint name endings of the lower body's springs: hip, knee and ankle pitch of each leg and the

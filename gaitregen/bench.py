@@ -10,6 +10,9 @@
   constant controls) for the same simulated time, in the same process; three times, medians.
 * ``sweep``: ``gaitregen sweep``'s per-cell overhead over warm in-process runs and its 2-job
   scaling (:func:`bench_sweep`).
+* ``actuators``: ``push_stepping``'s whole run on the servo and on the motor model
+  (``[robot] actuator``), interleaved pairs, and each model's bare physics
+  (:func:`bench_actuators`).
 
 * ``startup``: ``gaitregen run`` of ``com_feedback`` in fresh subprocesses, the wall time from
   starting the command to its first tick (the CLI's "first tick" debug line on stderr, timed as it
@@ -248,6 +251,63 @@ def bench_closed_loop(name: str = "push_stepping", repeats: int = CLOSED_LOOP_RE
             "physics_wall_times": [round(run[1], 4) for run in runs]}
 
 
+# --- actuators: the motor model's cost against the servo model's ---------------------------
+ACTUATOR_REPEATS = 5   # interleaved servo/motor pairs; the median of the per-pair ratios reported
+
+
+def _physics_wall(robot: Robot, sim_time: float, timestep: float) -> float:
+    """[s] wall time of the bare physics (``mj_step``, constant controls) of ``robot`` standing,
+    for ``sim_time`` [s]."""
+    m = robot.mj_model
+    m.opt.timestep = timestep
+    d = mujoco.MjData(m)
+    d.qpos[:] = robot.standing_qpos()
+    robot.set_joint_positions(d, d.qpos[robot.link_qpos_adr])
+    started = time.perf_counter()
+    for _ in range(round(sim_time / timestep)):
+        mujoco.mj_step(m, d)
+    return time.perf_counter() - started
+
+
+def bench_actuators(name: str = "push_stepping", repeats: int = ACTUATOR_REPEATS,
+                    duration: float | None = None) -> dict:
+    """The scenario's whole run with ``robot.actuator = "servo"`` and ``"motor"`` (the springs
+    as the scenario has them), ``repeats`` pairs in turn, each followed by its model's bare
+    physics for the same simulated time: the real-time factors, and the median of the pairs'
+    ratios motor / servo (the motor model's rotors cost physics; the tick is the same).
+    ``duration`` [s]: the scenario's, or this."""
+    from gaitregen.scenario import RobotConfig
+
+    extra = [] if duration is None else [f"duration={duration}"]
+    scenarios = {a: load_scenario(EXPERIMENTS / f"{name}.toml", [f"robot.actuator={a}", *extra])
+                 for a in ("servo", "motor")}
+    robots = {a: Robot.load(config=RobotConfig(actuator=a, springs=s.robot.springs))
+              for a, s in scenarios.items()}
+    loop = {"servo": [], "motor": []}
+    physics = {"servo": [], "motor": []}
+    fell = {}
+    for _ in range(repeats):
+        for actuator, scenario in scenarios.items():
+            with tempfile.TemporaryDirectory() as out:
+                started = time.perf_counter()
+                summary = run_experiment(scenario, Path(out))
+                wall = time.perf_counter() - started
+            loop[actuator].append(summary["sim_time"] / wall)
+            fell[actuator] = summary["fell"]
+            physics[actuator].append(summary["sim_time"] / _physics_wall(
+                robots[actuator], summary["sim_time"], scenario.sim.timestep))
+    ratios = [m / s for s, m in zip(loop["servo"], loop["motor"])]
+    physics_ratios = [m / s for s, m in zip(physics["servo"], physics["motor"])]
+    return {"scenario": name, "springs": scenarios["motor"].robot.springs, "repeats": repeats,
+            "realtime_factor_servo": float(np.median(loop["servo"])),
+            "realtime_factor_motor": float(np.median(loop["motor"])),
+            "ratio": float(np.median(ratios)), "ratios": [round(r, 4) for r in ratios],
+            "physics_realtime_factor_servo": float(np.median(physics["servo"])),
+            "physics_realtime_factor_motor": float(np.median(physics["motor"])),
+            "physics_ratio": float(np.median(physics_ratios)),
+            "nv": {a: int(r.mj_model.nv) for a, r in robots.items()}, "fell": fell}
+
+
 # --- noise: what sensors.noise = true costs the closed loop (issue 14) ----------------------
 NOISE_REPEATS = 5      # interleaved off/on pairs; the median of the per-pair ratios reported
 NOISE_DURATION = 10.0  # [s] simulated per run
@@ -371,6 +431,10 @@ def run_bench(parts=("solver", "regeneration", "closed_loop"), progress=None) ->
         if progress:
             progress("sweep: warm in-process runs, then 1 and 2 worker processes")
         result["sweep"] = bench_sweep()
+    if "actuators" in parts:
+        if progress:
+            progress("closed loop on the servo and the motor model")
+        result["actuators"] = bench_actuators()
     if "noise" in parts:
         if progress:
             progress("closed loop with sensor noise off and on")
@@ -411,6 +475,15 @@ def format_table(result: dict) -> str:
                      f"{c['overhead_ratio']:.2f}"
                      + (f" (set-up {c['setup_time']:.2f} s; after it {c['ticks_only_overhead_ratio']:.2f})"
                         if "setup_time" in c else ""))
+    a = result.get("actuators")
+    if a:
+        lines.append(f"actuators {a['scenario']} (springs {a['springs']}, {a['repeats']} "
+                     f"servo/motor pairs): closed loop {a['realtime_factor_servo']:.1f}x -> "
+                     f"{a['realtime_factor_motor']:.1f}x real time, motor/servo "
+                     f"{a['ratio']:.2f} (goal >= 0.7); physics alone "
+                     f"{a['physics_realtime_factor_servo']:.1f}x -> "
+                     f"{a['physics_realtime_factor_motor']:.1f}x ({a['physics_ratio']:.2f}; "
+                     f"nv {a['nv']['servo']} -> {a['nv']['motor']})")
     n = result.get("noise")
     if n:
         lines.append(f"sensor noise {n['scenario']} ({n['sim_time']:.0f} s simulated, {n['repeats']} "

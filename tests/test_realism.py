@@ -370,6 +370,16 @@ def test_the_noise_cost_bench_times_both_ways_in_pairs():
     assert "sensor noise com_feedback" in format_table({"noise": result})
 
 
+def test_the_actuator_bench_times_both_models_in_pairs():
+    from gaitregen.bench import bench_actuators, format_table
+
+    result = bench_actuators("com_feedback", repeats=2, duration=0.3)
+    assert len(result["ratios"]) == 2 and result["nv"] == {"servo": 29, "motor": 43}
+    assert result["ratio"] == pytest.approx(float(np.median(result["ratios"])), abs=1e-4)
+    assert result["realtime_factor_motor"] > 0.0 and result["physics_realtime_factor_servo"] > 0.0
+    assert "actuators com_feedback" in format_table({"actuators": result})
+
+
 def test_noise_on_same_seed_same_messages_other_seed_other_messages_quickly(tmp_path):
     # the fast inner loop's version of the slow test above: 0.3 s runs
     def run(name, seed):

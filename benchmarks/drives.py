@@ -1,0 +1,69 @@
+"""The paper's three experiments on the four robot drives (``[robot]`` actuator x springs), seed 0:
+each with its switch on and off (IV-A the COM feedback, IV-B and IV-C the regeneration). Writes
+``results/drives.json``: per run the outcome, fall time and reason, the steps' measured and planned
+durations, the pushes, the regenerations used, the largest COM error, with the commit and the
+settings that made it. ``benchmarks/results_pages.py`` makes experiments/README.md's table from it.
+
+    python benchmarks/drives.py [--out results/drives.json]
+
+About 24 runs of 20-30 s simulated: ~1 min on 2 cores.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import tempfile
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DRIVES = [("motor", "locked"), ("motor", "free"), ("servo", "locked"), ("servo", "free")]
+EXPERIMENTS = [("com_feedback", "controller.feedback"), ("push_stepping", "controller.regeneration"),
+               ("push_walking", "controller.regeneration")]
+
+
+def _run(job: tuple[str, str, str, str, bool]) -> dict:
+    from gaitregen.experiment import run_experiment
+    from gaitregen.scenario import load_scenario
+
+    actuator, springs, name, switch, on = job
+    overrides = [f"robot.actuator={actuator}", f"robot.springs={springs}",
+                 f"{switch}={str(on).lower()}"]
+    scenario = load_scenario(ROOT / "experiments" / f"{name}.toml", overrides)
+    with tempfile.TemporaryDirectory() as out:
+        s = run_experiment(scenario, Path(out) / "run")
+    return {"actuator": actuator, "springs": springs, "experiment": name, "switch": switch,
+            "on": on, "overrides": overrides, "fell": s["fell"], "fall_time": s["fall_time"],
+            "fall_reason": s["fall_reason"], "sim_time": s["sim_time"],
+            "planned_steps": s["planned_steps"],
+            "steps": [{"index": st["index"], "duration": st["duration"],
+                       "planned_duration": st["planned_duration"]} for st in s["steps"]],
+            "pushes": [{"step": p.get("step"), "start": p["start"]} for p in s["pushes"]],
+            "regenerations": len(s["regenerations"]),
+            "successful_regenerations": sum(r["status"].startswith("ok")
+                                            for r in s["regenerations"]),
+            "max_com_error": s["max_com_error"], "seed": s["seed"]}
+
+
+def main() -> int:
+    from gaitregen import provenance
+
+    args = sys.argv[1:]
+    out = Path(args[args.index("--out") + 1]) if "--out" in args else ROOT / "results" / "drives.json"
+    jobs = [(a, s, name, switch, on) for a, s in DRIVES for name, switch in EXPERIMENTS
+            for on in (True, False)]
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        runs = list(pool.map(_run, jobs))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"what": "the paper's three experiments on the four drives, seed 0",
+                               "made_by": "benchmarks/drives.py", **provenance.stamp(),
+                               "runs": runs}, indent=1) + "\n")
+    for r in runs:
+        print(f"{r['actuator']:5} {r['springs']:6} {r['experiment']:13} "
+              f"{'on ' if r['on'] else 'off'} fell={r['fell']!s:5} {r['fall_time']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
