@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
-# The push envelope that ships (issue 12, "The envelope that ships"), measured with gaitregen
-# sweep: both push scenarios, one 0.1 s push, toward the stance foot at phases 0.1-0.7 and
-# swing-side, forward and backward at phases 0.3 and 0.6, forces 40-150 N in 5 N steps, for
-# every step-adjustment method and regeneration off. Results in runs/envelope-*/ (envelope.md,
-# envelope.png, results.parquet); a killed sweep resumes with the same command.
-# About 3,600 cells: ~40-60 min on 2 cores. benchmarks/envelope_table.py makes the README tables.
+# The push envelope that ships (experiments/README.md "The push envelope"), measured with
+# gaitregen sweep: both push scenarios, one 0.1 s push, toward the stance foot at phases 0.1-0.7
+# and swing-side, forward and backward at phases 0.3 and 0.6, forces 40-150 N in 5 N steps, for
+# every step-adjustment method and regeneration off. Results in $RUNS/envelope-*/ (envelope.md,
+# envelope.png, results.parquet; RUNS=results for the shipped ones); a killed sweep resumes with
+# the same command. 3,588 cells: ~20-40 min on 2 cores. benchmarks/results_pages.py makes the
+# README tables from results/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 G=${GAITREGEN:-.venv/bin/gaitregen}
+RUNS=${RUNS:-runs}   # RUNS=results: the sweeps that ship (benchmarks/results_pages.py)
 JOBS=${JOBS:-2}
 VARIANTS=(
   --variant off=controller.regeneration=false
@@ -23,9 +25,9 @@ WALKING=(experiments/push_walking.toml --set duration=13)
 FORCES=push.0.force=40:150:5
 for what in stepping walking; do
   if [ "$what" = stepping ]; then S=("${STEPPING[@]}"); else S=("${WALKING[@]}"); fi
-  "$G" sweep "${S[@]}" --jobs "$JOBS" --out "runs/envelope-$what-stance" \
+  "$G" sweep "${S[@]}" --jobs "$JOBS" --out "$RUNS/envelope-$what-stance" \
       --grid push.0.phase=0.1:0.7:0.1 --grid "$FORCES" "${VARIANTS[@]}"
-  "$G" sweep "${S[@]}" --jobs "$JOBS" --out "runs/envelope-$what-other" \
+  "$G" sweep "${S[@]}" --jobs "$JOBS" --out "$RUNS/envelope-$what-other" \
       --grid push.0.direction=swing,forward,backward --grid push.0.phase=0.3,0.6 \
       --grid "$FORCES" "${VARIANTS[@]}"
 done

@@ -41,8 +41,9 @@ def _cell(value: tuple[float | None, bool, bool]) -> str:
     return f"{'≥' if top else ''}{best:g}{'*' if dip else ''}"
 
 
-def main() -> int:
-    runs = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("runs")
+def markdown(runs: Path) -> str:
+    """The tables of the sweeps ``runs/envelope-{stepping,walking}-{stance,other}``."""
+    out: list[str] = []
     for scenario in ("stepping", "walking"):
         groups: dict = defaultdict(list)
         for part in ("stance", "other"):
@@ -55,15 +56,15 @@ def main() -> int:
         if not groups:
             continue
         variants = [v for v in VARIANTS if any(k[2] == v for k in groups)]
-        print(f"\n#### push_{scenario}\n")
-        print("| direction | phase | " + " | ".join(variants) + " |")
-        print("|---|---|" + "---|" * len(variants))
+        out.append(f"\n#### push_{scenario}\n")
+        out.append("| direction | phase | " + " | ".join(variants) + " |")
+        out.append("|---|---|" + "---|" * len(variants))
         keys = sorted({(d, p) for d, p, _ in groups}, key=lambda k: (k[0] != "stance", k))
         for direction, phase in keys:
             cells = [_cell(_largest(groups[(direction, phase, v)])) for v in variants]
-            print(f"| {direction} | {phase:g} | " + " | ".join(cells) + " |")
-        print("\nToward the stance foot, phases 0.3-0.7: mean largest survived force [N]; cells"
-              " (phase/force) that fell where off survived:\n")
+            out.append(f"| {direction} | {phase:g} | " + " | ".join(cells) + " |")
+        out.append("\nToward the stance foot, phases 0.3-0.7: mean largest survived force [N]; "
+                   "cells (phase/force) that fell where off survived:\n")
         for v in variants:
             bests, worse = [], []
             for (direction, phase, variant), rows in groups.items():
@@ -75,9 +76,14 @@ def main() -> int:
                 worse += [f"{phase:g}/{r['push.0.force']:g}" for r in rows
                           if r["fell"] and off.get(r["push.0.force"]) is False]
             mean = sum(bests) / len(bests) if bests else float("nan")
-            print(f"- {v}: {mean:.1f} N; worse than off in {len(worse)} cells"
-                  + (f" ({', '.join(sorted(worse)[:12])}{', ...' if len(worse) > 12 else ''})"
-                     if worse else ""))
+            out.append(f"- {v}: {mean:.1f} N; worse than off in {len(worse)} cells"
+                       + (f" ({', '.join(sorted(worse)[:12])}{', ...' if len(worse) > 12 else ''})"
+                          if worse else ""))
+    return "\n".join(out).strip() + "\n"
+
+
+def main() -> int:
+    print(markdown(Path(sys.argv[1]) if len(sys.argv) > 1 else Path("runs")), end="")
     return 0
 
 

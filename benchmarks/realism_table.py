@@ -1,7 +1,7 @@
 """The tables and the figure of experiments/README.md "Sensors, model error and delay" from
 benchmarks/realism_sweep.sh's results (runs/realism-*/results.parquet).
 
-    python benchmarks/realism_table.py [--runs runs] [--figure docs/figures/realism/robustness.png]
+    python benchmarks/realism_table.py [--runs runs] [--figure results/robustness.png]
 
 Prints two markdown tables: the nominal survival rates (no model error) and the robustness
 sweep's (one model-error axis at a time, the nominal value taken from the nominal sweep).
@@ -173,7 +173,7 @@ def figure(table: dict, path: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=Path, default=Path("runs"))
-    parser.add_argument("--figure", type=Path, default=Path("docs/figures/realism/robustness.png"))
+    parser.add_argument("--figure", type=Path, default=Path("results/robustness.png"))
     args = parser.parse_args()
     print(nominal_table(args.runs))
     table = robustness(args.runs)
