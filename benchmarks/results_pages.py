@@ -72,22 +72,37 @@ def _pushed_steps(run: dict) -> str:
 
 def drives_markdown(path: Path = RESULTS / "drives.json") -> str:
     data = json.loads(path.read_text())
-    runs = {(r["actuator"], r["springs"], r["experiment"], r["on"]): r for r in data["runs"]}
+    runs = {(r["actuator"], r["springs"], r["experiment"], r["on"], r["method"]): r
+            for r in data["runs"]}
     head = "| experiment | switch | paper | " + " | ".join(DRIVE_LABELS[d] for d in DRIVES) + " |"
     lines = [f"Seed 0, {_provenance(data)}, `benchmarks/drives.py` (`results/drives.json`).", "",
              head, "|---|---|---|" + "---|" * len(DRIVES)]
     for name, label in EXPERIMENT_LABELS.items():
-        for on in (True, False):
-            cells = [_outcome(runs[(a, s, name, on)]) for a, s in DRIVES]
-            lines.append(f"| {label} | {'on' if on else 'off'} | {PAPER[(name, on)]} | "
-                         + " | ".join(cells) + " |")
+        rows = [(True, "on", PAPER[(name, True)]), (False, "off", PAPER[(name, False)])]
+        if name != "com_feedback":
+            rows.insert(1, (True, "on, `kryczka2015_sole`", "–"))
+        for on, switch, paper in rows:
+            method = _method(name, on, switch)
+            cells = [_outcome(runs[(a, s, name, on, method)]) for a, s in DRIVES]
+            lines.append(f"| {label} | {switch} | {paper} | " + " | ".join(cells) + " |")
     lines += ["", "Measured durations [s] of each pushed step and the next, regeneration on "
               "(the paper's Figs. 7-8; T_ref = 1 s):", "",
-              "| drive | `push_stepping` | `push_walking` |", "|---|---|---|"]
+              "| drive | method | `push_stepping` | `push_walking` |", "|---|---|---|---|"]
     for a, s in DRIVES:
-        lines.append(f"| {DRIVE_LABELS[(a, s)]} | {_pushed_steps(runs[(a, s, 'push_stepping', True)])}"
-                     f" | {_pushed_steps(runs[(a, s, 'push_walking', True)])} |")
+        for method in ("kryczka2015", "kryczka2015_sole"):
+            lines.append(f"| {DRIVE_LABELS[(a, s)]} | `{method}` | "
+                         f"{_pushed_steps(runs[(a, s, 'push_stepping', True, method)])} | "
+                         f"{_pushed_steps(runs[(a, s, 'push_walking', True, method)])} |")
     return "\n".join(lines) + "\n"
+
+
+def _method(name: str, on: bool, switch: str) -> str:
+    """The summary's method of a drives run: "off" without its switch's regeneration."""
+    if name == "com_feedback":
+        return "off"   # no regeneration in IV-A
+    if not on:
+        return "off"
+    return "kryczka2015_sole" if "sole" in switch else "kryczka2015"
 
 
 def _sweep_provenance(names: list[str]) -> str:
