@@ -28,8 +28,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import envelope_table  # noqa: E402 -- the benchmarks' own modules, beside this file
-import realism_table  # noqa: E402
+import envelope_table  # the benchmarks' own modules, beside this file
+import realism_table
 
 RESULTS = ROOT / "results"
 README = ROOT / "experiments" / "README.md"
@@ -85,8 +85,8 @@ def drives_markdown(path: Path = RESULTS / "drives.json") -> str:
             method = _method(name, on, switch)
             cells = [_outcome(runs[(a, s, name, on, method)]) for a, s in DRIVES]
             lines.append(f"| {label} | {switch} | {paper} | " + " | ".join(cells) + " |")
-    lines += ["", "Measured durations [s] of each pushed step and the next, regeneration on "
-              "(the paper's Figs. 7-8; T_ref = 1 s):", "",
+    lines += ["", ("Measured durations [s] of each pushed step and the next, regeneration on "
+                   "(the paper's Figs. 7-8; T_ref = 1 s):"), "",
               "| drive | method | `push_stepping` | `push_walking` |", "|---|---|---|---|"]
     for a, s in DRIVES:
         for method in ("kryczka2015", "kryczka2015_sole"):
@@ -136,7 +136,7 @@ SECTIONS = {"drives": drives_markdown, "envelope": envelope_markdown,
 
 
 def _pattern(name: str) -> re.Pattern:
-    return re.compile(rf"(<!-- results:{name} -->\n)(.*?)(<!-- /results:{name} -->)", re.S)
+    return re.compile(rf"(<!-- results:{name} -->\n)(.*?)(<!-- /results:{name} -->)", re.DOTALL)
 
 
 def rendered(text: str) -> str:

@@ -540,10 +540,11 @@ class _StateRecorder:
             v[slot["/controller", "zmp_modified"]] = ref.zmp_reference_in_world
             v[slot["/controller", "pelvis_shift"]] = 0.0
             v[slot["/controller", "com_error"]] = state.com_error
-        v[slot["/joints", "link_position"]] = d.sensordata[robot.link_encoder_adr]
-        v[slot["/joints", "motor_position"]] = robot.motor_positions(d)
-        v[slot["/joints", "spring_torque"]] = robot.spring_torques(d)
-        v[slot["/joints", "motor_torque"]] = d.actuator_force
+        link, motor, spring, torque = robot.joint_readings(d)   # at the sensors' instant
+        v[slot["/joints", "link_position"]] = link
+        v[slot["/joints", "motor_position"]] = motor
+        v[slot["/joints", "spring_torque"]] = spring
+        v[slot["/joints", "motor_torque"]] = torque
         poses = self._poses   # the robot's bodies, on /tf (foxglove.FrameTransform), MuJoCo's
         end = robot.robot_body_count + 1
         poses[:, :3] = d.xpos[1:end]

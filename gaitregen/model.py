@@ -250,16 +250,36 @@ class Robot:
                 stiffness[i] = m.tendon_stiffness[tendon]
         return stiffness
 
-    def motor_positions(self, d: mujoco.MjData) -> np.ndarray:
-        """[rad] the motor side of each joint (actuator order), reflected to the joint."""
-        return np.array(d.act) if self.motor_qpos_adr is None else d.qpos[self.motor_qpos_adr]
+    @cached_property
+    def motor_encoder_adr(self) -> np.ndarray | None:
+        """sensordata addresses of the motor side's encoders, actuator order: the rotors'
+        (``<joint>_motor``) in the motor model, the link's for a joint with the gearbox only;
+        None in the servo model (no motor encoder: its motor position is the activation)."""
+        if self.actuator == "servo":
+            return None
+        m = self.mj_model
+        return np.array([_sensor_slice(m, f"{j}_motor").start
+                         if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, f"{j}_motor") >= 0
+                         else _sensor_slice(m, f"{j}_link").start for j in self.actuator_names])
 
-    def spring_torques(self, d: mujoco.MjData) -> np.ndarray:
-        """[N m] the torque each spring puts on its link, ``K (motor - link)``; a joint with the
-        gearbox only (the motor model's rigid joints) gets its motor's torque."""
-        link = d.qpos[self.link_qpos_adr]
-        torque = self.spring_stiffness * (self.motor_positions(d) - link)
-        return np.where(self.spring_stiffness > 0.0, torque, d.actuator_force)
+    def joint_readings(self, d: mujoco.MjData) -> tuple[np.ndarray, ...]:
+        """(link position [rad], motor position [rad], spring torque [N m], motor torque [N m])
+        of every joint, actuator order, all at the instant of ``d.sensordata`` (the start of the
+        last physics step): the link encoders; the motor side (the rotors' encoders; in the servo
+        model its activation then, ``ctrl - timeconst act_dot``, which its exact first-order
+        filter makes the activation the step started from); the springs' torques on the links,
+        ``K (motor - link)``, a joint with the gearbox only (the motor model's rigid joints)
+        with its motor's torque; and the actuators' torques (``actuator_force``)."""
+        s = d.sensordata
+        link = s[self.link_encoder_adr]
+        if self.motor_encoder_adr is not None:
+            motor = s[self.motor_encoder_adr]
+        else:
+            motor = d.ctrl - self.mj_model.actuator_dynprm[:, 0] * d.act_dot
+        torque = np.array(d.actuator_force)
+        stiffness = self.spring_stiffness
+        spring = np.where(stiffness > 0.0, stiffness * (motor - link), torque)
+        return link, motor, spring, torque
 
     def set_joint_positions(self, d: mujoco.MjData, q: np.ndarray) -> None:
         """Put every joint, motor side and link side, at ``q`` [rad] (actuator order), springs

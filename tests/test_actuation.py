@@ -177,9 +177,34 @@ def test_the_joints_read_out_motor_link_spring_and_motor_torque():
     knee = robot.actuator_index(KNEE)
     d.qpos[robot.motor_qpos_adr[knee]] += 0.01
     mujoco.mj_forward(m, d)
-    assert robot.motor_positions(d)[knee] == pytest.approx(q[knee] + 0.01)
-    torques = robot.spring_torques(d)
+    link, motor, torques, motor_torque = robot.joint_readings(d)
+    assert link[knee] == pytest.approx(q[knee]) and motor[knee] == pytest.approx(q[knee] + 0.01)
     assert torques[knee] == pytest.approx(395.46 * 0.01)
     rigid = robot.actuator_index("LHipLat")         # no spring: its motor's torque
-    assert torques[rigid] == d.actuator_force[rigid]
-    assert not math.isclose(d.actuator_force[knee], torques[knee])
+    assert motor[rigid] == link[rigid] and torques[rigid] == d.actuator_force[rigid]
+    assert not math.isclose(motor_torque[knee], torques[knee])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("actuator", ["motor", "servo"])
+def test_the_joints_topic_holds_both_sides_the_spring_and_the_motor(tmp_path, actuator):
+    from gaitregen.experiment import run_experiment
+    from gaitregen.scenario import load_scenario
+    from gaitregen.trace import read_trace
+    from conftest import EXPERIMENTS
+
+    scenario = load_scenario(EXPERIMENTS / "com_feedback.toml",
+                             ["duration=1.5", f"robot.actuator={actuator}"])
+    run_experiment(scenario, tmp_path / "run")
+    robot = Robot.load(config=scenario.robot)
+    stiffness = robot.spring_stiffness
+    springs = stiffness > 0.0
+    _, last = read_trace(tmp_path / "run" / "trace.mcap")["/joints"][-1]
+    link, motor = np.array(last["link_position"]), np.array(last["motor_position"])
+    spring, torque = np.array(last["spring_torque"]), np.array(last["motor_torque"])
+    np.testing.assert_allclose(spring[springs], (stiffness * (motor - link))[springs],
+                               rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(spring[~springs], torque[~springs])   # gearbox only: the motor
+    knee = robot.actuator_index(KNEE)
+    assert abs(spring[knee]) > 5.0                     # [N m] the standing knee carries load
+    assert not np.allclose(spring[springs], torque[springs])   # the motor's torque is its own

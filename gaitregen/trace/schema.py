@@ -179,8 +179,8 @@ TOPIC_SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
     ),
     "/joints": _record(
         "gaitregen.Joints",
-        "joint states; the joint order is the metadata record 'joints', key 'names' "
-        "(a JSON array of names)",
+        "joint states at the sensors' instant (gaitregen.model.Robot.joint_readings); the joint "
+        "order is the metadata record 'joints', key 'names' (a JSON array of names)",
         link_position=_vector(None, "link-side joint positions [rad]"),
         motor_position=_vector(None, "motor-side joint positions, reflected to the joint [rad] "
                                      "(robot.actuator 'motor': the rotor's; 'servo': the "
