@@ -10,7 +10,8 @@
 # sweep resumes with the same command.
 # About 560 cells of ~3 s (push) and ~5 s (com_feedback) each: ~35 min on one core.
 #   diagnosis: both push scenarios, regeneration on, one sensor group's noise off at a time
-#            (WHAT=diagnosis only; 80 cells), and every magnitude at a tenth (20 cells);
+#            (WHAT=diagnosis only; 80 cells), the swing-foot placement off (20 cells), and every
+#            magnitude at a tenth (20 cells);
 #   sole:    the nominal and robustness sweeps of the push scenarios with the always-feasible
 #            kryczka2015_sole (WHAT=sole only; 280 cells);
 #   noise_off: the robustness axes with the noise off, one run a cell (the seed then changes
@@ -53,6 +54,11 @@ if [ "$WHAT" = diagnosis ]; then
         --variant imu_off=sensors.imu_orientation_noise=0,sensors.gyro_noise_density=0,sensors.gyro_bias=0,sensors.gyro_bias_walk=0 \
         --variant encoders_off=sensors.encoder_noise=0,sensors.encoder_quantum=0 \
         --variant feet_off=sensors.force_noise=0,sensors.force_offset=0,sensors.torque_noise=0,sensors.torque_offset=0
+    # the swing-foot placement off: the path by which the IMU's and the stance encoders' noise
+    # reaches the swing leg's commands every tick
+    "$G" sweep "experiments/$s.toml" "${NOISE[@]}" --out "$RUNS/realism-$s-swing" \
+        --set controller.regeneration=true --set regeneration.method=kryczka2015 \
+        --variant swing_off=controller.swing_foot_feedback=false
     # every magnitude a tenth of its default: does the outcome depend on the noise's size?
     "$G" sweep "experiments/$s.toml" "${NOISE[@]}" --out "$RUNS/realism-$s-tenth" \
         --set controller.regeneration=true --set regeneration.method=kryczka2015 \

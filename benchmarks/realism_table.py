@@ -68,7 +68,8 @@ DIAGNOSIS = {"": "every sensor's noise on (the nominal sweep)",
              "imu_off": "IMU off (white part, rate noise, bias and its walk 0)",
              "encoders_off": "encoders off (noise and quantisation 0)",
              "feet_off": "foot force/torque off (noise and offsets 0)",
-             "tenth": "every magnitude a tenth of its default"}
+             "tenth": "every magnitude a tenth of its default",
+             "swing_off": "every sensor's noise on, swing-foot placement off"}
 
 
 def diagnosis_table(runs: Path) -> str:
@@ -79,6 +80,8 @@ def diagnosis_table(runs: Path) -> str:
         for scenario in SCENARIOS:
             if variant == "tenth":
                 rows = _rows(runs / f"realism-{scenario}-tenth")
+            elif variant == "swing_off":
+                rows = _rows(runs / f"realism-{scenario}-swing")
             elif variant:
                 rows = [r for r in _rows(runs / f"realism-{scenario}-diagnosis")
                         if r["variant"] == variant]

@@ -119,16 +119,21 @@ def _sweep_provenance(names: list[str]) -> str:
 def envelope_markdown() -> str:
     names = sorted(p.parent.name for p in RESULTS.glob("envelope-*/results.parquet"))
     return (f"Made on commit {_sweep_provenance(names)} by `benchmarks/envelope.sh` "
-            f"(`results/{{{','.join(n.removeprefix('envelope-') for n in names)}}}`"
-            f" under `envelope-`).\n\n" + envelope_table.markdown(RESULTS))
+            f"({len(names)} sweeps, `results/envelope-*/`).\n\n" + envelope_table.markdown(RESULTS))
 
 
 def realism_markdown() -> str:
     names = sorted(p.parent.name for p in RESULTS.glob("realism-*/results.parquet"))
     table = realism_table.robustness(RESULTS)
+    parts = [realism_table.nominal_table(RESULTS), realism_table.robustness_table(table)]
+    if any(RESULTS.glob("realism-*-diagnosis")):
+        parts.append("Which sensor, or which path, the falls come from (regeneration on, "
+                     "`kryczka2015`):\n\n" + realism_table.diagnosis_table(RESULTS))
+    if any(RESULTS.glob("realism-quiet-*")):
+        parts.append("The same model errors with the noise off, one run a cell: the fall time "
+                     "[s], or – for none:\n\n" + realism_table.quiet_table(RESULTS))
     return (f"Made on commit {_sweep_provenance(names)} by `benchmarks/realism_sweep.sh` "
-            f"(`results/realism-*`).\n\n" + realism_table.nominal_table(RESULTS) + "\n\n"
-            + realism_table.robustness_table(table) + "\n")
+            f"(`results/realism-*`).\n\n" + "\n\n".join(parts) + "\n")
 
 
 SECTIONS = {"drives": drives_markdown, "envelope": envelope_markdown,

@@ -24,7 +24,7 @@ toe, which the ankle holds (:func:`sagittal_capture_room`, :meth:`Regenerator._p
 and re-plans the sagittal step only when there is such a part (the sagittal references kept
 otherwise, :meth:`Regenerator._sagittal_active`): the compliant robot's phase-locked +-13 mm
 sagittal error is no divergence; ``"sole_always"`` re-plans it at every regeneration, ``"raw"``
-keeps the paper's estimate (experiments/README.md "Sagittal re-planning").
+keeps the paper's estimate (experiments/README.md "The step-adjustment methods").
 
 A regenerated plan ends standing after ``EXTRA_STEPS`` commanded steps (the paper's safety rule);
 when it is about to run out while the commanded gait goes on, a ``"horizon"`` regeneration
@@ -98,7 +98,7 @@ SAGITTAL_COP_MARGIN = 0.0  # [m] sole length kept back at toe and heel: none, me
 #                   heel edge: push_stepping, backward at phase 0.6, 65 N survived with the
 #                   deviation down to -73 mm, 70 N fell after -110 mm; at 0.3, 85 N survived at
 #                   -63 mm, 90 N fell after -78 mm; push_walking 0.6: 85 N at -74 mm survived, 90 N
-#                   fell after -118 mm (seed 0, experiments/README.md "Sagittal re-planning"). The
+#                   fell after -118 mm (seed 0, the servo model with free springs). The
 #                   ordinary phase-locked deviation of the unpushed runs (seed 0, regeneration off,
 #                   t > 2 s) spans -29..+35 mm (com_feedback), -35..+40 mm (walk 0.04 m/s),
 #                   -48..+46 mm (walk 0.1 m/s): 22 mm inside the heel edge at worst
@@ -453,7 +453,7 @@ class Regenerator:
         deviation, excess) [m] from :meth:`_planned_com`); inside it the sagittal references
         are kept as with ``sagittal = false`` (the ankle holds the sagittal state, and the
         point-foot LIP's sagittal terms would re-plan the step length for the lateral re-timing
-        alone: measured, experiments/README.md "Sagittal re-planning"). ``"sole_always"`` and
+        alone: measured on the servo model with free springs). ``"sole_always"`` and
         ``"raw"``: whenever ``sagittal`` is on."""
         if not self.config.sagittal:
             return False

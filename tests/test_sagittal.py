@@ -1,10 +1,10 @@
-"""Sagittal re-planning on the compliant robot (issue 13, last part): the trigger and the LIP
+"""Sagittal re-planning: the trigger and the LIP
 see the sagittal DCM deviation beyond what the stance sole holds
 (``regeneration.sagittal_deviation = "sole"``, gaitregen/regeneration.py), not the raw estimate.
 
 The unpushed closed-loop checks are in tests/test_stepping_in_place.py (com_feedback) and here
-(walking at 0.1 m/s, the largest ordinary sagittal error measured); the push limits are in
-experiments/README.md "Sagittal re-planning".
+(walking at 0.1 m/s, the largest ordinary sagittal error measured); the push envelope is in
+experiments/README.md "The push envelope".
 """
 
 from __future__ import annotations

@@ -131,7 +131,7 @@ def test_unpushed_stepping_with_regeneration_is_left_alone(tmp_path_factory):
     all in 30 s. With ``"raw"`` (the paper's position error) this failed as a strict xfail: the
     ordinary +-13 mm sagittal error passed the 0.01 m trigger at 3.66 s, 14 com_error
     regenerations switched the pattern (steps 3-11 re-planned to 0.31-1.19 s) and the robot fell
-    at 9.16 s (experiments/README.md "Sagittal re-planning")."""
+    at 9.16 s (measured on the servo model with free springs)."""
     scenario, summary = _unpushed(tmp_path_factory)
     assert scenario.regeneration.sagittal and scenario.regeneration.sagittal_deviation == "sole"
     _check_left_alone(scenario, summary)
