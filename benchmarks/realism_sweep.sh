@@ -18,7 +18,9 @@
 #            nothing), regeneration off / kryczka2015 / kryczka2015_sole (WHAT=noise_off only;
 #            78 cells).
 # benchmarks/results_pages.py makes the README tables and results/robustness.png from results/.
-# WHAT=nominal, robustness, diagnosis, sole or noise_off runs one part only; SEEDS=0:4:1 for fewer seeds.
+#   servo:   the nominal sweeps on the servo model with free springs (WHAT=servo only; 80 cells).
+# WHAT=nominal, robustness, diagnosis, sole, noise_off or servo runs one part only; SEEDS=0:4:1
+# for fewer seeds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 G=${GAITREGEN:-.venv/bin/gaitregen}
@@ -79,6 +81,17 @@ if [ "$WHAT" = sole ]; then
         "${SOLE[@]}" --grid model_error.stiffness_scale=0.7,0.85,1.15,1.3
     "$G" sweep "experiments/$s.toml" "${NOISE[@]}" --out "$RUNS/realism-$s-delay-sole" \
         "${SOLE[@]}" --grid controller.delay_ticks=1:5:1
+  done
+fi
+if [ "$WHAT" = servo ]; then
+  # the nominal rates on the servo model with free springs, the model of earlier results
+  SERVO=(--set robot.actuator=servo --set robot.springs=free)
+  "$G" sweep experiments/com_feedback.toml "${NOISE[@]}" "${SERVO[@]}" \
+      --out "$RUNS/servo-realism-com_feedback" \
+      --variant on=controller.feedback=true --variant off=controller.feedback=false
+  for s in push_stepping push_walking; do
+    "$G" sweep "experiments/$s.toml" "${NOISE[@]}" "${SERVO[@]}" --out "$RUNS/servo-realism-$s" \
+        "${REGEN[@]}" --variant sole=controller.regeneration=true,regeneration.method=kryczka2015_sole
   done
 fi
 if [ "$WHAT" = noise_off ]; then

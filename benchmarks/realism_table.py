@@ -41,13 +41,13 @@ def _times(rows: list[dict]) -> str:
     return "–" if not t else (f"{t[0]:.2f}" if len(t) == 1 else f"{t[0]:.2f}–{t[-1]:.2f}")
 
 
-def nominal_table(runs: Path) -> str:
+def nominal_table(runs: Path, prefix: str = "realism-") -> str:
     lines = ["| scenario | switch | seeds | no fall | fall times [s] | regenerations used |",
              "|---|---|---|---|---|---|"]
     for scenario, variants in (("com_feedback", ("on", "off")),
                                ("push_stepping", ("on", "sole", "off")),
                                ("push_walking", ("on", "sole", "off"))):
-        rows = _rows(runs / f"realism-{scenario}")
+        rows = _rows(runs / f"{prefix}{scenario}")
         switch = "feedback" if scenario == "com_feedback" else "regeneration"
         for v in variants:
             sel = [r for r in rows if r["variant"] == v]

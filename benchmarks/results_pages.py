@@ -123,9 +123,13 @@ def envelope_markdown() -> str:
 
 
 def realism_markdown() -> str:
-    names = sorted(p.parent.name for p in RESULTS.glob("realism-*/results.parquet"))
+    names = sorted(p.parent.name for p in RESULTS.glob("*realism-*/results.parquet"))
     table = realism_table.robustness(RESULTS)
     parts = [realism_table.nominal_table(RESULTS), realism_table.robustness_table(table)]
+    if any(RESULTS.glob("servo-realism-*")):
+        parts.insert(1, "The nominal rates on the servo model with free springs (the model of "
+                        "earlier results), for comparison:\n\n"
+                        + realism_table.nominal_table(RESULTS, prefix="servo-realism-"))
     if any(RESULTS.glob("realism-*-diagnosis")):
         parts.append("Which sensor, or which path, the falls come from (regeneration on, "
                      "`kryczka2015`):\n\n" + realism_table.diagnosis_table(RESULTS))
@@ -133,7 +137,7 @@ def realism_markdown() -> str:
         parts.append("The same model errors with the noise off, one run a cell: the fall time "
                      "[s], or – for none:\n\n" + realism_table.quiet_table(RESULTS))
     return (f"Made on commit {_sweep_provenance(names)} by `benchmarks/realism_sweep.sh` "
-            f"(`results/realism-*`).\n\n" + "\n\n".join(parts) + "\n")
+            f"(`results/realism-*`, `results/servo-realism-*`).\n\n" + "\n\n".join(parts) + "\n")
 
 
 SECTIONS = {"drives": drives_markdown, "envelope": envelope_markdown,
