@@ -13,6 +13,9 @@ When the estimated COM leaves the pattern by more than a threshold, the regenera
    after ``T0``, the next one at ``foot2_y`` (sagittally one commanded step length further, which
    keeps the terminal velocity of the optimisation), then the remaining steps of the commanded gait
    at ``T_ref`` and their commanded lateral positions, ending standing (the paper's safety rule);
+   every one of them within ``min_step_width`` .. ``max_step_width`` of the footstep before it
+   (:func:`feasible_y`), and each regeneration's record lists them
+   (``planned_footsteps_in_world``);
 4. rebuilds the ZMP reference for the new timing and runs the preview control with the multi-body
    model in the loop, initialised from the estimated COM (paper Sec. II-B);
 5. hands the new pattern to :class:`gaitregen.pattern.RunningPattern`, which switches to it
@@ -298,11 +301,27 @@ class Regenerator:
         policy = self.config.touchdown
         return policy if policy != "method" else getattr(self.method, "TOUCHDOWN", "planned")
 
+    @property
+    def resolve_policy(self) -> str:
+        """``"trigger"`` or ``"continuous"``: how often the method is asked
+        (``regeneration.resolve``; its default ``"method"`` takes the method's ``RESOLVE``)."""
+        policy = getattr(self.config, "resolve", "method")
+        return policy if policy != "method" else getattr(self.method, "RESOLVE", "trigger")
+
+    @property
+    def freeze_time(self) -> float:
+        """[s] no plan this long before the planned touchdown: the method's ``FREEZE_TIME`` under
+        its own re-solve rule (``regeneration.resolve = "method"``), else
+        ``regeneration.freeze_time``; never less than the latency (a later plan would take
+        effect after the touchdown)."""
+        own = (getattr(self.method, "FREEZE_TIME", None)
+               if getattr(self.config, "resolve", "method") == "method" else None)
+        return max(self.config.freeze_time if own is None else float(own), self.config.latency)
+
     def _frozen(self, t, pattern, foot_force) -> str | None:
         """:func:`frozen_reason` under this regenerator's policies."""
         force = foot_force if self.touchdown_policy == "measured" else None
-        return frozen_reason(pattern, t, self.config.freeze_time, self._late_min_remaining(),
-                             force)
+        return frozen_reason(pattern, t, self.freeze_time, self._late_min_remaining(), force)
 
     # -- trigger
     def due(self, t: float, com_error_xy, pattern: GaitPattern,
@@ -328,6 +347,10 @@ class Regenerator:
             samples.append((float(t), float(com_velocity[0]), float(com_velocity[1])))
             while samples[0][0] <= t - self.config.min_period + 1e-9:
                 samples.pop(0)
+        if self.resolve_policy == "continuous":   # every reference period of a swing
+            present = present_step(pattern, t)
+            swinging = present is not None and t >= present.footstep.start_time - 1e-9
+            return "resolve" if swinging else None
         if t - self.last_time < self.config.min_period - 1e-9:
             return None
         if (self.config.wait_for_blend and self.last_success is not None
@@ -377,9 +400,11 @@ class Regenerator:
                                             zmp)
         keep = reason == "horizon" and self.config.extension == "keep"
         context = self._context(t, pattern, present, stance, offset, plan_position,
-                                plan_velocity, zmp)
+                                plan_velocity, zmp, foot_force)
         solution = (self._kept_plan(state, pattern, present, stance) if keep
                     else self._plan(state, context))
+        if reason == "resolve" and _unchanged(solution, context, self._sagittal_now):
+            return None   # the running plan stands: no pattern, no record
         record = {
             "time": round(t, 6), "reason": reason, "com_position": _numbers(com_position[:2]),
             "com_velocity": _numbers(com_velocity[:2]),
@@ -399,24 +424,25 @@ class Regenerator:
             record["cop_offset"] = _numbers(solution.cop_offset)
         new = None
         if solution.success:
-            if keep:   # the plan's own footsteps and COM state: a continuation, no re-plan
-                steps = pattern.footsteps
-                feet_y = (float(steps[present.position].landing_in_world[1]),
-                          float(steps[present.position + 1].landing_in_world[1]))
-                own = pattern.sample(t)
+            own = pattern.sample(t)
+            if keep or getattr(self.method, "START", "estimate") == "plan":
+                # the plan's own COM state: a continuation (keep), or a method that re-plans the
+                # steps under the running reference (START = "plan")
                 start_position = np.array(own.com_in_world, dtype=float)
                 start_velocity = np.array(own.com_velocity_in_world, dtype=float)
             else:
-                feet_y = solution.footsteps_y   # final: the method applied the width limits
                 start_position = np.array(plan_position, dtype=float)
                 start_velocity = np.array(plan_velocity, dtype=float)
                 if not self._sagittal_now:
                     # sagittal references kept at their initial values (paper IV-B): the new
                     # pattern continues the running one's own sagittal COM state, only the
-                    # lateral one starts from the estimate (issue 13, defect 3)
-                    own = pattern.sample(t)
+                    # lateral one starts from the estimate
                     start_position[0] = own.com_in_world[0]
                     start_velocity[0] = own.com_velocity_in_world[0]
+            steps = pattern.footsteps
+            feet_y = ((float(steps[present.position].landing_in_world[1]),
+                       float(steps[present.position + 1].landing_in_world[1])) if keep
+                      else solution.footsteps_y)   # final: the method applied the width limits
             record["footsteps_y"] = list(feet_y)
             try:
                 new = self._pattern(t, pattern, present, stance, solution, feet_y,
@@ -429,6 +455,11 @@ class Regenerator:
                 if bad is not None:
                     record["status"] = f"pattern build failed: non-finite values in {bad}"
                     new = None
+                else:   # every footstep of the new plan, from the present one on
+                    record["footsteps_y"] = [float(f.landing_in_world[1])
+                                             for f in new.footsteps[present.position:][:2]]
+                    record["planned_footsteps_in_world"] = [
+                        _numbers(f.landing_in_world) for f in new.footsteps[present.position:]]
         fault = None
         if new is not None:
             self.last_success = t   # a new pattern is on its way (wait_for_blend)
@@ -572,7 +603,7 @@ class Regenerator:
         return plan
 
     def _context(self, t, pattern, present, stance, offset, com_position, com_velocity,
-                 zmp) -> StepContext:
+                 zmp, foot_force=None) -> StepContext:
         """What a method sees of the present step (:class:`gaitregen.methods.StepContext`)."""
         steps = pattern.footsteps
         fs, nxt = present.footstep, steps[present.position + 1]
@@ -582,6 +613,24 @@ class Regenerator:
               if present.position + 2 < len(steps) else e2 + self.config.t_ref)
         zmp_xy = (None if zmp is None or not np.isfinite(np.asarray(zmp[:2], dtype=float)).all()
                   else np.array(zmp[:2], dtype=float))
+        omega = math.sqrt(GRAVITY / self.params.com_height)
+        now, landing = pattern.sample(t), pattern.sample(fs.touchdown_time)
+        end = pattern.sample(present.exchange_end)
+        command = [self.commanded.get(i) for i in (fs.index - 1, fs.index, fs.index + 1,
+                                                    fs.index + 2)]
+        commanded_landings = commanded_stance = None
+        if command[1] is not None and command[2] is not None:
+            commanded_landings = np.array((command[1].landing_in_world,
+                                           command[2].landing_in_world), dtype=float)
+            commanded_stance = (np.array(command[0].landing_in_world, dtype=float)
+                                if command[0] is not None else None)
+        commanded_times = tuple(c.duration if c is not None else self.config.t_ref
+                                for c in command[1:])
+        contact = None
+        if foot_force is not None:
+            left = fs.stance_foot == "left"
+            loaded = float(foot_force[0] if left else foot_force[1])
+            contact = bool(loaded >= TOUCHDOWN_FORCE)
         return StepContext(
             time=float(t), step_index=fs.index, stance_in_world=np.array(stance, dtype=float),
             stance_side=1 if fs.stance_foot == "left" else -1,
@@ -597,7 +646,19 @@ class Regenerator:
             max_step_width=self.config.max_step_width, sagittal=bool(self._sagittal_now),
             params=self.params, config=self.config,
             swing_phase=min(max((t - fs.start_time) / fs.single_support_time, 0.0), 1.0),
-            lift_off_time=float(fs.start_time))
+            lift_off_time=float(fs.start_time), step_start_time=float(present.exchange_start),
+            touchdown_time=float(fs.touchdown_time),
+            double_support_time=float(self.params.double_support_time),
+            reference_dcm_in_world=np.array(now.com_in_world[:2], dtype=float)
+            + np.array(now.com_velocity_in_world[:2], dtype=float) / omega,
+            reference_dcm_at_touchdown_in_world=np.array(landing.com_in_world[:2], dtype=float)
+            + np.array(landing.com_velocity_in_world[:2], dtype=float) / omega,
+            reference_dcm_at_step_end_in_world=np.array(end.com_in_world[:2], dtype=float)
+            + np.array(end.com_velocity_in_world[:2], dtype=float) / omega,
+            reference_zmp_in_world=np.array(now.zmp_reference_in_world[:2], dtype=float),
+            commanded_landings_in_world=commanded_landings,
+            commanded_stance_in_world=commanded_stance, commanded_times=commanded_times,
+            stance_in_contact=contact)
 
     def _state(self, t, pattern, present, com_position, com_velocity, zmp=None):
         from gaitregen.optimizer import RegenerationState
@@ -680,6 +741,8 @@ class Regenerator:
         # -- footsteps from now on
         touchdown0 = t + T0 - half_ds
         lift0 = min(fs.start_time, touchdown0 - 0.1)
+        lo, hi = self.config.min_step_width, self.config.max_step_width
+        foot1_y = feasible_y(float(stance[1]), foot1_y, fs.foot, lo, hi)
         new_steps = [Footstep(fs.index, fs.foot, lift0, t + T0 - present.exchange_start,
                               touchdown0 - lift0,
                               (float(stance[0] + step_length), foot1_y))]
@@ -698,6 +761,10 @@ class Regenerator:
                 advance *= 0.5
             x = new_steps[-1].landing_in_world[0] + advance
             y = foot2_y if index == fs.index + 1 else command.landing_in_world[1]
+            # every planned step within the width limits of the one before it: a foot the
+            # method moved sideways takes the commanded track back as far as they allow
+            y = feasible_y(float(new_steps[-1].landing_in_world[1]), float(y), command.foot,
+                           lo, hi)
             new_steps.append(Footstep(index, command.foot, exchange + half_ds, duration,
                                       duration - t_ds, (float(x), float(y))))
             exchange += duration
@@ -750,6 +817,37 @@ class Regenerator:
             footsteps=tuple(old_steps[:i]) + tuple(new_steps),
             multibody_zmp_in_world=mb_zmp, multibody_com_in_world=mb_com,
             steady_lip_com_in_world=np.full((count, 2), np.nan), parameters=p)
+
+
+CHANGE_TOLERANCE = (1e-3, 1e-3)
+"""([s], [m]) a continuously re-solved plan (``RESOLVE = "continuous"``) closer than this to the
+running one in every time and footstep changes nothing (assumed: a 1 ms step, a 1 mm
+footstep)."""
+
+
+def _unchanged(solution: StepPlan, context: StepContext, sagittal: bool) -> bool:
+    """Whether ``solution`` is the running plan of ``context`` to :data:`CHANGE_TOLERANCE`, or no
+    plan at all (a failed re-solve keeps the running plan silently: the original controllers
+    ask again at the next period)."""
+    if not solution.success:
+        return True
+    time_tol, length_tol = CHANGE_TOLERANCE
+    times = all(abs(float(a) - float(b)) < time_tol
+                for a, b in zip(solution.T, context.nominal_times))
+    feet = all(abs(float(a) - float(b)) < length_tol
+               for a, b in zip(solution.footsteps_y, context.planned_landings_in_world[:, 1]))
+    length = (not sagittal
+              or abs(float(solution.step_length) - context.step_length_ref) < length_tol)
+    return times and feet and length
+
+
+def feasible_y(previous_y: float, y: float, foot: str, min_width: float,
+               max_width: float) -> float:
+    """``y`` [m], a landing of ``foot`` ("left" or "right"), moved as little as keeps it
+    ``min_width`` .. ``max_width`` [m] from the footstep before it (``previous_y``, the other
+    foot) on its own side: never crossing, never out of reach."""
+    side = 1.0 if foot == "left" else -1.0
+    return previous_y + side * min(max(side * (y - previous_y), min_width), max_width)
 
 
 def _number(value) -> float | None:

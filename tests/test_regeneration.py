@@ -261,3 +261,47 @@ def test_ipopt_is_tried_only_where_it_can_help(planner, regenerator, status, ret
     assert (outcome.pattern is not None) == retried   # the undisturbed state is solvable
     if retried:
         assert outcome.record["solver"] == "ipopt"
+
+
+class _Outward:
+    """A stub step-adjustment method: the next two footsteps 8 cm outward of the plan's, the
+    timing kept (the shift over ~4.5 cm puts the commanded step after them on the same ground)."""
+
+    name = "outward"
+
+    def plan(self, state, context):
+        from gaitregen.methods import StepPlan
+
+        side = context.stance_side
+        landing1, landing2 = context.planned_landings_in_world
+        feet = (float(landing1[1]) - side * 0.08, float(landing2[1]) - side * 0.08)
+        return StepPlan(T=context.nominal_times, step_length=context.step_length_ref,
+                        footsteps_y=feet, lip_footsteps_y=feet, status="ok", success=True,
+                        solver="outward")
+
+
+def test_every_step_of_a_new_plan_keeps_the_width_limits(planner):
+    scenario, pattern, multibody, preview = planner
+    regenerator = build_regenerator(scenario, pattern, multibody, preview)
+    regenerator.method = _Outward()
+    t = 5.0
+    position, velocity = _pattern_state(pattern, t)
+    outcome = regenerator.regenerate(t, pattern, position, velocity)
+    assert outcome.pattern is not None, outcome.record
+    planned = outcome.record["planned_footsteps_in_world"]
+    present = present_step(pattern, t)
+    steps = outcome.pattern.footsteps[present.position:]
+    assert [list(map(float, f.landing_in_world)) for f in steps] == planned
+    assert len(planned) >= 4                          # foot 1, foot 2 and the commanded tail
+    lo, hi = scenario.regeneration.min_step_width, scenario.regeneration.max_step_width
+    stance = {"left": outcome.pattern.sample(t).l_ankle_in_world[1],
+              "right": outcome.pattern.sample(t).r_ankle_in_world[1]}[present.footstep.stance_foot]
+    previous = float(stance)
+    for fs, (_, y) in zip(steps, planned):
+        side = 1.0 if fs.foot == "left" else -1.0
+        assert lo - 1e-12 <= side * (y - previous) <= hi + 1e-12, (fs.index, y, previous)
+        previous = y
+    # the shift is kept where it fits: foot 2 is 8 cm out, and the step after it moved too
+    commanded = {fs.index: fs for fs in pattern.footsteps}
+    third = steps[2]
+    assert abs(third.landing_in_world[1] - commanded[third.index].landing_in_world[1]) > 0.01
