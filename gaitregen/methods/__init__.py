@@ -33,7 +33,9 @@ import numpy as np
 BUILTIN = ("kryczka2015", "kryczka2015_sole", "position_only", "dcm_timing", "ihmc_icp")
 """The method names ``regeneration.method`` accepts besides ``"package.module:Class"``."""
 
-SOLE_LENGTH = 0.20  # [m] COMAN's sole (notes/inward-pushes.md: 0.10 m wide, 0.20 m long)
+SOLE_LENGTH = 0.20  # [m] COMAN's sole, 0.10 m wide and 0.20 m long (the URDF's collision box)
+SOLE_CENTRE_X = 0.03  # [m] the sole's centre ahead of the ankle (the same box: toe +0.13, heel
+#                       -0.07 m; models/coman_mjcf/README.md)
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,23 @@ class StepContext:
         swing_phase: phase of the present swing at ``time`` in [0, 1] (0 before its lift-off),
             as the new pattern continues it (:func:`gaitregen.pattern.ankle_trajectories`).
         lift_off_time: the running plan's lift-off of the present swing [s] (NaN: unknown).
+        step_start_time: the running plan's start of the present (LIP) step, the foot exchange
+            in the middle of the double support before its lift-off [s].
+        touchdown_time: the running plan's touchdown of the present swing [s].
+        double_support_time: the commanded gait's double support [s].
+        reference_dcm_in_world: the running plan's DCM (capture point) at ``time``, x and y [m].
+        reference_dcm_at_touchdown_in_world: the running plan's DCM at ``touchdown_time`` [m].
+        reference_dcm_at_step_end_in_world: the running plan's DCM at the present step's end, the
+            next foot exchange (``time + nominal_times[0]``) [m].
+        reference_zmp_in_world: the running plan's ZMP reference at ``time``, x and y [m].
+        commanded_landings_in_world: the commanded gait's landings of the present and the next
+            footstep, (2, 2) [m], and ``commanded_stance_in_world`` its present stance [m]: what
+            the gait asked for before any regeneration.
+        commanded_times: the commanded durations of the present and the next two steps [s].
+        stance_in_contact: whether the present stance foot carries load by the measured vertical
+            forces (``contacts.TOUCHDOWN_FORCE``), None when no forces were given. The stance
+            ankle itself (``stance_in_world``) is where the estimator places it: the running
+            plan's, as the COM estimate (paper Sec. III-A).
     """
 
     time: float
@@ -101,6 +120,17 @@ class StepContext:
     config: Any
     swing_phase: float = 0.0
     lift_off_time: float = math.nan
+    step_start_time: float = math.nan
+    touchdown_time: float = math.nan
+    double_support_time: float = 0.1
+    reference_dcm_in_world: np.ndarray | None = None
+    reference_dcm_at_touchdown_in_world: np.ndarray | None = None
+    reference_dcm_at_step_end_in_world: np.ndarray | None = None
+    reference_zmp_in_world: np.ndarray | None = None
+    commanded_landings_in_world: np.ndarray | None = None
+    commanded_stance_in_world: np.ndarray | None = None
+    commanded_times: tuple[float, float, float] | None = None
+    stance_in_contact: bool | None = None
 
     def dcm_in_stance(self) -> np.ndarray:
         """The estimated DCM (capture point) relative to the stance ankle, x and y [m]:
@@ -182,6 +212,21 @@ class StepAdjustment(abc.ABC):
     """When the present step counts as begun: ``"planned"`` (at the plan's exchange) or
     ``"measured"`` (also not before the robot stands on its stance foot alone, by the measured
     foot forces); ``regeneration.touchdown`` overrides it."""
+    RESOLVE = "trigger"
+    """How often the method is asked: ``"trigger"`` (when the COM error passes the threshold,
+    at most every ``min_period``, the paper's rule) or ``"continuous"`` (every reference period
+    of a swing, from the lift-off until the freeze before the touchdown, as controllers that
+    re-plan every control cycle of a swing do; a plan that leaves the running one as it is, to
+    1 mm and 1 ms, builds no pattern and no record)."""
+    START = "estimate"
+    """Where a new plan's COM reference starts: ``"estimate"`` (the estimated COM state, the
+    paper's Sec. II-B) or ``"plan"`` (the running plan's own state: the new footsteps and timing
+    re-plan the reference from where it was, and the COM feedback keeps tracking the error, as
+    controllers that adjust the steps under a running capture-point plan do)."""
+    FREEZE_TIME = None
+    """[s] how long before the planned touchdown the method stops re-planning; None:
+    ``regeneration.freeze_time``. Never less than ``regeneration.latency``: a plan made later
+    would take effect only after the touchdown."""
 
     def __init__(self, setup: MethodSetup):
         self.setup = setup

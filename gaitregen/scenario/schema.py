@@ -255,6 +255,15 @@ class RegenerationConfig:
         "method's own default)",
         choices=("method", "planned", "measured"),
     )
+    resolve: str = param(
+        "method", "",
+        "how often the method is asked: 'trigger', when the COM error passes com_error_threshold, "
+        "at most every min_period (the paper's); 'continuous', every reference period of a "
+        "swing, from the lift-off to the freeze before the touchdown (as controllers that re-plan "
+        "every control cycle of a swing: dcm_timing's and ihmc_icp's default); or 'method' (the "
+        "method's own default)",
+        choices=("method", "trigger", "continuous"),
+    )
     max_iterations: int = param(
         100, "iterations",
         "solver iteration limit; a solve that hits it counts as failed, a deterministic "
