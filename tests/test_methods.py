@@ -3,6 +3,7 @@ plug-in, and one unpushed closed-loop run each (slow)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -15,10 +16,11 @@ from gaitregen.lip import GRAVITY
 from gaitregen.methods import (
     MethodSetup, StepAdjustment, StepContext, StepPlan, build_method, method_class,
 )
-from gaitregen.methods.dcm_timing import (
-    OFFSET_WEIGHT, STEP_WEIGHT, TIME_WEIGHT, DcmTiming, nominal_dcm_offset,
+from gaitregen.methods.dcm_timing import DcmTiming, nominal_dcm_offset
+from gaitregen.methods.ihmc_icp import (
+    COP_FROM_BACK, COP_FROM_FRONT, COP_FROM_INSIDE, COP_FROM_OUTSIDE, DEADBAND, MIN_SWING_TIME,
+    IhmcIcp,
 )
-from gaitregen.methods.ihmc_icp import COP_MARGIN, IhmcIcp
 from gaitregen.scenario import RegenerationConfig, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,26 +45,42 @@ class NotAMethod:
         return None
 
 
+DS = 0.1                       # [s] double support of the experiments
+
+
 def periodic_context(elapsed: float, dcm_error=(0.0, 0.0), side: int = 1, sagittal=True,
-                     config=None) -> StepContext:
+                     config=None, reference_error=(0.0, 0.0)) -> StepContext:
     """Stepping in place on the LIP, ``elapsed`` [s] into a step (left stance at y = +W/2 when
-    ``side`` = +1), the DCM on the periodic orbit plus ``dcm_error`` [m]."""
+    ``side`` = +1), the DCM on the periodic orbit plus ``dcm_error`` [m]; the running plan's
+    DCM on the orbit plus ``reference_error`` [m] (the plan's own, as the regenerator gives it)."""
     stance = np.array((0.0, side * WIDTH / 2))
     tau_step = math.exp(OMEGA * T_STEP)
     d0 = -side * WIDTH / (1.0 + tau_step)           # DCM - stance at the step's start
-    dcm = np.array((0.0, d0 * math.exp(OMEGA * elapsed))) + np.asarray(dcm_error)
+    orbit = np.array((0.0, d0 * math.exp(OMEGA * elapsed)))
+    dcm = orbit + np.asarray(dcm_error)
     com = stance + dcm   # any COM with that DCM: at rest on the DCM
     landing1 = np.array((0.0, -side * WIDTH / 2))
     landing2 = np.array((0.0, side * WIDTH / 2))
     config = config or RegenerationConfig()
+    time = 10.0 + elapsed
+    end = stance + np.array((0.0, d0 * tau_step))   # the orbit's DCM at the step's end
+    touchdown = time + (T_STEP - elapsed) - DS / 2
     return StepContext(
-        time=10.0 + elapsed, step_index=5, stance_in_world=stance, stance_side=side,
+        time=time, step_index=5, stance_in_world=stance, stance_side=side,
         com_position_in_world=np.array((*com, Z)), com_velocity_in_world=np.zeros(3),
         zmp_in_world=None, planned_landings_in_world=np.array((landing1, landing2)),
         nominal_times=(T_STEP - elapsed, T_STEP, T_STEP), step_length_ref=0.0,
         lip_offset=(0.0, 0.0), omega=OMEGA, sole_half_width=0.05, sole_half_length=0.10,
         min_step_width=config.min_step_width, max_step_width=config.max_step_width,
-        sagittal=sagittal, params=None, config=config)
+        sagittal=sagittal, params=None, config=config,
+        lift_off_time=10.0 + DS / 2, step_start_time=10.0, touchdown_time=touchdown,
+        double_support_time=DS,
+        reference_dcm_in_world=stance + orbit + np.asarray(reference_error),
+        reference_dcm_at_touchdown_in_world=stance + np.array(
+            (0.0, d0 * math.exp(OMEGA * (T_STEP - DS / 2)))),
+        reference_dcm_at_step_end_in_world=end, reference_zmp_in_world=stance.copy(),
+        commanded_landings_in_world=np.array((landing1, landing2)),
+        commanded_stance_in_world=stance.copy(), commanded_times=(T_STEP, T_STEP, T_STEP))
 
 
 def test_nominal_dcm_offset_is_periodic():
@@ -79,10 +97,89 @@ def test_nominal_dcm_offset_is_periodic():
     assert b[1] > 0.0   # inside: toward the old (left) stance foot
 
 
-# ---- dcm_timing -------------------------------------------------------------------------------
+# ---- dcm_timing: against the original's QP, written out here from dcm_vrp_planner.cpp ----------
 @pytest.fixture(scope="module")
 def dcm():
-    return DcmTiming(MethodSetup(RegenerationConfig(), None))
+    from types import SimpleNamespace
+
+    # what it reads of the commanded gait: the double support
+    return DcmTiming(MethodSetup(RegenerationConfig(), SimpleNamespace(double_support_time=DS)))
+
+
+def original_qp(context, config=RegenerationConfig()):
+    """reactive_planners' DcmVrpPlanner QP for ``context``, built from its source's equations
+    (dcm_vrp_planner.cpp lines 110-244) with this repository's documented departures (the
+    lateral viability bounds, the τ weight's scaling, the running plan's LIP error and offset,
+    the whole step's bounds from eq. (4)), and solved exactly by enumeration: every choice of
+    active bounds (u_x, u_y, τ at either bound or free; each b_x, b_y inside its viability bounds
+    or past one, its slack paying ½ w_ψ (past)²) is an equality-constrained least squares whose
+    solution (a linear KKT system) is a candidate; the optimum is the cheapest candidate within
+    the hard bounds. Returns (u [m], T_step [s])."""
+    import itertools
+
+    w = OMEGA
+    side = context.stance_side
+    elapsed = context.time - context.step_start_time
+    t_min, t_max = config.lower_bounds[1], config.upper_bounds[1]
+    swing_min = config.latency + DS / 2
+    tau_nom = math.exp(w * T_STEP)
+    u0 = context.stance_in_world
+    xi = context.com_position_in_world[:2] + context.com_velocity_in_world[:2] / w - u0
+    xi0 = xi * math.exp(-w * elapsed)
+    now = context.reference_dcm_in_world - u0
+    m = (context.reference_dcm_at_step_end_in_world - u0) - now * math.exp(
+        w * context.nominal_times[0])
+    b_nom = context.reference_dcm_at_step_end_in_world - context.planned_landings_in_world[0]
+    bolt_tau = math.exp(math.sqrt(9.81 / 0.36487417) * 0.25)
+    weights = np.array((1.0, 1.0, 5.0 * (bolt_tau / tau_nom) ** 2, 1000.0, 1000.0))
+    slack = 1e5
+    tau_s, tau_l = math.exp(w * t_min), math.exp(w * t_max)
+    lo, hi = config.min_step_width, config.max_step_width
+    by = sorted((side * lo / (1 + tau_l), side * hi / (1 + tau_s)))
+    bx = sorted((config.lower_bounds[3] / (tau_s - 1), config.upper_bounds[3] / (tau_s - 1)))
+    nominal = np.array((0.0, -side * WIDTH, tau_nom, *b_nom))
+    y_band = (-hi, -lo) if side > 0 else (lo, hi)
+    hard = [(config.lower_bounds[3], config.upper_bounds[3]), y_band,
+            (math.exp(w * max(t_min, elapsed + swing_min)), tau_l)]
+    soft = [bx, by]
+
+    def true_cost(z):
+        past = [max(0.0, z[3 + k] - soft[k][1]) + max(0.0, soft[k][0] - z[3 + k])
+                for k in (0, 1)]
+        return 0.5 * weights @ (z - nominal) ** 2 + 0.5 * slack * sum(x * x for x in past)
+
+    best = None
+    for hard_choice in itertools.product((None, 0, 1), repeat=3):
+        for soft_choice in itertools.product((None, 0, 1), repeat=2):
+            # minimise ½ Σ q_i (z_i - c_i)² s.t. A z = r and the chosen bounds held
+            q, c = weights.copy(), nominal.copy()
+            for k, choice in enumerate(soft_choice):   # past a viability bound: its slack
+                if choice is not None:
+                    i = 3 + k
+                    target = soft[k][choice]
+                    c[i] = (q[i] * c[i] + slack * target) / (q[i] + slack)
+                    q[i] = q[i] + slack
+            rows = [np.array((1.0, 0.0, -xi0[0], 1.0, 0.0)), np.array((0.0, 1.0, -xi0[1], 0.0, 1.0))]
+            rhs = [m[0], m[1]]
+            for i, choice in enumerate(hard_choice):
+                if choice is not None:
+                    row = np.zeros(5)
+                    row[i] = 1.0
+                    rows.append(row)
+                    rhs.append(hard[i][choice])
+            A, r = np.array(rows), np.array(rhs)
+            kkt = np.block([[np.diag(q), A.T], [A, np.zeros((len(A), len(A)))]])
+            try:
+                z = np.linalg.solve(kkt, np.concatenate((q * c, r)))[:5]
+            except np.linalg.LinAlgError:
+                continue
+            if any(z[i] < hard[i][0] - 1e-12 or z[i] > hard[i][1] + 1e-12 for i in range(3)):
+                continue
+            cost = true_cost(z)
+            if best is None or cost < best[0]:
+                best = (cost, z)
+    z = best[1]
+    return z[:2], math.log(z[2]) / w
 
 
 @pytest.mark.parametrize("elapsed,side", [(0.2, 1), (0.45, -1)])
@@ -96,99 +193,142 @@ def test_dcm_timing_without_disturbance_returns_the_nominal_step_and_time(dcm, e
     assert plan.step_length == pytest.approx(0.0, abs=1e-9)
 
 
-def test_dcm_timing_moves_the_step_by_the_closed_form_amount(dcm):
-    # A small outward DCM error: no bound active, the QP's optimum is the equality-constrained
-    # least-squares one, z = z_n + W^-1 a^T (a W^-1 a^T)^-1 r per axis (Lagrange), coupled by τ.
-    elapsed, error = 0.3, 0.001   # toward the stance foot (left stance: +y)
-    context = periodic_context(elapsed, dcm_error=(0.0, error))
+@pytest.mark.parametrize("elapsed,error", [
+    (0.3, (0.0, 0.0005)),     # inward, small: no bound
+    (0.3, (0.0, -0.0005)),    # outward, small
+    (0.2, (0.0, 0.004)),      # inward: the shortest step at the inner width limit
+    (0.2, (0.0, -0.02)),      # outward, large: the widest step, the slack
+    (0.5, (0.003, 0.0)),      # forward: a longer step
+])
+def test_dcm_timing_is_the_originals_qp(dcm, elapsed, error):
+    context = periodic_context(elapsed, dcm_error=error)
     plan = dcm.plan(None, context)
-    e = context.dcm_in_stance()
-    tau_n = math.exp(OMEGA * (T_STEP - elapsed))
-    u_n = np.array((0.0, -WIDTH))
-    b_n = nominal_dcm_offset(OMEGA, 1.0, 0.0, WIDTH, 1)
-    # variables (u_x, u_y, τ, b_x, b_y); constraint rows u + b - e τ = 0
-    w = np.array((STEP_WEIGHT, STEP_WEIGHT, TIME_WEIGHT / tau_n ** 2, OFFSET_WEIGHT,
-                  OFFSET_WEIGHT))
-    a = np.array(((1.0, 0.0, -e[0], 1.0, 0.0), (0.0, 1.0, -e[1], 0.0, 1.0)))
-    z_n = np.array((*u_n, tau_n, *b_n))
-    residual = -(a @ z_n)
-    z = z_n + (a / w).T @ np.linalg.solve((a / w) @ a.T, residual)
-    assert plan.status == "ok"   # no viability slack used
-    assert plan.footsteps_y[0] - context.stance_in_world[1] == pytest.approx(z[1], abs=1e-6)
-    assert plan.T[0] == pytest.approx(math.log(z[2]) / OMEGA, abs=1e-6)
-    # the push moved the step inward (a narrower step), without reaching the width limit
-    assert -WIDTH / 2 + 1e-3 < plan.footsteps_y[0] < WIDTH / 2 - RegenerationConfig().min_step_width
-
-
-def test_dcm_timing_large_error_hits_the_bounds_and_stays_feasible(dcm):
-    # 10 cm outward DCM error early in the step: the widest step and the shortest time, the
-    # viability bound exceeded through the slack, still a plan
-    context = periodic_context(0.1, dcm_error=(0.0, -0.1))
-    plan = dcm.plan(None, context)
-    config = RegenerationConfig()
+    u, step_time = original_qp(context)
     assert plan.success
-    assert plan.footsteps_y[0] == pytest.approx(WIDTH / 2 - config.max_step_width, abs=1e-6)
-    assert plan.T[0] == pytest.approx(config.lower_bounds[0], abs=1e-6)
-    assert "slack" in plan.status
-    # and inward (toward the stance foot): the narrowest step
-    inward = dcm.plan(None, periodic_context(0.1, dcm_error=(0.0, 0.05)))
-    assert inward.success
-    assert inward.footsteps_y[0] == pytest.approx(WIDTH / 2 - config.min_step_width, abs=1e-6)
+    assert plan.footsteps_y[0] - context.stance_in_world[1] == pytest.approx(u[1], abs=2e-5)
+    assert plan.step_length == pytest.approx(u[0], abs=2e-5)
+    assert plan.T[0] == pytest.approx(step_time - elapsed, abs=2e-5)
+
+
+def test_dcm_timing_answers_an_inward_push_with_the_shortest_step_at_the_inner_limit(dcm):
+    config = RegenerationConfig()
+    plan = dcm.plan(None, periodic_context(0.2, dcm_error=(0.0, 0.01)))
+    assert plan.footsteps_y[0] == pytest.approx(WIDTH / 2 - config.min_step_width, abs=1e-6)
+    shortest = max(config.lower_bounds[1], 0.2 + config.latency + DS / 2)   # whole step
+    assert plan.T[0] == pytest.approx(shortest - 0.2, abs=1e-6)
+
+
+def test_dcm_timing_nominal_is_the_commanded_gait_not_the_running_plan(dcm):
+    # a running plan already shortened (0.4 s left at 0.3 s into the step), its DCM on the LIP
+    # for that: undisturbed, the method's nominal is the commanded 1 s step, not the running
+    # 0.7 s one, so the step is not shortened again (it comes back toward 1 s)
+    context = periodic_context(0.3)
+    u0 = context.stance_in_world
+    end = u0 + (context.reference_dcm_in_world - u0) * math.exp(OMEGA * 0.4)
+    shortened = dataclasses.replace(context, nominal_times=(0.4, T_STEP, T_STEP),
+                                    reference_dcm_at_step_end_in_world=end)
+    plan = dcm.plan(None, shortened)
+    assert plan.success and plan.T[0] > 0.5
 
 
 def test_dcm_timing_sagittal_error_moves_the_step_forward(dcm):
     plan = dcm.plan(None, periodic_context(0.3, dcm_error=(0.005, 0.0)))
     assert plan.success and plan.step_length > 0.005
     kept = dcm.plan(None, periodic_context(0.3, dcm_error=(0.005, 0.0), sagittal=False))
-    assert kept.step_length == 0.0 and kept.T[0] == pytest.approx(0.7, abs=1e-6)
+    assert kept.step_length == 0.0
 
 
-# ---- ihmc_icp ---------------------------------------------------------------------------------
+# ---- ihmc_icp: against IHMC's rules, worked out here independently -----------------------------
 @pytest.fixture(scope="module")
 def icp():
     return IhmcIcp(MethodSetup(RegenerationConfig(), None))
 
 
-@pytest.mark.parametrize("error", [0.0, -0.003])
-def test_ihmc_icp_places_the_foot_at_the_capture_point_minus_offset(icp, error):
-    elapsed = 0.3
-    context = periodic_context(elapsed, dcm_error=(0.0, error))
+def test_ihmc_icp_leaves_the_step_alone_while_the_icp_is_in_the_cop_area(icp):
+    # small errors (the ICP within the shrunk sole): no adjustment, no speed-up
+    for error in ((0.0, 0.0), (0.0, 0.01), (0.01, -0.01)):
+        context = periodic_context(0.3, dcm_error=error)
+        plan = icp.plan(None, context)
+        assert plan.footsteps_y[0] == pytest.approx(-WIDTH / 2, abs=1e-12)
+        assert plan.T[0] == pytest.approx(T_STEP - 0.3, abs=1e-12) and plan.cost == 0.0
+
+
+def _brute_capture_region(context, swing_left):
+    """Points of IHMC's one-step capture region, p + λ (ξ - p) over a grid of the shrunk sole
+    and of λ from e^{ω t} to far, relative to the stance ankle."""
+    side = context.stance_side
+    xs = np.linspace(-0.07 + COP_FROM_BACK, 0.13 - COP_FROM_FRONT, 9)
+    outer, inner = 0.05 - COP_FROM_OUTSIDE, 0.05 - COP_FROM_INSIDE
+    ys = np.linspace(min(side * outer, -side * inner), max(side * outer, -side * inner), 9)
+    xi = context.dcm_in_stance()
+    near = math.exp(OMEGA * swing_left)
+    lams = near * np.geomspace(1.0, 200.0, 400)
+    p = np.array([(x, y) for x in xs for y in ys])
+    return (p[None, :, :] + lams[:, None, None] * (xi - p)[None, :, :]).reshape(-1, 2)
+
+
+def test_ihmc_icp_projects_the_nominal_step_onto_the_reachable_capture_region(icp):
+    # outward (toward the swing side), 1 cm beyond the CoP area: the capture region begins on
+    # the swing side beyond the nominal footstep; the footstep is its reachable point closest
+    # to the nominal one
+    orbit = periodic_context(0.3).dcm_in_stance()[1]
+    target = -(0.05 - COP_FROM_INSIDE) - 0.01
+    context = periodic_context(0.3, dcm_error=(0.0, target - orbit))
+    swing_left = context.touchdown_time - context.time
     plan = icp.plan(None, context)
-    tau = math.exp(OMEGA * (T_STEP - elapsed))
-    b = nominal_dcm_offset(OMEGA, 1.0, 0.0, WIDTH, 1)
-    expected = context.stance_in_world[1] + context.dcm_in_stance()[1] * tau - b[1]
-    assert plan.T[0] == pytest.approx(T_STEP - elapsed, abs=1e-12)   # timing kept
-    assert plan.footsteps_y[0] == pytest.approx(expected, abs=1e-9)
-    if error == 0.0:
-        assert plan.footsteps_y[0] == pytest.approx(-WIDTH / 2, abs=1e-9)
+    low, high = icp.reachable(context)
+    cloud = _brute_capture_region(context, swing_left)
+    ok = cloud[(cloud[:, 0] >= low[0] - 1e-9) & (cloud[:, 0] <= high[0] + 1e-9)
+               & (cloud[:, 1] >= low[1] - 1e-9) & (cloud[:, 1] <= high[1] + 1e-9)]
+    assert len(ok), "the reachable capture region is empty in this case"
+    nominal = np.array((0.0, -WIDTH))
+    best = ok[np.argmin(np.hypot(*(ok - nominal).T))]
+    foot = np.array((plan.step_length, plan.footsteps_y[0] - context.stance_in_world[1]))
+    assert np.hypot(*(foot - nominal)) >= DEADBAND
+    # the sampled region's closest point is no closer than the plan's (to the grid's spacing)
+    assert np.hypot(*(foot - nominal)) <= np.hypot(*(best - nominal)) + 1e-9
+    # and it is in the capture region: foot = p + λ (ξ - p) for a p of the CoP area
+    xi = context.dcm_in_stance()
+    lams = math.exp(OMEGA * swing_left) * np.geomspace(1.0, 100.0, 200001)
+    p = (foot[None, :] - lams[:, None] * xi) / (1.0 - lams[:, None])
+    in_area = ((p[:, 0] >= -0.07 + COP_FROM_BACK - 1e-6) & (p[:, 0] <= 0.13 - COP_FROM_FRONT + 1e-6)
+               & (p[:, 1] >= -(0.05 - COP_FROM_INSIDE) - 1e-6)
+               & (p[:, 1] <= 0.05 - COP_FROM_OUTSIDE + 1e-6))
+    assert in_area.any()
 
 
-def test_ihmc_icp_clamps_to_the_non_crossing_region_and_speeds_up_the_swing(icp):
+def test_ihmc_icp_inward_push_goes_to_the_inner_limit_and_speeds_up_the_swing(icp):
+    # inward (toward the stance side) beyond the CoP area: the capture region lies beyond the
+    # stance foot, unreachable without crossing: the footstep at the inner width limit, the
+    # swing sped up by the closed form of SwingSpeedUpCalculator
     config = RegenerationConfig()
-    narrowest = WIDTH / 2 - config.min_step_width
-    # inward (toward the left stance foot, +y), the DCM still inside the shrunk sole: the capture
-    # point crosses under the stance foot, the foot is clamped to the narrowest non-crossing
-    # width and the CoP makes up the rest, so the timing is kept
-    inside = icp.plan(None, periodic_context(0.2, dcm_error=(0.0, 0.02)))
-    assert inside.footsteps_y[0] == pytest.approx(narrowest, abs=1e-9)
-    assert inside.T[0] == pytest.approx(0.8, abs=1e-12) and inside.cost == 0.0
-    # the DCM beyond the shrunk sole: it diverges inward whatever the CoP, the shorter the step
-    # the less; the swing is sped up to the minimum time and the gap reported
-    context = periodic_context(0.2, dcm_error=(0.0, 0.05))
-    beyond = icp.plan(None, context)
-    assert context.dcm_in_stance()[1] > 0.05 - COP_MARGIN
-    assert beyond.footsteps_y[0] == pytest.approx(narrowest, abs=1e-9)
-    assert beyond.T[0] == pytest.approx(config.lower_bounds[0], abs=1e-9)
-    tau = math.exp(OMEGA * beyond.T[0])
-    p = 0.05 - COP_MARGIN
-    gap = ((context.dcm_in_stance()[1] - p) * tau + p
-           - nominal_dcm_offset(OMEGA, 1.0, 0.0, WIDTH, 1)[1] + config.min_step_width)
-    assert beyond.cost == pytest.approx(gap, abs=1e-12) and "out of reach" in beyond.status
-    # outward far beyond reach: the widest step, the minimum time
-    far = icp.plan(None, periodic_context(0.2, dcm_error=(0.0, -0.3)))
-    assert far.footsteps_y[0] == pytest.approx(WIDTH / 2 - config.max_step_width, abs=1e-9)
-    assert far.T[0] == pytest.approx(config.lower_bounds[0], abs=1e-9)
-    assert far.cost > 0.0
+    context = periodic_context(0.3, dcm_error=(0.0, 0.05))
+    plan = icp.plan(None, context)
+    assert plan.footsteps_y[0] == pytest.approx(WIDTH / 2 - config.min_step_width, abs=1e-9)
+    assert "out of reach" in plan.status and "sped up" in plan.status
+    swing_left = context.touchdown_time - context.time
+    desired, final = context.reference_dcm_in_world, context.reference_dcm_at_touchdown_in_world
+    cmp = context.reference_zmp_in_world
+    actual = context.dcm_in_stance() + context.stance_in_world
+    direction = (final - desired) / np.hypot(*(final - desired))
+    along = (actual - desired) @ direction   # behind the path's start: onto its line
+    projected = desired + min(along, np.hypot(*(final - desired))) * direction
+    delta = math.log(np.hypot(*(cmp - projected)) / np.hypot(*(cmp - desired))) / OMEGA
+    factor = swing_left / (swing_left - delta)
+    swing = context.touchdown_time - context.lift_off_time
+    factor = min(factor, swing / MIN_SWING_TIME)
+    assert factor > 1.1
+    assert plan.T[0] == pytest.approx((T_STEP - 0.3) - (swing_left - swing_left / factor),
+                                      abs=1e-9)
+
+
+def test_ihmc_icp_deadband_drops_a_small_adjustment(icp):
+    # just beyond the CoP area outward: the projection moves the foot by less than the deadband
+    orbit = periodic_context(0.3).dcm_in_stance()[1]
+    target = -(0.05 - COP_FROM_INSIDE) - 1e-5          # the ICP just past the inner CoP edge
+    context = periodic_context(0.3, dcm_error=(0.0, target - orbit))
+    plan = icp.plan(None, context)
+    assert plan.footsteps_y[0] == pytest.approx(-WIDTH / 2, abs=1e-12)
 
 
 # ---- selection and plug-ins -------------------------------------------------------------------
@@ -246,16 +386,19 @@ def test_the_regenerator_uses_the_plug_in(tmp_path):
 
 # ---- closed loop: stepping in place unpushed, 20 s ----------------------------------------------
 @pytest.mark.slow
-@pytest.mark.parametrize("method", ["kryczka2015", "position_only", "dcm_timing", "ihmc_icp"])
-def test_each_method_steps_in_place_unpushed_for_20_s(tmp_path, method):
+@pytest.mark.parametrize("method,resolve", [("kryczka2015", "method"), ("position_only", "method"),
+                                            ("dcm_timing", "trigger"), ("ihmc_icp", "method"),
+                                            ("kryczka2015_sole", "method")])
+def test_each_method_steps_in_place_unpushed_for_20_s(tmp_path, method, resolve):
+    """dcm_timing under the paper's trigger: re-solved every period of a swing, as its
+    original, it falls unpushed (experiments/README.md "The step-adjustment methods")."""
     from gaitregen.experiment import run_experiment
 
-    # stepping in place as in the paper's IV-B (sagittal references kept): with the sagittal
-    # part on, the ordinary 1-2 cm sagittal tracking error triggers regenerations that make
-    # every method fall here, kryczka2015 too (measured, issue 12's report)
+    # stepping in place as in the paper's IV-B (sagittal references kept)
     scenario = load_scenario(ROOT / "experiments" / "com_feedback.toml",
                              ["controller.regeneration=true", f"regeneration.method={method}",
-                              "regeneration.sagittal=false", "duration=20.0"])
+                              "regeneration.sagittal=false", "duration=20.0",
+                              f"regeneration.resolve={resolve}"])
     summary = run_experiment(scenario, tmp_path)
     assert summary["method"] == method
     assert json.loads((tmp_path / "summary.json").read_text())["method"] == method
