@@ -277,6 +277,12 @@ def test_sole_closed_loop(tmp_path, name):
     assert summary["fell"] is False, summary["fall_reason"]
     failed = [r for r in summary["regenerations"] if not str(r["status"]).startswith("ok")]
     assert not failed, failed[:3]
+    # the pushed runs were re-planned (unpushed stepping needs none: measured 0)
+    used = [r for r in summary["regenerations"] if r["reason"] == "com_error"]
+    if summary["pushes"]:
+        assert len(used) >= len(summary["pushes"]), summary["regenerations"][:3]
+    else:
+        assert used == []
 
 
 # ---- the swing must be able to follow the plan (never worse than off late in a step) ----------

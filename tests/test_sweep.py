@@ -141,12 +141,14 @@ def test_results_columns_types_and_values(local_sweep):
     table = pq.read_table(local_sweep / "results.parquet")
     schema = table.schema
     assert schema.names == ["push.0.force", "controller.regeneration", *sweep.RESULT_COLUMNS]
+    from gaitregen.sweep.workers import planned_width
+
     types = {"push.0.force": pa.int64(), "controller.regeneration": pa.bool_(),
              "cell": pa.string(), "variant": pa.string(), "fell": pa.bool_(),
              "fall_time": pa.float64(), "fall_reason": pa.string(), "impulse": pa.float64(),
              "delta_v": pa.float64(), "steps": pa.int64(), "regenerations": pa.int64(),
              "failed_regenerations": pa.int64(), "max_com_error": pa.float64(),
-             "wall_time": pa.float64()}
+             "narrowest_step": pa.float64(), "wall_time": pa.float64()}
     assert {n: schema.field(n).type for n in schema.names} == types
     rows = table.to_pylist()
     assert sorted((r["variant"], r["push.0.force"], r["controller.regeneration"]) for r in rows) \
@@ -158,11 +160,21 @@ def test_results_columns_types_and_values(local_sweep):
         assert r["delta_v"] == pytest.approx(r["impulse"] / mass)
         assert (r["fall_time"] is None) == (not r["fell"]) == (r["fall_reason"] is None)
         assert r["wall_time"] > 0 and r["steps"] >= 0
-        assert r["regenerations"] == 0 if r["variant"] == "off" else True
         # the row is the kept run's summary
         summary = json.loads((local_sweep / "runs" / r["cell"] / "summary.json").read_text())
         assert r["fell"] == summary["fell"] and r["steps"] == len(summary["steps"])
         assert r["max_com_error"] == summary["max_com_error"]
+        assert r["regenerations"] == sum(str(g["status"]).startswith("ok")
+                                         for g in summary["regenerations"])
+        assert r["failed_regenerations"] == sum(
+            not str(g["status"]).startswith("ok") for g in summary["regenerations"])
+        widths = [planned_width(g) for g in summary["regenerations"]
+                  if g.get("planned_footsteps_in_world")]
+        assert r["narrowest_step"] == (min(widths) if widths else None)
+        if r["variant"] == "off":
+            assert r["regenerations"] == 0 and summary["method"] == "off"
+        else:
+            assert summary["method"] == "kryczka2015"
 
 
 def test_results_name_the_code_that_made_them(local_sweep):

@@ -18,6 +18,9 @@ RESULT_COLUMNS = {
     "failed_regenerations": "regenerations that kept the last pattern (a /fault of a "
                             "gaitregen.regeneration.FAULT_KINDS kind)",
     "max_com_error": "[m] largest horizontal COM error, estimate vs reference, before the fall",
+    "narrowest_step": "[m] the narrowest lateral distance between consecutive footsteps of any "
+                      "new plan, its stance foot included, signed (below 0: crossing; null: no "
+                      "plan)",
     "wall_time": "[s] wall time of the cell in its worker (load, run, trace); machine-dependent",
 }
 """The columns every results.parquet has after its key columns -> meaning [unit]."""

@@ -59,7 +59,8 @@ def results_schema(cells: Sequence[Cell]):
              ("fall_time", pa.float64()), ("fall_reason", pa.string()),
              ("impulse", pa.float64()), ("delta_v", pa.float64()), ("steps", pa.int64()),
              ("regenerations", pa.int64()), ("failed_regenerations", pa.int64()),
-             ("max_com_error", pa.float64()), ("wall_time", pa.float64())]
+             ("max_com_error", pa.float64()), ("narrowest_step", pa.float64()),
+             ("wall_time", pa.float64())]
     return pa.schema([*types.items(), *fixed])
 
 

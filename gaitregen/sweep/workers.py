@@ -36,6 +36,21 @@ def robot_mass() -> float:
     return _MASS[0]
 
 
+def planned_width(record: dict) -> float:
+    """[m] the narrowest lateral distance between consecutive footsteps of a regeneration's new
+    plan (``planned_footsteps_in_world``), from its stance foot on (``state``'s ``stance_y``, the
+    pivot: the stance ankle unless ``regeneration.pivot = "cop"``), signed: each foot on its own
+    side of the one before it is positive."""
+    state = record["state"]
+    side = -int(state["stance_side"])   # the first planned foot is on the other side
+    previous = float(state["stance_y"])
+    narrowest = float("inf")
+    for _, y in record["planned_footsteps_in_world"]:
+        narrowest = min(narrowest, side * (float(y) - previous))
+        previous, side = float(y), -side
+    return narrowest
+
+
 def run_cell(task: dict) -> dict:
     """One cell: load the scenario with the cell's overrides, run it, return its results row.
 
@@ -69,6 +84,8 @@ def run_cell(task: dict) -> dict:
         "regenerations": sum(str(r.get("status", "")).startswith("ok") for r in regenerations),
         "failed_regenerations": sum(f["kind"] in FAULT_KINDS for f in summary["faults"]),
         "max_com_error": float(summary["max_com_error"]),
+        "narrowest_step": min((planned_width(r) for r in regenerations
+                               if r.get("planned_footsteps_in_world")), default=None),
         "wall_time": round(time.perf_counter() - started, 4),
         "cpu_time": time.process_time() - cpu_started,   # [s] for the bench; not a column
     }
