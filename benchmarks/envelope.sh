@@ -2,9 +2,11 @@
 # The push envelope that ships (experiments/README.md "The push envelope"), measured with
 # gaitregen sweep: both push scenarios, one 0.1 s push, toward the stance foot at phases 0.1-0.7
 # and swing-side, forward and backward at phases 0.3 and 0.6, forces 40-150 N in 5 N steps, for
-# every step-adjustment method and regeneration off. Results in $RUNS/envelope-*/ (envelope.md,
+# every step-adjustment method and regeneration off; dcm_timing also under the paper's trigger
+# (regeneration.resolve = "trigger") beside its own every-period re-solve. Results in
+# $RUNS/envelope-*/ (envelope.md,
 # envelope.png, results.parquet; RUNS=results for the shipped ones); a killed sweep resumes with
-# the same command. 3,588 cells: ~20-40 min on 2 cores. benchmarks/results_pages.py makes the
+# the same command. 4,186 cells: ~25-45 min on 2 cores. benchmarks/results_pages.py makes the
 # README tables from results/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,6 +18,7 @@ VARIANTS=(
   --variant position_only=controller.regeneration=true,regeneration.method=position_only
   --variant kryczka2015=controller.regeneration=true,regeneration.method=kryczka2015
   --variant dcm_timing=controller.regeneration=true,regeneration.method=dcm_timing
+  --variant dcm_timing_trigger=controller.regeneration=true,regeneration.method=dcm_timing,regeneration.resolve=trigger
   --variant ihmc_icp=controller.regeneration=true,regeneration.method=ihmc_icp
   --variant kryczka2015_sole=controller.regeneration=true,regeneration.method=kryczka2015_sole
 )
