@@ -332,6 +332,37 @@ def test_ihmc_icp_deadband_drops_a_small_adjustment(icp):
 
 
 # ---- selection and plug-ins -------------------------------------------------------------------
+@pytest.mark.parametrize("push, side", [(-0.04, 1), (-0.05, -1), (0.005, 1)])   # [m/s], inside
+# the width limits (a larger push is clamped and, rightly, misses the limit cycle)
+def test_position_only_footsteps_bring_an_integrated_lip_onto_the_limit_cycle(push, side):
+    # position_only = eq. (7) at the nominal times: the footsteps it plans, checked by ODE
+    # integration of the LIP (not eq. 7's closed form) through the rest of the step and the next
+    # two at T0 = the plan's remaining time, T1 = T2 = T_ref, end at the world position the COM
+    # had at the first exchange (dy3 = 0) with the reference velocity.
+    from test_optimizer import integrate_lip, nominal_state
+
+    from gaitregen.methods.position_only import PositionOnly
+    from gaitregen.optimizer import StepOptimizer
+
+    config = RegenerationConfig()
+    method = PositionOnly(MethodSetup(config, None, optimizer=StepOptimizer()))
+    elapsed = 0.4
+    state = nominal_state(elapsed, side=side, push=push)
+    context = periodic_context(elapsed, side=side, config=config)
+    plan = method.plan(state, context)
+    assert plan.success, plan.status
+    assert plan.T == pytest.approx((T_STEP - elapsed, config.t_ref, config.t_ref), abs=1e-12)
+    foot1, foot2 = plan.footsteps_y
+    h = state.com_height
+    y, yd = integrate_lip(state.y0, state.yd0, plan.T[0], h)
+    y1_world = state.stance_y + y
+    y, yd = integrate_lip(y1_world - foot1, yd, plan.T[1], h)
+    y, yd = integrate_lip(foot1 + y - foot2, yd, plan.T[2], h)
+    assert foot2 + y == pytest.approx(y1_world, abs=1e-7)
+    assert yd == pytest.approx(state.yd3_ref, abs=1e-7)
+    assert side * (state.stance_y - foot1) >= config.min_step_width - 1e-9   # never crossing
+
+
 def test_timing_false_is_an_alias_of_position_only():
     method = build_method(MethodSetup(RegenerationConfig(timing=False), None, optimizer=object()))
     assert method.name == "position_only"
