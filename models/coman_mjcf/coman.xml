@@ -9,13 +9,14 @@
     <default class="coman">
       <geom contype="2" conaffinity="1" group="1" rgba="0.75 0.75 0.78 1" density="0"/>
       <site group="4" size="0.005"/>
-      <!-- Series-elastic actuation, FACTS.md sec. 4 (Robotran COMAN actuator model):
-           position actuator = motor side filtered with time constant timeconst [s] (assumed motor
-           position-loop bandwidth), kp = spring stiffness [N m/rad], kv = spring damping [N m s/rad],
-           forcerange = torque limit [N m] (assumed, FACTS.md sec. 5). -->
+      <!-- Series-elastic actuation, the Robotran COMAN actuator model (coman_robotran
+           init_actuator_model.c): position actuator = motor side filtered with time constant
+           timeconst [s] (assumed motor position-loop bandwidth), kp = spring stiffness [N m/rad],
+           kv = spring damping [N m s/rad], forcerange = torque limit [N m] (assumed: the URDF's
+           efforts are marked fake). -->
       <position timeconst="0.005" inheritrange="1"/>
       <!-- Link-side viscous damping 3.0 N m s/rad: URDF <dynamics damping="3.0"> of every leg, torso
-           and arm joint (FACTS.md sec. 1); gearbox and bearing losses seen at the link. -->
+           and arm joint; gearbox and bearing losses seen at the link. -->
       <joint damping="3.0"/>
       <default class="sea_compliant">
         <!-- HipSag, KneeSag, AnkSag, WaistSag, WaistYaw: K = 395.46 N m/rad, D = 0.198 N m s/rad -->

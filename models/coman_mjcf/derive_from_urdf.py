@@ -1,8 +1,9 @@
 """Derive models/coman_mjcf/coman.xml from the public COMAN URDF.
 
-Usage (from the repository root, with the reference description beside the checkout):
+Usage (from the repository root; the URDF is iit-coman/model.urdf of corlab/cogimon-gazebo-models,
+commit b4b316dc, README.md in this folder):
 
-    python models/coman_mjcf/derive_from_urdf.py ../shared/reference/coman/urdf/iit-coman.urdf
+    python models/coman_mjcf/derive_from_urdf.py path/to/iit-coman/model.urdf
 
 The URDF is read for numbers only (joint origins, axes, limits, link inertials); the MJCF
 structure, geometry, actuation and sensors are written here. The URDF itself is not part of this
@@ -10,11 +11,11 @@ repository. See README.md in this folder for every assumption.
 
 Derivation steps:
 1. Keep the Waist as the floating base and the 23 joints of the walking robot: 3 waist, 2 x 6 leg,
-   2 x 4 arm (ShSag, ShLat, ShYaw, Elbj). Drop ForearmPlate and the wrist joints (FACTS.md:
-   placeholder inertias, irrelevant for walking) and every fixed joint.
+   2 x 4 arm (ShSag, ShLat, ShYaw, Elbj). Drop ForearmPlate and the wrist joints (the xacro
+   marks their inertias as placeholders; irrelevant for walking) and every fixed joint.
 2. Lump each dropped link (and its fixed children) into the kept link it hangs from, composing
    mass, COM and inertia at q = 0 (parallel-axis theorem with the full rotation of fixed frames).
-3. Add the assumed 2.5 kg battery to DWYTorso so the total is the paper's 34 kg (FACTS.md sec. 5).
+3. Add the assumed 2.5 kg battery to DWYTorso so the total is the paper's 34 kg.
 4. Write bodies with the URDF joint origins (all parallel to the Waist at q = 0), primitive
    geoms (no meshes), the URDF foot sole box, sites, SEA actuators and sensors.
 """
@@ -34,8 +35,8 @@ KEPT_JOINTS = (
     + [f"{s}{j}" for s in "RL" for j in ("ShSag", "ShLat", "ShYaw", "Elbj")]
 )
 
-# Assumed battery / backpack [kg] (FACTS.md sec. 5: the description sums to 31.464 kg; the paper
-# says 34 kg). Modelled as a uniform box 0.15 x 0.20 x 0.08 m centred on DWYTorso's URDF COM.
+# Assumed battery / backpack [kg] (the URDF's link masses sum to 31.464 kg; the paper says
+# 34 kg). Modelled as a uniform box 0.15 x 0.20 x 0.08 m centred on DWYTorso's URDF COM.
 BATTERY_MASS = 2.5
 BATTERY_BOX = (0.15, 0.20, 0.08)
 
@@ -142,7 +143,7 @@ def fmt(values, digits: int = 6) -> str:
 
 
 # Primitive geometry per body [m], in the body frame (assumed: sized to the COMAN envelope of
-# FACTS.md sec. 3, no meshes). Format: (type, attributes).
+# the URDF's meshes, no meshes). Format: (type, attributes).
 def geoms_for(body: str) -> list[str]:
     side = body[0]
     s = -1.0 if side == "R" else 1.0
@@ -180,7 +181,7 @@ SITES = {
 
 
 def sea_class(joint: str) -> str:
-    """FACTS.md sec. 4 (Robotran COMAN actuator model) groups."""
+    """The groups of the Robotran COMAN actuator model (coman_robotran init_actuator_model.c)."""
     if joint[1:] in ("HipSag", "KneeSag", "AnkSag") or joint in ("WaistSag", "WaistYaw"):
         return "sea_compliant"
     if joint[1:] in ("ShSag", "ShLat", "Elbj"):
@@ -241,13 +242,14 @@ def write_mjcf(urdf: Path, out: Path) -> None:
     <default class="coman">
       <geom contype="2" conaffinity="1" group="1" rgba="0.75 0.75 0.78 1" density="0"/>
       <site group="4" size="0.005"/>
-      <!-- Series-elastic actuation, FACTS.md sec. 4 (Robotran COMAN actuator model):
-           position actuator = motor side filtered with time constant timeconst [s] (assumed motor
-           position-loop bandwidth), kp = spring stiffness [N m/rad], kv = spring damping [N m s/rad],
-           forcerange = torque limit [N m] (assumed, FACTS.md sec. 5). -->
+      <!-- Series-elastic actuation, the Robotran COMAN actuator model (coman_robotran
+           init_actuator_model.c): position actuator = motor side filtered with time constant
+           timeconst [s] (assumed motor position-loop bandwidth), kp = spring stiffness [N m/rad],
+           kv = spring damping [N m s/rad], forcerange = torque limit [N m] (assumed: the URDF's
+           efforts are marked fake). -->
       <position timeconst="0.005" inheritrange="1"/>
       <!-- Link-side viscous damping 3.0 N m s/rad: URDF <dynamics damping="3.0"> of every leg, torso
-           and arm joint (FACTS.md sec. 1); gearbox and bearing losses seen at the link. -->
+           and arm joint; gearbox and bearing losses seen at the link. -->
       <joint damping="3.0"/>
       <default class="sea_compliant">
         <!-- HipSag, KneeSag, AnkSag, WaistSag, WaistYaw: K = 395.46 N m/rad, D = 0.198 N m s/rad -->
