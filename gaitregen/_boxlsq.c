@@ -1,6 +1,6 @@
 /* Batched box-constrained least squares of a few variables, by enumerating the faces of the box:
  * min ||M z + c||^2 over lo <= z <= hi, for N independent rows (gaitregen/boxlsq.py; the
- * always-feasible regeneration, gaitregen/methods/kryczka2015_sole.py, issue 13).
+ * always-feasible regeneration, gaitregen/methods/kryczka2015_sole.py).
  *
  * Mirrored in gaitregen/boxlsq.py: box_least_squares_numpy(), the same algorithm (faces in the
  * order of itertools.product((0, 1, 2), repeat=n): 0 free, 1 at the lower bound, 2 at the upper;

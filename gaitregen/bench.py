@@ -1,4 +1,4 @@
-"""``gaitregen bench``: solver, regeneration and closed-loop benchmarks (SPEC.md, "Benchmarks").
+"""``gaitregen bench``: solver, regeneration and closed-loop benchmarks (README.md, "Timing").
 
 * ``solver``: the paper's problem (eqs. 1-14) from states sampled from real pushed runs
   (``push_stepping`` and ``push_walking`` with regeneration on: every reference tick at which a
@@ -45,7 +45,7 @@ from gaitregen.scenario import load_scenario
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
 STATE_SCENARIOS = ("push_stepping.toml", "push_walking.toml")
-MIN_STATES = 2000          # SPEC / issue: at least 2000 sampled states
+MIN_STATES = 2000          # at least 2000 sampled states
 REGENERATION_SAMPLES = 200  # whole regenerations timed (each builds a pattern)
 CLOSED_LOOP_REPEATS = 3     # closed-loop runs (each with its bare-physics run), medians reported
 
@@ -61,8 +61,9 @@ def sample_states(n: int, rng: np.random.Generator, step_time: float = 1.0,
                   max_push: float = 0.3) -> list[RegenerationState]:
     """``n`` plausible regeneration states, for tests and benchmarks.
 
-    Each is a point of the nominal gait plus a push: COM height U(0.48, 0.53) m (FACTS.md: 0.506 m
-    at the walking posture), step width U(0.135, 0.155) m (paper IV: 0.145 m), forward velocity 0
+    Each is a point of the nominal gait plus a push: COM height U(0.48, 0.53) m
+    (models/coman_mjcf/README.md: 0.506 m at the walking posture without the battery, 0.524 m
+    with it), step width U(0.135, 0.155) m (paper IV: 0.145 m), forward velocity 0
     (stepping in place, half the states) or U(0, 0.1) m/s, step time ``step_time`` [s], the stance
     side at random, elapsed time in the present step U(0, 0.8) x ``step_time``; the COM state is
     the LIP's on the limit cycle (:mod:`gaitregen.lip`), then a lateral velocity jump
@@ -121,7 +122,7 @@ def relative_cost_gap(cost: float, reference_cost: float) -> float:
 
 
 def benchmark_solvers(optimizer: StepOptimizer, states: Sequence[RegenerationState]) -> dict:
-    """SPEC.md's ``"solver"`` object: both solvers on the same ``states``, each from the same
+    """The bench's ``"solver"`` object: both solvers on the same ``states``, each from the same
     start (the grid start of :meth:`StepOptimizer.initial_guess`, no warm start).
 
     Times are the solver calls' wall times (``Solution.solve_time_s``; for the fast solver that
@@ -308,7 +309,7 @@ def bench_actuators(name: str = "push_stepping", repeats: int = ACTUATOR_REPEATS
             "nv": {a: int(r.mj_model.nv) for a, r in robots.items()}, "fell": fell}
 
 
-# --- noise: what sensors.noise = true costs the closed loop (issue 14) ----------------------
+# --- noise: what sensors.noise = true costs the closed loop ---------------------------------
 NOISE_REPEATS = 5      # interleaved off/on pairs; the median of the per-pair ratios reported
 NOISE_DURATION = 10.0  # [s] simulated per run
 
@@ -353,7 +354,7 @@ def bench_noise_cost(name: str = "com_feedback", repeats: int = NOISE_REPEATS,
 
 
 STARTUP_REPEATS = 5   # fresh subprocesses after one warm-up; medians reported
-FLOOR_IMPORTS = "import numpy, mujoco, pinocchio"   # what any run must import (issue 11)
+FLOOR_IMPORTS = "import numpy, mujoco, pinocchio"   # what any run must import
 
 
 def _startup_env() -> dict[str, str]:
@@ -508,7 +509,7 @@ def format_table(result: dict) -> str:
 # --- sweep: per-cell overhead and scaling of gaitregen sweep (gaitregen/sweep/) ------------
 
 SWEEP_FORCES = (40, 45, 50, 55, 60, 65)   # [N] push_stepping's first push, all survived
-SWEEP_SETS = ("duration=14",              # [s] the issue's "14 s scenario"
+SWEEP_SETS = ("duration=14",              # [s] a 14 s scenario
               'push=[{step=4, phase=0.1, force=40.0, duration=0.1, direction="stance"}]')
 
 
@@ -516,8 +517,8 @@ def bench_sweep(forces=SWEEP_FORCES) -> dict:
     """The same cells (push_stepping, 14 s, one push at each of ``forces``) three ways: one
     after another with ``run_experiment`` in this (warm) process; ``gaitregen sweep`` with 1
     worker; with 2. ``overhead`` = sweep wall per cell (1 worker, after the workers are up) /
-    the warm run's wall per cell - 1 (issue 12: <= 0.10); ``scaling`` = 1-worker wall / 2-worker
-    wall (issue 12: >= 1.7 on 2 cores). Worker start-up (spawn, import, model) is reported apart:
+    the warm run's wall per cell - 1 (target: <= 0.10); ``scaling`` = 1-worker wall / 2-worker
+    wall (target: >= 1.7 on 2 cores). Worker start-up (spawn, import, model) is reported apart:
     it is paid once per sweep, not per cell."""
     from gaitregen import sweep
 

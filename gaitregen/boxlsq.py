@@ -2,7 +2,7 @@
 ``lo <= z <= hi`` for N independent rows, by enumerating the faces of the box (each variable
 free, at its lower or at its upper bound; the lowest face minimiser inside the box is the
 minimum of the convex problem). The always-feasible regeneration's inner problem
-(gaitregen/methods/kryczka2015_sole.py, issue 13) solves one per candidate timing.
+(gaitregen/methods/kryczka2015_sole.py) solves one per candidate timing.
 
 :func:`box_least_squares` runs the C of ``_boxlsq.c`` (built at install time, else at first
 use; ~1 us a row for n = 3, m = 5), else :func:`box_least_squares_numpy`, the reference it

@@ -1,4 +1,4 @@
-"""The ``gaitregen`` command line (SPEC.md, "Command line").
+"""The ``gaitregen`` command line (README.md, "Quick tour").
 
 Exit status: 0 the run completed (fallen or not); 1 internal error; 2 bad input (one line on
 stderr naming the file, the key and the problem; nothing written); 130 interrupted by Ctrl-C.
@@ -166,7 +166,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _import_mujoco_headless() -> None:
     """Import MuJoCo without its OpenGL backend (glfw and its library search, 25-80 ms of a
-    run's start-up, issue 11) for a run that draws nothing, unless ``MUJOCO_GL`` is set or
+    run's start-up) for a run that draws nothing, unless ``MUJOCO_GL`` is set or
     MuJoCo is already imported. ``MUJOCO_GL`` is restored at once: only ``mujoco.Renderer``
     reads it at import, which gaitregen does not use (``render`` and the live viewer open
     their own contexts), so later drawing in this process is unaffected."""

@@ -28,7 +28,7 @@ MIN_AIR_TIME = 0.05
 
 @dataclass
 class StepRecord:
-    """One measured step, as in SPEC.md summary.json ``steps``."""
+    """One measured step, as in summary.json ``steps`` (README.md, "summary.json")."""
 
     index: int                       # 1-based count of foot exchanges
     foot: str                        # the foot that touched down

@@ -4,7 +4,7 @@ State topics are written every reference period (10 ms, 100 Hz); events (/step, 
 when they happen. The run stops at ``duration``, or ``FALL_GRACE`` after a detected fall (the
 fall itself stays in the trace).
 
-Faults inside the loop (issue 5) never stop a run with an exception; each is logged, written to
+Faults inside the loop never stop a run with an exception; each is logged, written to
 ``/fault`` (kind, message) and appended to ``summary["faults"]`` (time, kind, message):
 
 - a failed regeneration (the solver fails, returns NaN, raises, hits ``max_iterations``, or the
@@ -172,7 +172,7 @@ class Experiment:
         self.pushes = PushSchedule(scenario.pushes, pattern.footsteps, robot)
         self.planned = {fs.index: fs.duration for fs in pattern.footsteps}   # step -> [s]
         self.summary = _new_summary(scenario)
-        # regeneration.method (issue 12): the step-adjustment method, "off" without regeneration
+        # regeneration.method: the step-adjustment method, "off" without regeneration
         self.summary["method"] = (self.regenerator.method.name if self.regenerator is not None
                                   else "off")
         self.d = d = loop.d
@@ -414,9 +414,9 @@ def _new_summary(scenario: Scenario) -> dict:
 
 
 def realism_settings(scenario: Scenario) -> dict:
-    """The realism settings that were on (SPEC.md "Sensors, model error and delay"): the sensor
-    magnitudes if ``sensors.noise``, ``delay_ticks`` if not 0, the model errors that differ from
-    their defaults; empty for the ideal robot."""
+    """The realism settings that were on (experiments/README.md "Sensors, model error and delay"):
+    the sensor magnitudes if ``sensors.noise``, ``delay_ticks`` if not 0, the model errors that
+    differ from their defaults; empty for the ideal robot."""
     from dataclasses import asdict, fields
 
     from gaitregen.scenario import ModelErrorConfig

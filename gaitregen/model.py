@@ -29,15 +29,16 @@ PUSH_BODY_NAMES = {"pelvis": "Waist", "torso": "DWYTorso"}
 _PREFIX = {"left": "L", "right": "R"}
 LEG_JOINT_SUFFIXES = ("HipSag", "HipLat", "HipYaw", "KneeSag", "AnkLat", "AnkSag")
 
-# Ankle axis above the sole [m]: URDF l_sole / r_sole frame at z = -0.09 in the foot (FACTS.md sec. 3).
+# Ankle axis above the sole [m]: URDF l_sole / r_sole frame at z = -0.09 in the foot
+# (models/coman_mjcf/README.md, as the rest of this block).
 ANKLE_HEIGHT = 0.09
 # Hip centre in the pelvis (Waist) frame [m]: HipSag origin (0, +-0.023, 0) + HipLat (0, +-0.0496, 0);
-# the three hip axes intersect there (FACTS.md sec. 3).
+# the three hip axes intersect there.
 HIP_OFFSET_Y = 0.0726
-THIGH_LENGTH = 0.2258   # hip centre to knee [m], 0.1024 + 0.1234 (FACTS.md sec. 3)
-SHANK_LENGTH = 0.201    # knee to ankle [m] (FACTS.md sec. 3)
+THIGH_LENGTH = 0.2258   # hip centre to knee [m], 0.1024 + 0.1234 (URDF joint origins)
+SHANK_LENGTH = 0.201    # knee to ankle [m] (URDF joint origin)
 
-# Standing / walking posture of public ADVR/XBot test code (FACTS.md sec. 1) [rad].
+# Standing / walking posture of public ADVR/XBot test code [rad].
 STANDING_POSTURE = {"HipSag": np.deg2rad(-25.0), "KneeSag": np.deg2rad(50.0),
                     "AnkSag": np.deg2rad(-25.0)}
 
@@ -86,8 +87,8 @@ def apply_model_error(robot: Robot, error) -> None:
 LUMPED_GROUPS = (("HipSag", "HipLat", "HipYaw"), ("KneeSag",), ("AnkLat", "AnkSag"))
 """Each leg's lumped masses (thigh, shank, foot), the joints whose bodies each holds; the last
 joint's body carries it. Everything else (pelvis, waist, torso, arms) is the trunk's mass, on the
-pelvis (the free flyer): 7 masses, as the paper's Fig. 1 (the grouping assumed, the paper's
-figure not being in the stored material)."""
+pelvis (the free flyer): 7 masses, as the paper's Fig. 1 (the grouping assumed: the figure
+was not at hand)."""
 
 
 def lumped_robot(robot: Robot) -> Robot:

@@ -179,7 +179,7 @@ class RegenerationState:
         t0_lower_bound: lower bound of ``T0`` for this solve [s], used only when > 0 and below
             eq. (4)'s ``T0`` bound (0: eq. (4)'s). The regenerator sets the remaining time of the
             running plan when that is below eq. (4)'s bound, late in a step: eq. (4) bounds
-            ``T0`` from below only, so the step may still be kept or lengthened (issue 13).
+            ``T0`` from below only, so the step may still be kept or lengthened.
 
     Non-finite numbers are accepted here and make :meth:`StepOptimizer.solve` return a failure.
     """
@@ -429,7 +429,7 @@ class StepOptimizer:
     """
 
     def __init__(self, settings: OptimizerSettings | None = None, *, compile: bool | None = None):
-        if compile is None:   # gaitregen.backend: GAITREGEN_BACKEND (issue 11)
+        if compile is None:   # gaitregen.backend: GAITREGEN_BACKEND
             compile = backend.compiled("solver")
         self.settings = (settings if settings is not None
                          else OptimizerSettings.from_config(RegenerationConfig()))

@@ -47,7 +47,7 @@ No regeneration happens before the first step's exchange, after the last step's 
 within ``freeze_time`` before a planned touchdown until the exchange that follows it (the landing
 target and the present timing are frozen then).
 
-Faults (issue 5): :meth:`Regenerator.regenerate` never raises for what the solver or the pattern
+Faults: :meth:`Regenerator.regenerate` never raises for what the solver or the pattern
 build does. A solver that raises, reports success with non-finite numbers, or uses
 ``max_iterations`` iterations or more counts as failed like one that reports failure, and so
 does a new pattern with non-finite samples; the outcome then has no pattern (the loop keeps the
@@ -84,7 +84,7 @@ from gaitregen.pattern import (
 )
 from gaitregen.scenario import SOLE_WIDTH
 
-SOLE_HALF_WIDTH = 0.5 * SOLE_WIDTH  # [m] FACTS.md §3: the sole is 0.10 m wide, ankle centred
+SOLE_HALF_WIDTH = 0.5 * SOLE_WIDTH  # [m] the sole is 0.10 m wide, ankle centred (URDF)
 
 log = logging.getLogger("gaitregen")
 
@@ -175,8 +175,8 @@ def frozen_reason(pattern: GaitPattern, t: float, freeze_time: float,
     ``min_remaining`` [s]: closer to the exchange than this no regeneration starts (the
     ``"freeze"`` late policy passes eq. (4)'s lower bound of ``T0``); 0 under the ``"lengthen"``
     policy, which still regenerates there with ``T0`` bounded below by the planned remaining time
-    (keep or lengthen the present step, the remedy for a late push toward the stance foot; issue
-    13, defect 2; :meth:`Regenerator.late_policy`).
+    (keep or lengthen the present step, the remedy for a late push toward the stance foot;
+    :meth:`Regenerator.late_policy`).
     ``foot_force``: the measured vertical forces (left, right) [N] under the ``"measured"``
     touchdown policy, None under ``"planned"``: no plan pivots about the present step's stance
     foot before the robot stands on it alone, that foot carrying ``contacts.TOUCHDOWN_FORCE``
@@ -686,7 +686,7 @@ class Regenerator:
             # sagittal references kept at their initial values (paper IV-B): the sagittal LIP
             # drops out of the problem, state and step-length reference alike, so cost terms 3
             # and 6 (eq. 6) vanish; a zeroed state with the plan's step length kept would be a
-            # fictitious LIP whose 2xd penalises T1 != T_ref (issue 13, defect 1)
+            # fictitious LIP whose 2xd penalises T1 != T_ref
             own_x = own_xd = x0 = xd0 = step_length_ref = 0.0
         nominal_T = (e1 - t, e2 - e1, e3 - e2)
         dy3 = float(s3.com_in_world[1] - s1.com_in_world[1])

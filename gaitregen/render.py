@@ -1,5 +1,5 @@
 """Headless MP4 of a run (``gaitregen render``): MuJoCo offscreen rendering, written with imageio
-and the ffmpeg that imageio-ffmpeg bundles (notes/ecosystem.md section 1.6).
+and the ffmpeg that imageio-ffmpeg bundles (no system ffmpeg needed).
 
 From a trace, each frame's ``qpos`` is rebuilt, then ``mj_forward``:
 

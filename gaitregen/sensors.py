@@ -1,5 +1,5 @@
-"""Seeded sensor noise on what the closed loop reads (scenario ``[sensors]``, SPEC.md "Sensors,
-model error and delay").
+"""Seeded sensor noise on what the closed loop reads (scenario ``[sensors]``; experiments/README.md
+"Sensors, model error and delay").
 
 The physics never sees any of this: :class:`SensorNoise` draws, per control tick, a row of
 perturbations that the tick (gaitregen.simulation ClosedLoop.tick, and _loop.c's tick()) applies

@@ -1,4 +1,4 @@
-"""An on-disk memo of two deterministic set-up steps every run repeats (issue 11, start-up):
+"""An on-disk memo of two deterministic set-up steps every run repeats (start-up time):
 
 * the scene's MJCF compile (~35 ms): the compiled model is saved as MJB, keyed by the content of
   every file in the scene's folder, the actuator variant and the source of the module that

@@ -13,9 +13,9 @@ Per control tick (``control_period``, 1 ms):
 The sensors read in step 1 are MuJoCo's sensordata after the previous mj_step, i.e. the state at
 the start of the previous physics step: the loop has one physics step (1 ms) of sensing latency.
 
-Realism (scenario ``[sensors]``, ``controller.delay_ticks``; SPEC.md "Sensors, model error and
-delay"): with ``sensors.noise`` the tick perturbs its copy of the readings by the tick's row of
-gaitregen.sensors.SensorNoise before step 3 (never the physics); with ``delay_ticks`` = N the
+Realism (scenario ``[sensors]``, ``controller.delay_ticks``; experiments/README.md "Sensors, model
+error and delay"): with ``sensors.noise`` the tick perturbs its copy of the readings by the tick's
+row of gaitregen.sensors.SensorNoise before step 3 (never the physics); with ``delay_ticks`` = N the
 command computed in step 4 reaches the motors N ticks later (a FIFO; the first N ticks keep the
 command the loop started with). Both off, the tick is the one it always was.
 """
@@ -285,7 +285,7 @@ class ClosedLoop:
             finally:
                 m.dof_damping[:] = damping
 
-        # memoised on disk by model, start state and these parameters (start-up, issue 11)
+        # memoised on disk by model, start state and these parameters (start-up time)
         setupcache.settle(m, d, np.array([duration, damping_scale]).tobytes(), run)
         d.time = 0.0
         d.qvel[:] = 0.0

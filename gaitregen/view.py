@@ -1,5 +1,5 @@
 """A trace in Rerun (``gaitregen view``): 3D robot playback, COM/ZMP/ankle plots, step times,
-regeneration and push events (notes/ecosystem.md section 5 has the Rerun 0.41 API used here).
+regeneration and push events (the Rerun 0.41 API, rerun-sdk >= 0.41, < 0.42).
 
 One timeline, ``sim_time`` (simulated time, a duration); the step-duration series is also on the
 ``step`` sequence timeline (step index), so switching the time panel to ``step`` plots
@@ -57,7 +57,7 @@ STEP_TIMELINE = "step"
 
 POSE_RATE = 50.0
 """[Hz] 3D poses and points (assumed: smooth playback at a fraction of the 100 Hz trace; Rerun
-costs ~1 ms per 12-body frame, notes/ecosystem.md section 5)."""
+costs ~1 ms per 12-body frame)."""
 
 PUSH_ARROW_SCALE = 0.01
 """[m/N] push arrow length per newton (display only, assumed: a 60 N push draws 0.6 m)."""

@@ -18,7 +18,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 EXPERIMENTS = ROOT / "experiments"
 
-# A minimal valid scenario: every key SPEC.md requires, nothing else (stepping in place, the
+# A minimal valid scenario: every required key, nothing else (stepping in place, the
 # paper's Sec. IV gait: 1 s steps, 0.145 m wide). [controller] last, so that a text can append
 # controller keys.
 _MINIMAL = {

@@ -1,4 +1,4 @@
-"""The bad-input corpus, run through the real command line (SPEC.md, "Exit status").
+"""The bad-input corpus, run through the real command line (exit status 2, README.md "Quick tour").
 
 Every case must give: exit status 2, exactly one line on stderr that names the file, the key
 (where there is one) and the problem, no traceback, nothing on stdout and nothing written: a new
@@ -20,7 +20,7 @@ from conftest import scenario_text
 
 SCENARIO = "scenario.toml"
 
-# All SPEC-required keys plus one key in every optional table, so that a case can add a line to
+# All required keys plus one key in every optional table, so that a case can add a line to
 # any table; one step-triggered push in step 4 of a 10 s run (about 8 steps fit).
 BASE = scenario_text(name="corpus", duration=10.0, regeneration={"solver": "fast"},
                      sim={"timestep": 0.001}, fall={"max_tilt_deg": 45.0},

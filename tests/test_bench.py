@@ -1,4 +1,4 @@
-"""The solver benchmark (gaitregen bench's "solver" object, SPEC.md "Benchmarks") on sampled
+"""The solver benchmark (gaitregen bench's "solver" object) on sampled
 states of the paper's problem."""
 
 import numpy as np

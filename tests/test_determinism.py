@@ -1,4 +1,4 @@
-"""Determinism with regeneration and a push (issue 5 item 2): the same scenario and seed give a
+"""Determinism with regeneration and a push: the same scenario and seed give a
 byte-identical trace and summary.json, wall-clock values aside.
 
 push_stepping cut to 7 s with its push in step 3 (so it is not the last step, where the plan is

@@ -88,7 +88,7 @@ def test_feedback_keeps_the_com_on_its_reference(feedback_on, feedback_off, free
     reference = {round(t, 3): m["position"] for t, m in trace["/com/reference"]}
     errors = [abs(m["position"][i] - reference[round(t, 3)][i]) for t, m in trace["/com/estimate"]
               if t < 12.0 for i in (0, 1)]
-    # The bound over the whole run is asserted below; the feedback halves the locked
+    # The 2 cm bound over the whole run is asserted below; the feedback halves the locked
     # robot's error (measured 4.5 against 9.8 mm)
     assert max(errors) < 0.02
     assert off["max_com_error"] > 1.5 * on["max_com_error"]

@@ -1,4 +1,4 @@
-"""Faults inside the closed loop (issue 5 item 4), each injected into a short pushed run.
+"""Faults inside the closed loop, each injected into a short pushed run.
 
 The run is push_stepping cut to 5 s with one push in step 1 (regenerations from 1.75 s to 2 s,
 measured). Every fault must leave a completed run (``gaitregen run`` exits 0), the fault on

@@ -14,7 +14,7 @@ from gaitregen.lip import (
     time_constant,
 )
 
-COM_HEIGHT = 0.5  # [m] close to COMAN's (reference/coman/FACTS.md: 0.506 m bent-knee)
+COM_HEIGHT = 0.5  # [m] close to COMAN's (models/coman_mjcf/README.md: 0.506 m bent-knee)
 
 
 def test_time_constant():

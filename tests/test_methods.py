@@ -24,7 +24,7 @@ from gaitregen.methods.ihmc_icp import (
 from gaitregen.scenario import RegenerationConfig, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-Z = 0.524                      # [m] COMAN's LIP height (notes/inward-pushes.md)
+Z = 0.524                      # [m] COMAN's LIP height: its COM height (models/coman_mjcf/README.md)
 OMEGA = math.sqrt(GRAVITY / Z)
 WIDTH = 0.145                  # [m] step width of the experiments
 T_STEP = 1.0                   # [s]

@@ -85,5 +85,5 @@ def test_static_spring_deflection_is_gravity_torque_over_stiffness(tmp_path):
     deflection = d.act - d.qpos[qadr]
     np.testing.assert_allclose(deflection, gravity[vadr] / stiffness, atol=2e-5)
     knee = next(i for i in range(m.nu) if m.actuator(i).name == "LKneeSag")
-    assert stiffness[knee] == pytest.approx(395.46)        # FACTS.md sec. 4
+    assert stiffness[knee] == pytest.approx(395.46)        # Robotran's, models/coman_mjcf/README.md
     assert abs(deflection[knee]) > 1e-3                     # the knee spring really carries load

@@ -14,7 +14,7 @@ from gaitregen.bench import relative_cost_gap, sample_states
 from gaitregen.optimizer import OptimizerSettings, RegenerationState, StepOptimizer
 from gaitregen.scenario import RegenerationConfig
 
-COM_HEIGHT = 0.5  # [m] close to COMAN's (reference/coman/FACTS.md: 0.506 m at the walking posture)
+COM_HEIGHT = 0.5  # [m] close to COMAN's (models/coman_mjcf/README.md: 0.506 m walking posture)
 STEP_WIDTH = 0.145  # [m] paper Sec. IV
 STEP_TIME = 1.0  # [s] T_ref, paper Sec. II-B
 SOLVERS = ("fast", "ipopt")

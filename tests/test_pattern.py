@@ -22,14 +22,14 @@ from gaitregen.preview import PreviewController
 from gaitregen.scenario import GaitConfig
 
 DT = 0.01  # [s] the paper's 10 ms reference period
-COM_HEIGHT = 0.5  # [m] close to COMAN's (reference/coman/FACTS.md)
+COM_HEIGHT = 0.5  # [m] close to COMAN's (models/coman_mjcf/README.md)
 PELVIS_HEIGHT = 0.45  # [m] assumed for the toy model
 
 
 class PointMassModel:
     """Toy multi-body model: a trunk point mass fixed to the pelvis, a point-mass leg per ankle.
 
-    Masses from ../shared/reference/coman/FACTS.md: 6.4 kg per leg, the rest (18.6 kg) trunk.
+    Masses of the URDF (models/coman_mjcf/README.md): 6.4 kg per leg, the rest (18.6 kg) trunk.
     """
 
     def __init__(self, trunk_mass=18.6, leg_mass=6.4, trunk_in_pelvis=(0.02, 0.0, 0.1)):

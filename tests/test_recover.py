@@ -33,7 +33,7 @@ REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "experiments" / "com_feedback.toml"
 METADATA = {"scenario": {"toml": 'name = "demo"\n'}, "gaitregen": {"version": "0.1.0"}}
 BODIES = ["Waist", "LFoot", "RFoot"]
-RUN_BUDGET = 0.1  # [s] of simulated time a killed run may lose (issue 5 item 5)
+RUN_BUDGET = 0.1  # [s] of simulated time a killed run may lose
 
 
 def write_frame(trace, i):

@@ -195,7 +195,7 @@ def test_bad_sagittal_deviation_is_rejected():
 @pytest.mark.slow
 def test_unpushed_fast_walk_with_sagittal_replanning_is_left_alone(tmp_path):
     """walk at 0.1 m/s, 15 s, regeneration and sagittal re-planning on (kryczka2015_sole): no
-    fall, every step at its commanded time (no step re-timed by more than 0.05 s, issue 13) and
+    fall, every step at its commanded time (no step re-timed by more than 0.05 s) and
     no com_error regeneration switching the pattern; with 'raw' this falls at 8.1 s (measured,
     experiments/README.md)."""
     scenario = load_scenario(EXPERIMENTS / "walk.toml", [

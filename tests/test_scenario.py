@@ -31,7 +31,7 @@ from conftest import scenario_text
 ROOT = Path(__file__).resolve().parent.parent
 EXPERIMENTS = sorted((ROOT / "experiments").glob("*.toml"))
 
-# Every key SPEC.md lists as required, and nothing else; [controller] comes last so that cases
+# Every required key, and nothing else; [controller] comes last so that cases
 # can append controller keys.
 MINIMAL = scenario_text()
 
@@ -261,7 +261,7 @@ BAD_INPUTS = {
     "--set bad value": (MINIMAL, ["gait.step_time=fast"], "gait.step_time",
                         "after --set gait.step_time=fast"),
     "--set nan": (MINIMAL, ["duration=nan"], "duration", "finite"),
-    # SPEC's required keys
+    # the required keys
     "missing gait table": (NO_GAIT, [], "gait", "required key is missing"),
     "missing gait.velocity": (without(MINIMAL, "velocity = 0.0"), [], "gait.velocity",
                               "required key is missing"),
@@ -368,7 +368,7 @@ def test_bad_input_names_key_and_problem(tmp_path, case):
 def test_regeneration_defaults():
     config = RegenerationConfig()
     assert (config.min_step_width, config.max_step_width) == (0.12, 0.35)
-    assert config.min_step_width >= SOLE_WIDTH == 0.10  # FACTS.md §3: sole 0.10 m wide
+    assert config.min_step_width >= SOLE_WIDTH == 0.10  # the URDF's sole is 0.10 m wide
     assert (config.freeze_time, config.max_iterations, config.fallback_to_ipopt) == (
         0.1, 100, True)
 
@@ -413,7 +413,7 @@ def test_nesting_too_deep(tmp_path):
 def test_shipped_experiments_load(path):
     scenario = load_scenario(path)
     assert scenario.name == path.stem
-    assert "step_width" in path.read_text()  # SPEC's required gait keys are written out
+    assert "step_width" in path.read_text()  # the required gait keys are written out
 
 
 def test_experiments_exist():
@@ -432,7 +432,7 @@ def test_key_reference_lists_every_key():
     row = {k: r for k, r in zip(keys, rows)}
     assert row["gait.step_time"] == (
         "| `gait.step_time` | number | **required** | s | >= 0.3, <= 3.0 | reference step time "
-        "T_ref of the nominal pattern (SPEC; paper II-B and IV-A: 1 s) |")
+        "T_ref of the nominal pattern (paper II-B and IV-A: 1 s) |")
     assert "| `regeneration.max_iterations` | integer | `100` | iterations | >= 1, <= 3000 |" in \
         row["regeneration.max_iterations"]
     assert "| `regeneration.weights` | array of 6 numbers | `[950.0, 5.0, 450.0, 0.1, 0.1, 4.4]`" \

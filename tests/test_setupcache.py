@@ -1,4 +1,4 @@
-"""The set-up memo (gaitregen.setupcache, issue 11): a hit gives exactly the floats a miss
+"""The set-up memo (gaitregen.setupcache): a hit gives exactly the floats a miss
 computes, a changed model or parameter is a miss, a bad file is ignored."""
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""Issue 13: the regenerator's three defects (sagittal part off, the late-step freeze, the
-sagittal start state) and the always-feasible, sole-aware method ``kryczka2015_sole``."""
+"""Three defects the regenerator had (sagittal part off, the late-step freeze, the sagittal
+start state) and the always-feasible, sole-aware method ``kryczka2015_sole``."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Start-up of a run (issue 11): what a run imports, and the bench's first-tick probe."""
+"""Start-up of a run: what a run imports, and the bench's first-tick probe."""
 
 from __future__ import annotations
 

@@ -22,9 +22,9 @@ from gaitregen.trace import (
     read_trace,
 )
 
-SPEC_TOPICS = ["/com/reference", "/com/estimate", "/com/true", "/zmp/reference",
-               "/zmp/measured", "/feet", "/step", "/regeneration", "/push", "/controller",
-               "/joints"]
+REQUIRED_TOPICS = ["/com/reference", "/com/estimate", "/com/true", "/zmp/reference",
+                   "/zmp/measured", "/feet", "/step", "/regeneration", "/push", "/controller",
+                   "/joints"]
 METADATA = {"scenario": {"toml": 'name = "demo"\n'},
             "gaitregen": {"version": "0.1.0", "model_sha256": "ab" * 32},
             "joints": {"names": '["a", "b", "c"]'}}
@@ -78,7 +78,7 @@ def test_read_back_with_the_mcap_protobuf_decoders(tmp_path):
         assert reader.get_header().profile == ""
         summary = reader.get_summary()
         topics = {c.topic: c for c in summary.channels.values()}
-        assert set(topics) == set(SPEC_TOPICS) | {"/fault", "/sensors", TF_TOPIC}
+        assert set(topics) == set(REQUIRED_TOPICS) | {"/fault", "/sensors", TF_TOPIC}
         for channel in topics.values():
             assert channel.message_encoding == "protobuf"
             schema = summary.schemas[channel.schema_id]
@@ -350,7 +350,7 @@ def test_json_traces_written_before_protobuf_still_read(tmp_path):
 
 
 def test_feet_fields_of_traces_written_before_they_said_their_frame_read_renamed(tmp_path):
-    # /feet's measured ankles were left_measured / right_measured (issue 11): an old protobuf
+    # /feet's measured ankles were left_measured / right_measured: an old protobuf
     # trace, its schema built from the present one with the old names, reads under the new ones
     from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
     from mcap.writer import Writer

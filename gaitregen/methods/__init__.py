@@ -1,4 +1,4 @@
-"""Step adjustment: where and when the next steps go, behind one interface (issue 12).
+"""Step adjustment: where and when the next steps go, behind one interface.
 
 The regenerator (:mod:`gaitregen.regeneration`) decides *that* it re-plans (trigger, latency),
 builds the state and the context of the present step, and turns the answer into a pattern (ZMP

@@ -1,9 +1,9 @@
 """The scenario schema: every key a scenario file may set, and the one place its defaults live.
 
-A scenario is a TOML file (SPEC.md, "Scenario files") merged over the defaults below: one frozen
-dataclass per component, every field with its unit and the source of its default ("paper" =
-Kryczka et al., IROS 2015; "SPEC" = the interface contract; "assumed" = our choice, not given by
-the paper). The rules of each field (bounds, choices) sit next to it and are enforced by
+A scenario is a TOML file (experiments/README.md, "Key reference") merged over the defaults
+below: one frozen dataclass per component, every field with its unit and the source of its
+default ("paper" = Kryczka et al., IROS 2015; "assumed" = our choice, not given by the paper).
+The rules of each field (bounds, choices) sit next to it and are enforced by
 :mod:`.validate`; rules involving several keys are each class's ``_problems()``. A loaded value
 that breaks a rule is a ScenarioError whose one-line message names the file, the dotted key and
 the problem::
@@ -46,7 +46,7 @@ _NAME_MAX_LENGTH = 64  # [characters] assumed: the name plus a timestamp makes a
 _MAX_SEED = 2**63 - 1  # assumed: a signed 64-bit integer, so trace and JSON readers keep it exact
 SOLE_WIDTH = 0.10
 """[m] lateral width of the COMAN sole, the URDF collision box 0.20 x 0.10 m, ±0.05 m about the
-ankle (reference/coman/FACTS.md §3; models/coman_mjcf/coman.xml geoms l_sole, r_sole). Ankles
+ankle (models/coman_mjcf/README.md; models/coman_mjcf/coman.xml geoms l_sole, r_sole). Ankles
 closer than this put the soles on top of each other."""
 _WEIGHT_SHIFT_ALLOWANCE = 1.0  # [s] see max_step_index
 
@@ -65,8 +65,9 @@ regeneration is simulated to take regeneration.latency (40 ms); a larger limit o
 failing solve run for minutes of wall time before it counts as failed."""
 MAX_PUSH_FORCE = 3000.0
 """[N] strongest push (assumed): about ten times COMAN's weight, 31.464 kg x 9.81 m/s^2 = 309 N
-(reference/coman/FACTS.md §2); the paper's pushes are tens of N. A stronger push throws the
-robot (or makes MuJoCo's state diverge) at once, so the run shows nothing of a recovery."""
+(the URDF's mass, models/coman_mjcf/README.md); the paper's pushes are tens of N. A stronger
+push throws the robot (or makes MuJoCo's state diverge) at once, so the run shows nothing of a
+recovery."""
 STANDING_PELVIS_HEIGHT = 0.47
 """[m] pelvis origin height of the standing posture, rounded down (0.477 m:
 ``Robot.standing_qpos()``, models/coman_mjcf/coman.xml). A fall threshold at or above it
@@ -74,8 +75,8 @@ reports a fall at the first tick."""
 MAX_STEP_LENGTH = 0.36
 """[m] longest sagittal step x_SL, stance ankle to the next footprint: the legs' geometric
 reach, 2 x 0.18 m, a straight 0.427 m leg at the hip's 0.387 m walking height above the ankle
-(FACTS.md; as regeneration.max_step_width's ceiling). Bounds beyond it let the regenerator plan
-footsteps no leg reaches."""
+(models/coman_mjcf/README.md; as regeneration.max_step_width's ceiling). Bounds beyond it let
+the regenerator plan footsteps no leg reaches."""
 _TIME_TOLERANCE = 1e-9  # [s] slack of the time comparisons below (sums of decimal times)
 MAX_DELAY_TICKS = 50   # [ticks] longest controller.delay_ticks (see there; _loop.c holds it)
 
@@ -86,18 +87,18 @@ class GaitConfig:
 
     velocity: float = param(
         REQUIRED, "m/s",
-        "average forward velocity; 0 = stepping in place (SPEC; paper IV-C: 0.04)",
+        "average forward velocity; 0 = stepping in place (paper IV-C: 0.04)",
         ge=0.0, le=0.3,
     )
     step_time: float = param(
         REQUIRED, "s",
-        "reference step time T_ref of the nominal pattern (SPEC; paper II-B and IV-A: 1 s)",
+        "reference step time T_ref of the nominal pattern (paper II-B and IV-A: 1 s)",
         ge=0.3, le=MAX_STEP_TIME,
     )
     step_width: float = param(
         REQUIRED, "m",
-        "lateral distance between the ankles (SPEC; paper IV-A: 0.145); the lower bound is the "
-        "sole width (FACTS.md §3)",
+        "lateral distance between the ankles (paper IV-A: 0.145); the lower bound is the sole "
+        "width (models/coman_mjcf/README.md)",
         ge=SOLE_WIDTH, le=0.3,
         constraint="within regeneration.min_step_width .. max_step_width",
     )
@@ -115,7 +116,7 @@ class GaitConfig:
         ge=0.2, le=MAX_DURATION,
     )
     first_swing_foot: str = param(
-        "left", "", "foot lifted first (assumed; SPEC.md's example has step 1 landing left)",
+        "left", "", "foot lifted first (assumed)",
         choices=FOOT_CHOICES
     )
 
@@ -131,8 +132,8 @@ class GaitConfig:
 class ControllerConfig:
     """COM state feedback: COM error -> ZMP reference -> pelvis shift (paper Sec. III)."""
 
-    feedback: bool = param(REQUIRED, "", "COM state feedback on/off (SPEC; paper III-B)")
-    regeneration: bool = param(REQUIRED, "", "online gait regeneration on/off (SPEC; paper II-B)")
+    feedback: bool = param(REQUIRED, "", "COM state feedback on/off (paper III-B)")
+    regeneration: bool = param(REQUIRED, "", "online gait regeneration on/off (paper II-B)")
     com_kp: float = param(
         3.0, "-", "COM position error -> ZMP reference gain K_p^COM (paper III-B)", ge=0.0
     )
@@ -160,7 +161,7 @@ class ControllerConfig:
     delay_ticks: int = param(
         0, "ticks",
         "sensor-to-command delay of the 1 kHz loop: the command computed from a tick's readings "
-        "reaches the motors delay_ticks ticks later (SPEC; 0 = the same tick, as before; at "
+        "reaches the motors delay_ticks ticks later (0 = the same tick, as before; at "
         f"most {MAX_DELAY_TICKS}, assumed: 50 ms is a quarter of a weight shift)",
         ge=0, le=MAX_DELAY_TICKS,
     )
@@ -214,8 +215,9 @@ class RegenerationConfig:
     min_step_width: float = param(
         0.12, "m",
         "smallest lateral distance between the ankles the regenerator may plan, so the feet "
-        "never cross or collide (assumed: sole width 0.10 m, FACTS.md §3, plus 0.02 m for foot "
-        "yaw: a toe corner 0.13 m ahead of the ankle moves 0.011 m sideways per 5 deg)",
+        "never cross or collide (assumed: sole width 0.10 m, models/coman_mjcf/README.md, "
+        "plus 0.02 m for foot yaw: a toe corner 0.13 m ahead of the ankle moves 0.011 m "
+        "sideways per 5 deg)",
         ge=SOLE_WIDTH,
     )
     max_step_width: float = param(
@@ -223,14 +225,15 @@ class RegenerationConfig:
         "largest lateral distance between the ankles the regenerator may plan (assumed: leg "
         "reach, 0.1 m outward of the nominal 0.145 m per leg; geometric ceiling 0.5 m = hips "
         "0.145 m apart + 2 x 0.18 m, a straight 0.427 m leg at the hip's 0.387 m walking height "
-        "above the ankle, FACTS.md)",
+        "above the ankle, models/coman_mjcf/README.md)",
         le=0.5, constraint="> regeneration.min_step_width",
     )
     freeze_time: float = param(
         0.1, "s",
         "no regeneration changes the swing foot's target or the current step's timing this "
         "shortly before the planned touchdown (assumed; cf. IHMC freezes the step 0.02 s before "
-        "landing, jrl-walkgen stops adapting near landing, notes/peers.md)",
+        "landing, StepAdjustmentParameters.getMinimumTimeForStepAdjustment; jrl-walkgen's "
+        "Herdt 2010 solver stops moving the footstep near landing)",
         ge=0.0, constraint="< gait.step_time - gait.double_support_time (the swing time)",
     )
     late_regeneration: str = param(
@@ -238,8 +241,9 @@ class RegenerationConfig:
         "with less of the present step left than lower_bounds[0]: 'freeze' (no regeneration until "
         "the exchange; kryczka2015's default: with 'lengthen' its late plans move the landing point "
         "up to 9 cm in the last 0.2 s of a swing and push_stepping falls, experiments/README.md), "
-        "'lengthen' (regenerate, T0 >= the planned remaining time: keep or lengthen the step; "
-        "issue 13 defect 2; kryczka2015_sole's default), or 'method' (the method's own default)",
+        "'lengthen' (regenerate, T0 >= the planned remaining time: keep or lengthen the step, the "
+        "remedy for a late push toward the stance foot; kryczka2015_sole's default), or "
+        "'method' (the method's own default)",
         choices=("method", "freeze", "lengthen"),
     )
     touchdown: str = param(
@@ -267,8 +271,8 @@ class RegenerationConfig:
     max_iterations: int = param(
         100, "iterations",
         "solver iteration limit; a solve that hits it counts as failed, a deterministic "
-        "stand-in for 'too slow' (assumed; IHMC's step-adjustment QP stops at 100, "
-        f"notes/peers.md; at most {MAX_ITERATIONS}, IPOPT's default limit)",
+        "stand-in for 'too slow' (assumed; IHMC's step-adjustment QP, ICPOptimizationQPSolver, "
+        f"stops at 100; at most {MAX_ITERATIONS}, IPOPT's default limit)",
         ge=1, le=MAX_ITERATIONS,
     )
     sagittal: bool = param(
@@ -395,8 +399,8 @@ class SimConfig:
 
     timestep: float = param(
         0.001, "s",
-        "physics step (notes/ecosystem.md: implicitfast at 1 ms; bounds assumed: below 10 us a "
-        "run takes hours, above 10 ms the stiff contacts and springs are not resolved)",
+        "physics step (the MJCF's 1 ms, implicitfast; bounds assumed: below 10 us a run takes "
+        "hours, above 10 ms the stiff contacts and springs are not resolved)",
         ge=1e-5, le=0.01,
     )
     control_period: float = param(
@@ -423,11 +427,11 @@ class SimConfig:
                 )
 
 
-_ASSUMED_SENSORS = "assumed, because FACTS.md names no COMAN sensor data sheet"
+_ASSUMED_SENSORS = "assumed, because no public COMAN sensor data sheet was found"
 _IMU_DATASHEET = (
     "assumed IMU: a MicroStrain 3DM-GX3-25 MEMS AHRS, the paper says only 'IMU (MEMS) mounted on "
-    "the pelvis' and FACTS.md names none; its data-sheet figure as recalled, no copy of the "
-    "data sheet is in the stored material")
+    "the pelvis' and the URDF names none; its data-sheet figure as recalled, no copy of the "
+    "data sheet was at hand")
 IMU_RESOLUTION = math.radians(0.1)   # [rad] the assumed IMU's orientation resolution (< 0.1 deg)
 
 
@@ -439,7 +443,7 @@ class SensorsConfig:
     every magnitude below on (0 switches one off). Every draw derives from the scenario's
     ``seed``, one stream per sensor (gaitregen.sensors.STREAMS)."""
 
-    noise: bool = param(False, "", "sensor noise, bias, drift and quantisation on (SPEC)")
+    noise: bool = param(False, "", "sensor noise, bias, drift and quantisation on")
     imu_orientation_noise: float = param(
         IMU_RESOLUTION / math.sqrt(12.0), "rad",
         "white part of the pelvis IMU's orientation error, per axis, each tick (1 sigma): "
@@ -485,8 +489,9 @@ class SensorsConfig:
     )
     encoder_quantum: float = param(
         2.0 * math.pi / 4096, "rad",
-        "link-encoder quantisation step (assumed, because FACTS.md gives no encoder "
-        "resolution: a 12-bit absolute magnetic encoder, 2 pi / 4096 = 1.53e-3 rad); 0 = none",
+        "link-encoder quantisation step (assumed, because no public figure of the encoder "
+        "resolution was found: a 12-bit absolute magnetic encoder, 2 pi / 4096 = 1.53e-3 "
+        "rad); 0 = none",
         ge=0.0, le=0.05,
     )
     encoder_noise: float = param(
@@ -563,7 +568,7 @@ class EstimatorConfig:
         "exact", "",
         "'exact': the simulated robot's own mass distribution (the MJCF's); 'lumped': 7 point "
         "masses, trunk and each leg's thigh, shank and foot, as the paper's Fig. 1 "
-        "(gaitregen.model.lumped_robot; SPEC)",
+        "(gaitregen.model.lumped_robot)",
         choices=ESTIMATOR_MODELS,
     )
     tilt_correction: str = param(
@@ -587,8 +592,9 @@ class ModelErrorConfig:
 
     torso_mass_offset: float = param(
         0.0, "kg",
-        "mass added to the torso (DWYTorso, 8.86 kg), a battery or backpack (FACTS.md: 'add "
-        "about 2.5 kg to DWYTorso'; bounds assumed: -5 kg keeps the torso's mass positive)",
+        "mass added to the torso (DWYTorso, 8.86 kg with the model's 2.5 kg battery, "
+        "models/coman_mjcf/README.md), a battery or backpack (bounds assumed: -5 kg keeps the "
+        "torso's mass positive)",
         ge=-5.0, le=20.0,
     )
     torso_com_offset: tuple[float, ...] = param(
@@ -603,14 +609,14 @@ class ModelErrorConfig:
     )
     stiffness_scale: float = param(
         1.0, "-",
-        "every SEA spring stiffness (the position actuators' kp, FACTS.md sec. 4) times this "
+        "every SEA spring stiffness (models/coman_mjcf/README.md, 'Actuation') times this "
         "(assumed bounds: a quarter to four times)",
         ge=0.25, le=4.0,
     )
     friction: float = param(
         1.0, "-",
-        "foot-floor sliding friction coefficient, floor and soles (default: the MJCF's 1.0, "
-        "Gazebo's mu 1.0, FACTS.md; bounds assumed)",
+        "foot-floor sliding friction coefficient, floor and soles (default: the MJCF's 1.0, the "
+        "mu 1.0 of COMAN's Gazebo description, coman.gazebo.xacro; bounds assumed)",
         gt=0.05, le=2.0,
     )
 
@@ -626,12 +632,12 @@ class FallConfig:
 
     pelvis_min_height: float = param(
         0.3, "m",
-        "fall when the pelvis drops below this height (SPEC example reason; below the standing "
-        "pelvis height, 0.477 m, else every run falls at once)",
+        "fall when the pelvis drops below this height (assumed; below the standing pelvis "
+        "height, 0.477 m, else every run falls at once)",
         gt=0.0, lt=STANDING_PELVIS_HEIGHT,
     )
     max_tilt_deg: float = param(
-        45.0, "deg", "fall when the torso tilts more than this (SPEC example reason)",
+        45.0, "deg", "fall when the torso tilts more than this (assumed)",
         gt=0.0, le=180.0,
     )
 
@@ -662,32 +668,32 @@ class PushConfig:
     """One external push; triggered either by step and phase or by time (exactly one way)."""
 
     step: int | None = param(
-        None, "", "1-based index of the step after walking starts (SPEC)", ge=1,
+        None, "", "1-based index of the step after walking starts", ge=1,
         constraint="with phase, instead of time; the step must be in the gait plan",
     )
     phase: float | None = param(
-        None, "-", "start at this fraction of that step's planned duration (SPEC)",
+        None, "-", "start at this fraction of that step's planned duration",
         ge=0.0, lt=1.0, constraint="with step",
     )
     time: float | None = param(
-        None, "s", "or: start at this simulated time (SPEC)", ge=0.0,
+        None, "s", "or: start at this simulated time", ge=0.0,
         constraint="< duration; instead of step and phase",
     )
     force: float = param(
         REQUIRED, "N",
-        f"magnitude (SPEC; at most {MAX_PUSH_FORCE:g} N, about ten times the robot's weight, "
+        f"magnitude (at most {MAX_PUSH_FORCE:g} N, about ten times the robot's weight, "
         "assumed: a stronger push shows no recovery)",
         gt=0.0, le=MAX_PUSH_FORCE,
     )
     duration: float = param(
-        REQUIRED, "s", "how long the force is applied (SPEC)", gt=0.0,
+        REQUIRED, "s", "how long the force is applied", gt=0.0,
         constraint=">= sim.control_period (pushes switch at control ticks); < duration; the push "
                    "must end within duration (by step: in the gait plan)",
     )
     direction: str | tuple[float, float] = param(
         REQUIRED, "",
         "'stance' (lateral, toward the current stance foot), 'swing', 'forward', 'backward', "
-        "or [x, y] in the world frame (SPEC)",
+        "or [x, y] in the world frame",
         parse=_parse_direction, kind="string or [x, y]",
         allowed=f"one of {', '.join(json.dumps(d) for d in PUSH_DIRECTIONS)}, "
                 "or two finite numbers, not both 0",
@@ -712,21 +718,21 @@ class Scenario:
     """One experiment: the scenario file merged over the defaults, with its provenance."""
 
     name: str = param(
-        REQUIRED, "", "used in output names (SPEC)", pattern=_NAME_PATTERN,
+        REQUIRED, "", "used in output names", pattern=_NAME_PATTERN,
         max_length=_NAME_MAX_LENGTH,
     )
     duration: float = param(
         REQUIRED, "s",
-        "simulated time (SPEC; at most an hour, assumed: the paper's runs are 30 s, and a "
+        "simulated time (at most an hour, assumed: the paper's runs are 30 s, and a "
         "value in ms by mistake is caught)",
         gt=0.0, le=MAX_DURATION, constraint=">= sim.reference_period",
     )
     seed: int = param(
-        REQUIRED, "", "all randomness derives from it (SPEC; at most 2^63 - 1, assumed: "
+        REQUIRED, "", "all randomness derives from it (at most 2^63 - 1, assumed: "
         "int64 in traces)", ge=0, le=_MAX_SEED,
     )
-    gait: GaitConfig  # [gait] is required (SPEC: velocity, step_time, step_width)
-    controller: ControllerConfig  # [controller] is required (SPEC)
+    gait: GaitConfig  # [gait] is required (velocity, step_time, step_width)
+    controller: ControllerConfig  # [controller] is required
     regeneration: RegenerationConfig = field(default_factory=RegenerationConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)

@@ -1,5 +1,5 @@
-"""``gaitregen sweep``: one scenario over a grid of overrides, in persistent workers (SPEC.md,
-"Sweeps").
+"""``gaitregen sweep``: one scenario over a grid of overrides, in persistent workers (README.md,
+"Quick tour").
 
 A sweep is the cartesian product of its grids (``--grid KEY=VALUES``), times its variants
 (``--variant NAME=KEY=V[,KEY=V...]``, named override sets; none given: one unnamed variant

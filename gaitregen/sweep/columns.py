@@ -1,5 +1,5 @@
 """What a sweep writes: the results file's name and metadata key, the per-cell run folder, and
-the columns every results.parquet has (SPEC.md, "Sweeps")."""
+the columns every results.parquet has."""
 
 RESULTS_FILE = "results.parquet"
 RUNS_SUBDIR = "runs"

@@ -1,6 +1,7 @@
 """Trace files: one MCAP file per run, protobuf messages that Foxglove and Rerun both read.
 
-Layout: SPEC.md, "Trace files"; notes/ecosystem.md sections 4 and 5. One module per job:
+Topics: README.md, "Units and frames"; the poses are Foxglove's well-known
+``foxglove.FrameTransform``, which Rerun imports natively. One module per job:
 
 - ``schema``: the topics, their JSON Schemas (fields, units, frames) and the protobuf
   messages generated from them;
@@ -18,8 +19,7 @@ Layout: SPEC.md, "Trace files"; notes/ecosystem.md sections 4 and 5. One module 
 The names below are the package's public interface; ``data`` (which loads the MuJoCo model for
 footprints) is imported on its own: ``from gaitregen.trace.data import TraceData``. The reader's
 and recovery's names are loaded on first use (:func:`__getattr__`): a run writes a trace and
-never reads one, and their protobuf and MCAP reading imports cost ~30 ms of every start-up
-(issue 11).
+never reads one, and their protobuf and MCAP reading imports cost ~30 ms of every start-up.
 """
 
 import importlib

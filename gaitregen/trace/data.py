@@ -92,7 +92,7 @@ class Footstep:
 
 @dataclass(frozen=True)
 class MeasuredStep:
-    """A ``/step`` record (SPEC summary.json ``steps``); ``time`` [s] = its touchdown,
+    """A ``/step`` record (summary.json ``steps``); ``time`` [s] = its touchdown,
     ``position`` [x, y] [m] the ankle there in MuJoCo's world."""
 
     index: int

@@ -1,10 +1,10 @@
 """Rebuild a finished trace from one whose writer was killed (``gaitregen recover``).
 
 A run killed with SIGKILL (or by the OOM killer, or a crash of the interpreter) never writes the
-trace's summary and footer, and MCAP readers refuse such a file (notes/ecosystem.md section 4:
-``RecordLengthLimitExceeded`` from the footer they look for). Every chunk ``TraceWriter`` closed
-is on disk, though: it hands each chunk to the operating system as soon as it closes it, at least
-every ``MAX_CHUNK_INTERVAL`` of simulated time (``gaitregen.trace.writer``).
+trace's summary and footer, and MCAP readers refuse such a file (the ``mcap`` reader raises
+``RecordLengthLimitExceeded``, reading data as the footer it looks for). Every chunk ``TraceWriter``
+closed is on disk, though: it hands each chunk to the operating system as soon as it closes it, at
+least every ``MAX_CHUNK_INTERVAL`` of simulated time (``gaitregen.trace.writer``).
 
 ``recover_trace`` reads the file front to back, record by record, and copies what it can trust
 into a new, finished MCAP file: the header's profile and library, the metadata, the attachments,

@@ -138,7 +138,7 @@ TOPIC_SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
         right_force=_number("vertical contact force on the right foot [N]"),
     ),
     "/step": _record(
-        "gaitregen.Step", "one foot exchange: the summary.json step record (SPEC)",
+        "gaitregen.Step", "one foot exchange: the summary.json step record",
         open_ended=True,
         index={"type": "integer", "description": "1-based step index"},
         foot=_choice("left", "right"),
@@ -294,8 +294,8 @@ FORMER_NAMES: dict[str, dict[str, str]] = {
                        "right_measured": "right_measured_in_sim"},
 }
 """schema name -> {field name in traces written before a rename: its name now}. ``read_trace``
-gives the present name, so the tools read those traces too (issue 11: the names say their
-frame)."""
+gives the present name, so the tools read those traces too (the renames make the names say
+their frame)."""
 
 """The ``/tf`` schema record's data: the FileDescriptorSet of ``foxglove.FrameTransforms``."""
 FRAME_TRANSFORMS_SCHEMA = build_file_descriptor_set(FrameTransforms).SerializeToString(

@@ -62,7 +62,7 @@ CHUNK_SIZE = 64 * 1024
 
 MAX_CHUNK_INTERVAL = 0.08
 """[s] of log (simulated) time a killed writer may lose at most (see the module docstring).
-Issue 5 item 5 allows a killed run to lose 0.1 s of what it simulated. Besides the messages not
+A killed run may lose at most 0.1 s of what it simulated. Besides the messages not
 yet on disk, the run has simulated up to 11 ms it has not written at all (the 10 ms reference
 period between two state frames, plus the 1 ms control tick by which a frame's time label lags
 ``d.time``): 0.08 + 0.011 < 0.1 s."""
