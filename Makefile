@@ -1,4 +1,4 @@
-# The two set-up commands of SPEC.md. Both create .venv and install everything first.
+# The two set-up commands of README.md. Both create .venv and install everything first.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin

@@ -1,4 +1,4 @@
-"""Per-tick cost of the 1 kHz closed loop (issue 5): where the wall time of a run goes.
+"""Per-tick cost of the 1 kHz closed loop: where the wall time of a run goes.
 
 Runs the first ``--seconds`` of simulated time (default 5) of a scenario (default
 ``experiments/com_feedback.toml``) through the real ``gaitregen.experiment.run_experiment``, into a
@@ -27,7 +27,7 @@ new pattern) is reported apart from the per-tick glue.
 Only the tick loop is measured: timing starts at the first progress callback (after the pattern
 generation and the settle) and the run is stopped from the progress callback once ``--seconds``
 of simulated time have passed (so the pattern is the one of the full scenario). Each figure is
-from one run; this shared 2-core machine drifts by about +-30 % between runs (notes/ecosystem.md)
+from one run; this shared 2-core machine drifts by about +-30 % between runs
 and much more when other jobs run, so compare figures from the same invocation, or repeat.
 
     .venv/bin/python benchmarks/profile_loop.py [--seconds 5] [--scenario FILE] [--json]
@@ -265,7 +265,7 @@ def _timed_run(scenario, seconds: float) -> dict:
                 timers.wrap("legs IK", simulation.legs_ik_flat_feet)),
                (simulation, "mujoco", _MujocoProxy(timers.wrap("mj_step", mujoco.mj_step)))]
     guard = getattr(experiment, "SensorGuard", None)
-    if guard is not None:   # the sensor guard (issue 5), where the experiment has one
+    if guard is not None:   # the sensor guard, where the experiment has one
 
         class TimedGuard(guard):
             filter = timers.wrap("SensorGuard.filter", guard.filter)

@@ -1,4 +1,4 @@
-"""Soak: stepping in place for one simulated hour, COM feedback and regeneration on (issue 5 item 6).
+"""Soak: stepping in place for one simulated hour, COM feedback and regeneration on.
 
 The scenario is experiments/com_feedback.toml (paper IV-A) with ``duration`` set, regeneration on
 and ``regeneration.sagittal = false`` (as push_stepping, paper IV-B); ``--push-every N`` adds

@@ -24,8 +24,8 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-STEP_FORCE = 5.0     # [N] grid (issue 13)
-MIN_FORCE = 40.0     # [N] (issue 13)
+STEP_FORCE = 5.0     # [N] grid
+MIN_FORCE = 40.0     # [N] lowest force tried
 PHASES = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7)
 CASES = {  # scenario -> pushed steps (stance left, right); a run lasts 6 s after the push
     "push_stepping": (4, 5),

@@ -1,6 +1,6 @@
 """SHA-256 of the traces of the paper's three experiments, each with its controller on and off.
 
-Pure code moves must leave these byte-identical (issue 11). Run before and after a change and
+Pure code moves must leave these byte-identical. Run before and after a change and
 compare:
 
     python benchmarks/trace_hashes.py > before.txt
