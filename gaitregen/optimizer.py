@@ -37,7 +37,7 @@ decision vector is eq. (3), ``v = [T0, T1, T2, x_SL]`` [s, s, s, m], inside the 
 *Cost*, eqs. (5), (6), (14): ``w . [(1y - 1y_ref)^2, (2y - 2y_ref)^2, (x_SL - x_SL_ref)^2,
 (T1 - T_ref)^2, (T2 - T_ref)^2, (2xd - 2xd_ref)^2]``.
 
-*Extension* (our issue: feet must never cross or collide), with ``s = stance_side`` (+1: the
+*Extension* (ours: feet must never cross or collide), with ``s = stance_side`` (+1: the
 present stance foot is the left one, so foot 1 lands to its right):
 
     min_width <= s (stance_y - foot1_y) <= max_width,   min_width <= s (foot2_y - foot1_y) <= max_width
