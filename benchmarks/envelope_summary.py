@@ -47,12 +47,13 @@ def summary(results: Path = RESULTS) -> dict:
         per: dict = {}
         for variant, cells in groups.items():
             best: dict = defaultdict(float)
-            worse = better = 0
+            worse = better = fell = 0
             narrowest = None
             for r in cells:
                 key = (r["push.0.direction"], round(r["push.0.phase"], 3), r["push.0.force"])
                 if r["push.0.direction"] == "stance" and not r["fell"]:
                     best[key[1]] = max(best[key[1]], float(r["push.0.force"]))
+                fell += bool(r["fell"])
                 if r["fell"] and off.get(key) is False:
                     worse += 1
                 if not r["fell"] and off.get(key) is True:
@@ -65,7 +66,7 @@ def summary(results: Path = RESULTS) -> dict:
                       if 0.3 - 1e-9 <= p <= 0.7 + 1e-9]
             mean = sum(best.get(p, 0.0) for p in phases) / len(phases) if phases else None
             per[variant] = {"mean_largest_stance_0.3_0.7": mean, "worse_than_off": worse,
-                            "better_than_off": better, "cells": len(cells),
+                            "better_than_off": better, "fell": fell, "cells": len(cells),
                             "narrowest_step": narrowest}
         out[scenario] = per
     return {"scenarios": out, "commits": sorted(c for c in commits if c)}

@@ -1,4 +1,4 @@
-"""experiments/README.md's result sections, generated from the results that ship as data.
+"""The documentation's result sections, generated from the results that ship as data.
 
 The data live under ``results/`` with the commit and settings that made them:
 
@@ -7,11 +7,16 @@ The data live under ``results/`` with the commit and settings that made them:
 * ``results/envelope-*/results.parquet``: the push envelope of every method
   (``benchmarks/envelope.sh`` with ``--out`` under ``results``), with its ``envelope.png`` and
   ``envelope.md`` (``gaitregen sweep --envelope-only``);
+* ``results/envelope-before.json``: the envelope's per-method figures before the baselines were
+  made their originals (``benchmarks/envelope_summary.py --freeze``), the "before" of the
+  comparison table;
 * ``results/realism-*/results.parquet``: survival rates with the sensor noise on, seeds 0-9, and
-  one model-error axis at a time (``benchmarks/realism_sweep.sh``), with ``results/robustness.png``.
+  one model-error axis at a time (``benchmarks/realism_sweep.sh``), with ``results/robustness.png``;
+* the step-adjustment methods' own declarations (``gaitregen.methods``): the protocol table.
 
-Each section of the README between ``<!-- results:NAME -->`` and ``<!-- /results:NAME -->`` is
-rewritten from them; ``--check`` only compares (exit 1 if a section is out of date: the suite's
+Each section between ``<!-- results:NAME -->`` and ``<!-- /results:NAME -->`` of the page
+``SECTIONS`` names (README.md, experiments/README.md, docs/methods/) is rewritten from them;
+``--check`` only compares (exit 1 if a section is out of date: the suite's
 tests/test_results_pages.py runs it). When the code changes a result, re-run the script that makes
 its data, then this.
 
@@ -28,11 +33,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import envelope_table  # the benchmarks' own modules, beside this file
+import envelope_summary  # the benchmarks' own modules, beside this file
+import envelope_table
 import realism_table
 
 RESULTS = ROOT / "results"
 README = ROOT / "experiments" / "README.md"
+TOP_README = ROOT / "README.md"
+METHODS = ROOT / "docs" / "methods"
 DRIVES = [("motor", "locked"), ("motor", "free"), ("servo", "locked"), ("servo", "free")]
 DRIVE_LABELS = {("motor", "locked"): "motor, locked (default)", ("motor", "free"): "motor, free",
                 ("servo", "locked"): "servo, locked", ("servo", "free"): "servo, free (earlier)"}
@@ -119,7 +127,109 @@ def _sweep_provenance(names: list[str]) -> str:
 def envelope_markdown() -> str:
     names = sorted(p.parent.name for p in RESULTS.glob("envelope-*/results.parquet"))
     return (f"Made on commit {_sweep_provenance(names)} by `benchmarks/envelope.sh` "
-            f"({len(names)} sweeps, `results/envelope-*/`).\n\n" + envelope_table.markdown(RESULTS))
+            f"({len(names)} sweeps, `results/envelope-*/`, {envelope_cells()} cells).\n\n"
+            + envelope_table.markdown(RESULTS) + "\n" + envelope_change_markdown())
+
+
+def envelope_cells() -> str:
+    cells = sum(v["cells"] for per in envelope_summary.summary(RESULTS)["scenarios"].values()
+                for v in per.values())
+    return f"{cells:,}"
+
+
+def _arrow(before, after, fmt="{:g}") -> str:
+    show = (lambda x: "–" if x is None else fmt.format(x))
+    if before is None:
+        return show(after)
+    return f"{show(before)} → {show(after)}"
+
+
+def envelope_change_markdown(before_path: Path = RESULTS / "envelope-before.json") -> str:
+    """Per scenario and method, the envelope's headline figures before (the frozen summary) and
+    after (the shipped sweeps), and the narrowest step any regeneration planned."""
+    from gaitregen.scenario import RegenerationConfig
+
+    after = envelope_summary.summary(RESULTS)
+    before = json.loads(before_path.read_text()) if before_path.exists() else {"scenarios": {}}
+    lines = [f"Before and after the baselines were made their originals (before: commit "
+             f"{', '.join(f'`{c[:10]}`' for c in before.get('commits', [])) or 'unknown'}, "
+             "`results/envelope-before.json`): toward the stance foot at phases 0.3-0.7, the "
+             "mean largest survived force [N]; over every direction and phase, the cells where "
+             "the method fell and off survived (worse) and where it survived and off fell "
+             "(better); the narrowest lateral distance between consecutive planned footsteps "
+             "of any regeneration [m] (the width limit: "
+             f"{RegenerationConfig().min_step_width:g} m):", ""]
+    for scenario, per in after["scenarios"].items():
+        old = before.get("scenarios", {}).get(scenario, {})
+        lines += [f"`push_{scenario}`:", "",
+                  "| method | mean largest, stance 0.3-0.7 [N] | worse than off | "
+                  "better than off | narrowest planned step [m] |", "|---|---|---|---|---|"]
+        for variant in [v for v in envelope_table.VARIANTS if v in per]:
+            now, was = per[variant], old.get(variant, {})
+            lines.append(
+                f"| `{variant}` | "
+                f"{_arrow(was.get('mean_largest_stance_0.3_0.7'), now['mean_largest_stance_0.3_0.7'], '{:.0f}')} | "
+                f"{_arrow(was.get('worse_than_off'), now['worse_than_off'])} | "
+                f"{_arrow(was.get('better_than_off'), now['better_than_off'])} | "
+                f"{_arrow(None, now['narrowest_step'], '{:.3f}')} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def protocol_markdown() -> str:
+    """Each built-in method's protocol, from its class (gaitregen.methods)."""
+    from gaitregen.methods import BUILTIN, method_class
+    from gaitregen.scenario import RegenerationConfig
+
+    config = RegenerationConfig()
+    asked = {"trigger": f"on the trigger ({config.com_error_threshold * 100:g} cm, at most "
+                        f"every {config.min_period * 1e3:g} ms)",
+             "continuous": "every reference period of a swing"}
+    late = {"freeze": "no plan", "lengthen": "plan, the step kept or lengthened"}
+    begun = {"planned": "at the plan's exchange",
+             "measured": "at the exchange, once on the stance foot alone (measured forces)"}
+    start = {"estimate": "the estimated COM state", "plan": "the running plan's"}
+    lines = ["| method | asked | no plan before a touchdown | with < "
+             f"{config.lower_bounds[0]:g} s of the step left | a step begins | new COM "
+             "reference from |", "|---|---|---|---|---|---|"]
+    for name in BUILTIN:
+        cls = method_class(name)
+        own = cls.FREEZE_TIME
+        freeze = max(config.freeze_time if own is None else float(own), config.latency)
+        lines.append(f"| `{name}` | {asked[cls.RESOLVE]} | {freeze * 1e3:.0f} ms | "
+                     f"{late[cls.LATE_REGENERATION]} | {begun[cls.TOUCHDOWN]} | "
+                     f"{start[cls.START]} |")
+    return "\n".join(lines) + "\n"
+
+
+def _unpushed(path: Path = RESULTS / "unpushed.json") -> dict:
+    data = json.loads(path.read_text()) if path.exists() else {"runs": []}
+    return {(r["scenario"], r["variant"]): r for r in data["runs"]}, data.get("commit")
+
+
+def method_markdown(method: str) -> str:
+    """A method's page: its variants' envelope figures beside off's, and its runs with no push."""
+    data = envelope_summary.summary(RESULTS)
+    unpushed, unpushed_commit = _unpushed()
+    lines = [f"Measured: the push envelope (`results/envelope-*`, commit "
+             f"{', '.join(f'`{c[:10]}`' for c in data['commits'])}) and the same scenarios "
+             f"with no push, seed 0 (`results/unpushed.json`, `benchmarks/unpushed.py`, commit "
+             f"`{(unpushed_commit or 'unknown')[:10]}`):", "",
+             "| scenario | variant | no push | fell / cells | mean largest, stance 0.3-0.7 [N] "
+             "| worse than off | better than off |", "|---|---|---|---|---|---|---|"]
+    for scenario, per in data["scenarios"].items():
+        variants = [v for v in envelope_table.VARIANTS
+                    if v in per and (v == "off" or v == method or v.startswith(method + "_"))]
+        for variant in variants:
+            v = per[variant]
+            mean = v["mean_largest_stance_0.3_0.7"]
+            quiet = unpushed.get((f"push_{scenario}", variant))
+            calm = ("–" if quiet is None else
+                    f"falls at {quiet['fall_time']:.1f} s" if quiet["fell"] else "survives")
+            lines.append(f"| `push_{scenario}` | `{variant}` | {calm} | {v['fell']} / "
+                         f"{v['cells']} | {'–' if mean is None else f'{mean:.0f}'} | "
+                         f"{v['worse_than_off']} | {v['better_than_off']} |")
+    return "\n".join(lines) + "\n"
 
 
 def realism_markdown() -> str:
@@ -140,17 +250,26 @@ def realism_markdown() -> str:
             f"(`results/realism-*`, `results/servo-realism-*`).\n\n" + "\n\n".join(parts) + "\n")
 
 
-SECTIONS = {"drives": drives_markdown, "envelope": envelope_markdown,
-            "realism": realism_markdown}
+SECTIONS = {   # name: (the page holding it, what makes it)
+    "drives": (README, drives_markdown),
+    "envelope": (README, envelope_markdown),
+    "realism": (README, realism_markdown),
+    "protocol": (METHODS / "README.md", protocol_markdown),
+    "dcm_timing": (METHODS / "dcm_timing.md", lambda: method_markdown("dcm_timing")),
+    "ihmc_icp": (METHODS / "ihmc_icp.md", lambda: method_markdown("ihmc_icp")),
+}
+PAGES = sorted({page for page, _ in SECTIONS.values()})
 
 
 def _pattern(name: str) -> re.Pattern:
     return re.compile(rf"(<!-- results:{name} -->\n)(.*?)(<!-- /results:{name} -->)", re.DOTALL)
 
 
-def rendered(text: str) -> str:
-    """``text`` with every results section it holds rewritten from the data."""
-    for name, make in SECTIONS.items():
+def rendered(text: str, page: Path = README) -> str:
+    """``text`` (of ``page``) with every results section it holds rewritten from the data."""
+    for name, (where, make) in SECTIONS.items():
+        if where != page:
+            continue
         pattern = _pattern(name)
         if pattern.search(text):
             body = make()
@@ -174,17 +293,21 @@ def figures() -> list[Path]:
 
 def main() -> int:
     args = sys.argv[1:]
-    text = README.read_text(encoding="utf-8")
-    new = rendered(text)
-    if "--check" in args:
-        if new != text:
-            print(f"{README}: a results section is out of date; run: python "
+    stale = False
+    for page in PAGES:
+        text = page.read_text(encoding="utf-8")
+        new = rendered(text, page)
+        if new == text:
+            continue
+        if "--check" in args:
+            print(f"{page}: a results section is out of date; run: python "
                   "benchmarks/results_pages.py", file=sys.stderr)
-            return 1
-        return 0
-    if new != text:
-        README.write_text(new, encoding="utf-8")
-        print(f"{README}: results sections rewritten")
+            stale = True
+        else:
+            page.write_text(new, encoding="utf-8")
+            print(f"{page}: results sections rewritten")
+    if "--check" in args:
+        return 1 if stale else 0
     if "--figures" in args:
         for path in figures():
             print(path)

@@ -18,21 +18,24 @@ def _pages():
     return module
 
 
-def test_the_readme_results_are_those_of_the_data():
+def test_the_pages_results_are_those_of_the_data():
     pages = _pages()
-    text = pages.README.read_text(encoding="utf-8")
-    for name in pages.SECTIONS:   # every generator has its section
-        assert f"<!-- results:{name} -->" in text and f"<!-- /results:{name} -->" in text
-    assert pages.rendered(text) == text, (
-        "experiments/README.md: a results section is out of date; run: python "
-        "benchmarks/results_pages.py")
+    for name, (page, _) in pages.SECTIONS.items():   # every generator has its section
+        text = page.read_text(encoding="utf-8")
+        assert f"<!-- results:{name} -->" in text and f"<!-- /results:{name} -->" in text, (
+            page, name)
+    for page in pages.PAGES:
+        text = page.read_text(encoding="utf-8")
+        assert pages.rendered(text, page) == text, (
+            f"{page.relative_to(ROOT)}: a results section is out of date; run: python "
+            "benchmarks/results_pages.py")
 
 
 def test_every_result_names_the_commit_that_made_it():
     from gaitregen.sweep.results import read_results
 
-    drives = json.loads((ROOT / "results" / "drives.json").read_text())
-    commits = [drives["commit"]]
+    commits = [json.loads((ROOT / "results" / name).read_text())["commit"]
+               for name in ("drives.json", "unpushed.json")]
     sweeps = sorted(p.parent for p in (ROOT / "results").glob("*/results.parquet"))
     assert sweeps, "no sweep results under results/"
     for directory in sweeps:
