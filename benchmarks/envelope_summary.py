@@ -1,6 +1,7 @@
 """Per method, the push envelope's headline figures from ``results/envelope-*``: toward the stance
 foot at phases 0.3-0.7, the mean largest survived force [N]; the cells (every direction and phase)
-where it fell and regeneration off survived, and where it survived and off fell; the narrowest
+where it fell and regeneration off survived, and where it survived and off fell, in all and per
+push direction; the largest survived force toward the stance foot per phase [N]; the narrowest
 planned step [m] (``narrowest_step``). ``--freeze OUT.json`` keeps them with the sweeps' commits,
 as the "before" of a comparison (benchmarks/results_pages.py renders before and after).
 
@@ -48,6 +49,7 @@ def summary(results: Path = RESULTS) -> dict:
         for variant, cells in groups.items():
             best: dict = defaultdict(float)
             worse = better = fell = 0
+            by_direction: dict = defaultdict(lambda: {"worse": 0, "better": 0})
             narrowest = None
             for r in cells:
                 key = (r["push.0.direction"], round(r["push.0.phase"], 3), r["push.0.force"])
@@ -56,8 +58,10 @@ def summary(results: Path = RESULTS) -> dict:
                 fell += bool(r["fell"])
                 if r["fell"] and off.get(key) is False:
                     worse += 1
+                    by_direction[key[0]]["worse"] += 1
                 if not r["fell"] and off.get(key) is True:
                     better += 1
+                    by_direction[key[0]]["better"] += 1
                 width = r.get("narrowest_step")
                 if width is not None:
                     narrowest = width if narrowest is None else min(narrowest, width)
@@ -67,7 +71,12 @@ def summary(results: Path = RESULTS) -> dict:
             mean = sum(best.get(p, 0.0) for p in phases) / len(phases) if phases else None
             per[variant] = {"mean_largest_stance_0.3_0.7": mean, "worse_than_off": worse,
                             "better_than_off": better, "fell": fell, "cells": len(cells),
-                            "narrowest_step": narrowest}
+                            "narrowest_step": narrowest,
+                            "by_direction": {d: dict(by_direction[d]) for d in sorted(
+                                {r["push.0.direction"] for r in cells})},
+                            "largest_stance": {f"{p:g}": best.get(p, 0.0) for p in sorted(
+                                {round(r["push.0.phase"], 3) for r in cells
+                                 if r["push.0.direction"] == "stance"})}}
         out[scenario] = per
     return {"scenarios": out, "commits": sorted(c for c in commits if c)}
 

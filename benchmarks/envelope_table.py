@@ -2,8 +2,7 @@
 results (runs/envelope-*/results.parquet): per scenario, direction and push phase, the largest
 survived force per variant [N] (impulse N·s = force x 0.1 s), a * where a smaller force fell
 (survival not monotonic), "≥" where the largest force of the grid was survived, "—" where none
-was; then per variant the mean of the largest survived force over phases 0.3-0.7 toward the
-stance foot, and the cells (phase, force) where it fell but "off" survived.
+was (benchmarks/envelope_summary.py has the per-method figures).
 
     python benchmarks/envelope_table.py [RUNS_DIR]
 """
@@ -64,22 +63,6 @@ def markdown(runs: Path) -> str:
         for direction, phase in keys:
             cells = [_cell(_largest(groups[(direction, phase, v)])) for v in variants]
             out.append(f"| {direction} | {phase:g} | " + " | ".join(cells) + " |")
-        out.append("\nToward the stance foot, phases 0.3-0.7: mean largest survived force [N]; "
-                   "cells (phase/force) that fell where off survived:\n")
-        for v in variants:
-            bests, worse = [], []
-            for (direction, phase, variant), rows in groups.items():
-                if direction != "stance" or variant != v:
-                    continue
-                if 0.3 - 1e-9 <= phase <= 0.7 + 1e-9:
-                    bests.append(_largest(rows)[0] or 0.0)
-                off = {r["push.0.force"]: r["fell"] for r in groups[(direction, phase, "off")]}
-                worse += [f"{phase:g}/{r['push.0.force']:g}" for r in rows
-                          if r["fell"] and off.get(r["push.0.force"]) is False]
-            mean = sum(bests) / len(bests) if bests else float("nan")
-            out.append(f"- {v}: {mean:.1f} N; worse than off in {len(worse)} cells"
-                       + (f" ({', '.join(sorted(worse)[:12])}{', ...' if len(worse) > 12 else ''})"
-                          if worse else ""))
     return "\n".join(out).strip() + "\n"
 
 

@@ -173,7 +173,41 @@ def envelope_change_markdown(before_path: Path = RESULTS / "envelope-before.json
                 f"{_arrow(was.get('better_than_off'), now['better_than_off'])} | "
                 f"{_arrow(None, now['narrowest_step'], '{:.3f}')} |")
         lines.append("")
+        directions = sorted({d for v in per.values() for d in v["by_direction"]},
+                            key=lambda d: (d != "stance", d != "swing", d))
+        lines += [f"`push_{scenario}`, per push direction: the cells the method survives where "
+                  "off falls / falls where off survives:", "",
+                  "| method | " + " | ".join(directions) + " |",
+                  "|---|" + "---|" * len(directions)]
+        for variant in [v for v in envelope_table.VARIANTS if v in per and v != "off"]:
+            counts = per[variant]["by_direction"]
+            lines.append(f"| `{variant}` | " + " | ".join(
+                f"{counts.get(d, {}).get('better', 0)} / {counts.get(d, {}).get('worse', 0)}"
+                for d in directions) + " |")
+        lines.append("")
     return "\n".join(lines)
+
+
+def _range(values) -> str:
+    values = sorted(round(v) for v in values if v is not None)
+    return (f"{values[0]}" if values[0] == values[-1] else f"{values[0]}–{values[-1]}") \
+        if values else "–"
+
+
+def status_markdown() -> str:
+    """README.md's sentence on the push envelope, from the shipped sweeps."""
+    data = envelope_summary.summary(RESULTS)["scenarios"]
+    per = lambda variant, key: [s[variant][key] for s in data.values() if variant in s]  # noqa: E731
+    worse = sum(per("kryczka2015_sole", "worse_than_off"))
+    variants = sorted({v for s in data.values() for v in s})
+    return (f"The push envelope (one 0.1 s push, both scenarios, {len(variants)} variants, "
+            f"{envelope_cells()} cells): toward the stance foot at phases 0.3–0.7 the "
+            f"always-feasible `kryczka2015_sole` survives on average "
+            f"{_range(per('kryczka2015_sole', 'mean_largest_stance_0.3_0.7'))} N against "
+            f"{_range(per('off', 'mean_largest_stance_0.3_0.7'))} N with no regeneration and "
+            f"{_range(per('kryczka2015', 'mean_largest_stance_0.3_0.7'))} N with the paper's "
+            f"method, and falls in {'no cell' if worse == 0 else f'{worse} cells'}"
+            " that no regeneration survives.\n")
 
 
 def protocol_markdown() -> str:
@@ -226,6 +260,11 @@ def method_markdown(method: str) -> str:
             quiet = unpushed.get((f"push_{scenario}", variant))
             calm = ("–" if quiet is None else
                     f"falls at {quiet['fall_time']:.1f} s" if quiet["fell"] else "survives")
+            if quiet is not None and quiet["regenerations"]:
+                jump = quiet["largest_step_end_jump"]
+                calm += (f" ({quiet['regenerations']} plans" +
+                         (f"; a step's planned end moved up to {jump:.2f} s between two "
+                          "consecutive plans)" if jump is not None else ")"))
             lines.append(f"| `push_{scenario}` | `{variant}` | {calm} | {v['fell']} / "
                          f"{v['cells']} | {'–' if mean is None else f'{mean:.0f}'} | "
                          f"{v['worse_than_off']} | {v['better_than_off']} |")
@@ -254,6 +293,7 @@ SECTIONS = {   # name: (the page holding it, what makes it)
     "drives": (README, drives_markdown),
     "envelope": (README, envelope_markdown),
     "realism": (README, realism_markdown),
+    "status": (TOP_README, status_markdown),
     "protocol": (METHODS / "README.md", protocol_markdown),
     "dcm_timing": (METHODS / "dcm_timing.md", lambda: method_markdown("dcm_timing")),
     "ihmc_icp": (METHODS / "ihmc_icp.md", lambda: method_markdown("ihmc_icp")),

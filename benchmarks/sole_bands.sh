@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The knife-edge bands of the two shipped push experiments with kryczka2015_sole
-# (experiments/README.md "Always-feasible regeneration with the sole"): push_stepping's four
+# (docs/methods/kryczka2015_sole.md): push_stepping's four
 # pushes and push_walking's one, all at the same force F, in 2 N steps from FROM to TO; one line
 # per run: F, outcome, the pushed steps' durations and the steps after them [s] (measured from
 # contact forces, summary.json; "nan": the step was not taken), and the steps the pushes came in

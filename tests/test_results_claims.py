@@ -1,0 +1,150 @@
+"""What the docs say in words about the shipped results, checked against the data.
+
+The tables are generated from results/ (tests/test_results_pages.py); the sentences around them
+are not. Each claim below pairs a sentence as it stands in its page with the check of the data
+that makes it true: a new result that breaks a claim fails here, and so does a reworded claim
+until its check is reviewed.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+import sys
+
+import pytest
+
+from conftest import EXPERIMENTS
+
+ROOT = EXPERIMENTS.parent
+BENCHMARKS = ROOT / "benchmarks"
+BASELINES = ("position_only", "kryczka2015", "dcm_timing", "dcm_timing_trigger", "ihmc_icp")
+
+
+def _module(name: str):
+    sys.path.insert(0, str(BENCHMARKS))
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def envelope():
+    return _module("envelope_summary").summary(ROOT / "results")["scenarios"]
+
+
+@pytest.fixture(scope="module")
+def unpushed():
+    data = json.loads((ROOT / "results" / "unpushed.json").read_text())
+    return {(r["scenario"], r["variant"]): r for r in data["runs"]}
+
+
+def _text(page: str) -> str:
+    return re.sub(r"\s+", " ", (ROOT / page).read_text(encoding="utf-8"))
+
+
+def _says(page: str, sentence: str) -> None:
+    assert re.sub(r"\s+", " ", sentence) in _text(page), (
+        f"{page} no longer says: {sentence!r}; update the claim and its check together")
+
+
+def _direction(per: dict, variant: str, direction: str, kind: str) -> int:
+    return per[variant]["by_direction"].get(direction, {}).get(kind, 0)
+
+
+def test_sole_survives_the_largest_inward_push_from_phase_02_and_is_never_worse_than_off(
+        envelope):
+    _says("experiments/README.md", "Toward the stance foot, `kryczka2015_sole` survives a push "
+          "at least as large as any other method's at every phase from 0.2 on, and in no cell of "
+          "any direction does it fall where regeneration off survives.")
+    for scenario, per in envelope.items():
+        sole = per["kryczka2015_sole"]["largest_stance"]
+        for phase, force in sole.items():
+            if float(phase) < 0.2 - 1e-9:
+                continue
+            others = max(per[v]["largest_stance"][phase] for v in (*BASELINES, "off") if v in per)
+            assert force >= others, (scenario, phase, force, others)
+        assert per["kryczka2015_sole"]["worse_than_off"] == 0, scenario
+
+
+def test_the_papers_method_falls_in_a_few_cells_off_survives(envelope):
+    _says("experiments/README.md", "The paper's `kryczka2015` moves the survivable force by a "
+          "few newtons and falls in a few cells that off survives.")
+    for scenario, per in envelope.items():
+        assert 0 < per["kryczka2015"]["worse_than_off"] <= 10, scenario
+        change = (per["kryczka2015"]["mean_largest_stance_0.3_0.7"]
+                  - per["off"]["mean_largest_stance_0.3_0.7"])
+        assert 0 < change <= 15, (scenario, change)
+
+
+def test_position_only_methods_split_by_direction(envelope):
+    _says("experiments/README.md", "`ihmc_icp`, which moves the foot into the capture region "
+          "and speeds the swing up, survives swing-side pushes that off does not and falls in "
+          "none of them where off survives, but toward the stance foot it falls in more cells "
+          "where off survives than it saves, and so does `position_only`")
+    _says("docs/methods/ihmc_icp.md", "It survives swing-side pushes that regeneration off does "
+          "not and falls in none of them where off survives;")
+    for scenario, per in envelope.items():
+        assert _direction(per, "ihmc_icp", "swing", "better") > 0, scenario
+        assert _direction(per, "ihmc_icp", "swing", "worse") == 0, scenario
+        for variant in ("ihmc_icp", "position_only"):
+            assert (_direction(per, variant, "stance", "worse")
+                    > _direction(per, variant, "stance", "better")), (scenario, variant)
+
+
+def test_ihmc_never_adjusts_an_unpushed_step(unpushed):
+    _says("docs/methods/ihmc_icp.md", "With no push the capture point stays in the CoP area and "
+          "the method never adjusts a step.")
+    for scenario in ("push_stepping", "push_walking"):
+        run = unpushed[(scenario, "ihmc_icp")]
+        assert not run["fell"] and run["regenerations"] == 0, scenario
+
+
+def test_dcm_timing_falls_unpushed_when_re_solved_every_period(envelope, unpushed):
+    _says("experiments/README.md", "`dcm_timing`, re-solved every 10 ms as its authors run it, "
+          "falls with no push at all on COMAN's 1 s steps")
+    _says("docs/methods/dcm_timing.md", "moves the planned end of the step by tenths of a second "
+          "from one solve to the next, and the robot falls with no push at all:")
+    _says("docs/methods/dcm_timing.md", "the envelope has it as `dcm_timing_trigger`, which "
+          "survives with no push.")
+    for scenario in ("push_stepping", "push_walking"):
+        run = unpushed[(scenario, "dcm_timing")]
+        assert run["fell"] and run["largest_step_end_jump"] >= 0.1, scenario
+        assert not unpushed[(scenario, "dcm_timing_trigger")]["fell"], scenario
+    for scenario, per in envelope.items():
+        assert per["dcm_timing"]["fell"] == per["dcm_timing"]["cells"], scenario
+
+
+def test_dcm_timing_under_the_trigger_saves_and_loses_cells_on_both_sides(envelope):
+    _says("experiments/README.md", "under the paper's trigger (`dcm_timing_trigger`) it saves "
+          "cells toward both sides and falls in others where off survives.")
+    for scenario, per in envelope.items():
+        for direction in ("stance", "swing"):
+            assert _direction(per, "dcm_timing_trigger", direction, "better") > 0
+        assert per["dcm_timing_trigger"]["worse_than_off"] > 0, scenario
+
+
+def test_no_method_improves_on_off_for_sagittal_pushes(envelope):
+    _says("experiments/README.md", "Forward and backward pushes, no method survives a cell that "
+          "off does not")
+    for scenario, per in envelope.items():
+        for variant, figures in per.items():
+            for direction in ("forward", "backward"):
+                assert figures["by_direction"].get(direction, {}).get("better", 0) == 0, (
+                    scenario, variant, direction)
+
+
+def test_no_planned_step_is_narrower_than_the_width_limit(envelope, unpushed):
+    from gaitregen.scenario import RegenerationConfig
+
+    _says("experiments/README.md", "No regeneration in any cell planned two consecutive "
+          "footsteps closer than the 0.12 m width limit.")
+    limit = RegenerationConfig().min_step_width
+    assert limit == pytest.approx(0.12)
+    widths = [v["narrowest_step"] for per in envelope.values() for v in per.values()]
+    widths += [r["narrowest_step"] for r in unpushed.values()]
+    widths = [w for w in widths if w is not None]
+    assert widths, "no regeneration recorded its planned footsteps"
+    assert min(widths) >= limit - 1e-9, min(widths)
