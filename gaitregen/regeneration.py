@@ -348,6 +348,8 @@ class Regenerator:
             while samples[0][0] <= t - self.config.min_period + 1e-9:
                 samples.pop(0)
         if self.resolve_policy == "continuous":   # every reference period of a swing
+            if self._horizon_due(t, pattern):
+                return "horizon"
             present = present_step(pattern, t)
             swinging = present is not None and t >= present.footstep.start_time - 1e-9
             return "resolve" if swinging else None
@@ -367,13 +369,17 @@ class Regenerator:
                                    com_error_xy[1])
         if com_error > self.config.com_error_threshold:
             return "com_error"
+        return "horizon" if self._horizon_due(t, pattern) else None
+
+    def _horizon_due(self, t: float, pattern: GaitPattern) -> bool:
+        """Whether a regenerated plan is about to run out while the commanded gait goes on:
+        fewer than ``extra_steps`` steps after the present one (:meth:`due`'s ``"horizon"``)."""
         present = present_step(pattern, t)
-        if present is not None and pattern.footsteps:
-            planned_last = pattern.footsteps[-1].index
-            if (planned_last < self.last_commanded
-                    and planned_last - present.footstep.index < self.extra_steps):
-                return "horizon"
-        return None
+        if present is None or not pattern.footsteps:
+            return False
+        planned_last = pattern.footsteps[-1].index
+        return (planned_last < self.last_commanded
+                and planned_last - present.footstep.index < self.extra_steps)
 
     # -- one regeneration
     def regenerate(self, t: float, pattern: GaitPattern, com_position: np.ndarray,
@@ -826,11 +832,10 @@ footstep)."""
 
 
 def _unchanged(solution: StepPlan, context: StepContext, sagittal: bool) -> bool:
-    """Whether ``solution`` is the running plan of ``context`` to :data:`CHANGE_TOLERANCE`, or no
-    plan at all (a failed re-solve keeps the running plan silently: the original controllers
-    ask again at the next period)."""
+    """Whether ``solution`` is the running plan of ``context`` to :data:`CHANGE_TOLERANCE` (a
+    failed plan is not: it is recorded and logged as a fault, and the running plan kept)."""
     if not solution.success:
-        return True
+        return False
     time_tol, length_tol = CHANGE_TOLERANCE
     times = all(abs(float(a) - float(b)) < time_tol
                 for a, b in zip(solution.T, context.nominal_times))

@@ -106,7 +106,7 @@ def dcm():
     return DcmTiming(MethodSetup(RegenerationConfig(), SimpleNamespace(double_support_time=DS)))
 
 
-def original_qp(context, config=RegenerationConfig()):
+def original_qp(context, config=RegenerationConfig(), sagittal=True):
     """reactive_planners' DcmVrpPlanner QP for ``context``, built from its source's equations
     (dcm_vrp_planner.cpp lines 110-244) with this repository's documented departures (the
     lateral viability bounds, the τ weight's scaling, the running plan's LIP error and offset,
@@ -114,7 +114,8 @@ def original_qp(context, config=RegenerationConfig()):
     active bounds (u_x, u_y, τ at either bound or free; each b_x, b_y inside its viability bounds
     or past one, its slack paying ½ w_ψ (past)²) is an equality-constrained least squares whose
     solution (a linear KKT system) is a candidate; the optimum is the cheapest candidate within
-    the hard bounds. Returns (u [m], T_step [s])."""
+    the hard bounds. Without ``sagittal`` the step length is the commanded one and the sagittal
+    DCM equality is left out. Returns (u [m], T_step [s])."""
     import itertools
 
     w = OMEGA
@@ -139,9 +140,9 @@ def original_qp(context, config=RegenerationConfig()):
     bx = sorted((config.lower_bounds[3] / (tau_s - 1), config.upper_bounds[3] / (tau_s - 1)))
     nominal = np.array((0.0, -side * WIDTH, tau_nom, *b_nom))
     y_band = (-hi, -lo) if side > 0 else (lo, hi)
-    hard = [(config.lower_bounds[3], config.upper_bounds[3]), y_band,
+    hard = [(config.lower_bounds[3], config.upper_bounds[3]) if sagittal else (0.0, 0.0), y_band,
             (math.exp(w * max(t_min, elapsed + swing_min)), tau_l)]
-    soft = [bx, by]
+    soft = [bx if sagittal else (-math.inf, math.inf), by]
 
     def true_cost(z):
         past = [max(0.0, z[3 + k] - soft[k][1]) + max(0.0, soft[k][0] - z[3 + k])
@@ -151,6 +152,8 @@ def original_qp(context, config=RegenerationConfig()):
     best = None
     for hard_choice in itertools.product((None, 0, 1), repeat=3):
         for soft_choice in itertools.product((None, 0, 1), repeat=2):
+            if not sagittal and soft_choice[0] is not None:
+                continue   # b_x has no viability bounds then
             # minimise ½ Σ q_i (z_i - c_i)² s.t. A z = r and the chosen bounds held
             q, c = weights.copy(), nominal.copy()
             for k, choice in enumerate(soft_choice):   # past a viability bound: its slack
@@ -161,6 +164,8 @@ def original_qp(context, config=RegenerationConfig()):
                     q[i] = q[i] + slack
             rows = [np.array((1.0, 0.0, -xi0[0], 1.0, 0.0)), np.array((0.0, 1.0, -xi0[1], 0.0, 1.0))]
             rhs = [m[0], m[1]]
+            if not sagittal:
+                rows, rhs = rows[1:], rhs[1:]
             for i, choice in enumerate(hard_choice):
                 if choice is not None:
                     row = np.zeros(5)
@@ -200,14 +205,32 @@ def test_dcm_timing_without_disturbance_returns_the_nominal_step_and_time(dcm, e
     (0.2, (0.0, -0.02)),      # outward, large: the widest step, the slack
     (0.5, (0.003, 0.0)),      # forward: a longer step
 ])
-def test_dcm_timing_is_the_originals_qp(dcm, elapsed, error):
-    context = periodic_context(elapsed, dcm_error=error)
+@pytest.mark.parametrize("sagittal", [True, False])
+def test_dcm_timing_is_the_originals_qp(dcm, elapsed, error, sagittal):
+    context = periodic_context(elapsed, dcm_error=error, sagittal=sagittal)
     plan = dcm.plan(None, context)
-    u, step_time = original_qp(context)
+    u, step_time = original_qp(context, sagittal=sagittal)
     assert plan.success
     assert plan.footsteps_y[0] - context.stance_in_world[1] == pytest.approx(u[1], abs=2e-5)
     assert plan.step_length == pytest.approx(u[0], abs=2e-5)
     assert plan.T[0] == pytest.approx(step_time - elapsed, abs=2e-5)
+
+
+@pytest.mark.parametrize("sagittal", [True, False])
+def test_dcm_timing_solves_large_inward_errors_as_the_original(dcm, sagittal):
+    # large inward DCM errors late and early in a step, the running plan off its LIP: the QP's
+    # optimum sits on several bounds at once (the shortest step, the inner width, a slack)
+    for elapsed in (0.2, 0.4, 0.55, 0.67):
+        for error in (0.02, 0.04):
+            for reference_error in (0.0, 0.005):
+                context = periodic_context(elapsed, dcm_error=(0.0, error), sagittal=sagittal,
+                                           reference_error=(0.0, reference_error))
+                plan = dcm.plan(None, context)
+                assert plan.success, (elapsed, error, reference_error, plan.status)
+                u, step_time = original_qp(context, sagittal=sagittal)
+                assert plan.footsteps_y[0] - context.stance_in_world[1] == pytest.approx(
+                    u[1], abs=2e-5)
+                assert plan.T[0] == pytest.approx(step_time - elapsed, abs=2e-5)
 
 
 def test_dcm_timing_answers_an_inward_push_with_the_shortest_step_at_the_inner_limit(dcm):
@@ -413,6 +436,70 @@ def test_the_regenerator_uses_the_plug_in(tmp_path):
     assert outcome.pattern is not None and outcome.record["solver"] == "mine"
     assert outcome.record["footsteps_y"][0] == pytest.approx(
         present.footstep.landing_in_world[1], abs=1e-12)
+
+
+class KeepEveryPeriod(MyMethod):
+    """The running plan unchanged, asked every reference period of a swing."""
+
+    RESOLVE = "continuous"
+
+
+class FailEveryPeriod(StepAdjustment):
+    RESOLVE = "continuous"
+
+    def plan(self, state, context):
+        return StepPlan.failed("no answer", "failing")
+
+
+def test_a_continuous_method_is_asked_in_every_swing_period_and_records_changes_and_failures():
+    from gaitregen.experiment import build_planner, build_regenerator
+    from gaitregen.model import Robot
+    from gaitregen.regeneration import present_step
+
+    robot = Robot.load()
+    scenario = load_scenario(ROOT / "experiments" / "push_stepping.toml",
+                             [f"regeneration.method={__name__}:KeepEveryPeriod"])
+    pattern, multibody, preview = build_planner(robot, scenario)
+    regenerator = build_regenerator(scenario, pattern, multibody, preview)
+    present = present_step(pattern, 5.0)
+    swing = present.footstep.start_time + 0.2    # [s] in the swing, no COM error at all
+    assert regenerator.due(swing, np.zeros(2), pattern) == "resolve"
+    assert regenerator.due(present.footstep.start_time - 0.02, np.zeros(2), pattern) is None
+    s = pattern.sample(swing)
+    com, velocity = np.array(s.com_in_world), np.array(s.com_velocity_in_world)
+    velocity[1] -= 0.1   # a disturbance: the method still answers "unchanged"
+    assert regenerator.regenerate(swing, pattern, com, velocity, reason="resolve") is None
+
+    failing = load_scenario(ROOT / "experiments" / "push_stepping.toml",
+                            [f"regeneration.method={__name__}:FailEveryPeriod"])
+    regenerator = build_regenerator(failing, pattern, multibody, preview)
+    outcome = regenerator.regenerate(swing, pattern, com, velocity, reason="resolve")
+    assert outcome.pattern is None and outcome.fault is not None
+    assert outcome.record["status"] == "no answer"   # recorded and logged, the plan kept
+
+
+def test_a_continuous_method_extends_a_plan_about_to_run_out():
+    # a regenerated plan ends standing two commanded steps after its three: with a method that
+    # never changes it again, the horizon rule still extends it while the commanded gait goes on
+    from gaitregen.experiment import build_planner, build_regenerator
+    from gaitregen.model import Robot
+    from gaitregen.regeneration import present_step
+
+    scenario = load_scenario(ROOT / "experiments" / "push_stepping.toml",
+                             [f"regeneration.method={__name__}:KeepEveryPeriod"])
+    pattern, multibody, preview = build_planner(Robot.load(), scenario)
+    regenerator = build_regenerator(scenario, pattern, multibody, preview)
+    t = present_step(pattern, 5.0).footstep.start_time + 0.2
+    s = pattern.sample(t)
+    velocity = np.array(s.com_velocity_in_world)
+    velocity[1] -= 0.1
+    short = regenerator.regenerate(t, pattern, np.array(s.com_in_world), velocity,
+                                   reason="com_error").pattern   # a truncated plan
+    assert short is not None and short.footsteps[-1].index < regenerator.last_commanded
+    later = [step.start_time + 0.2 for step in short.footsteps
+             if short.footsteps[-1].index - step.index < regenerator.extra_steps
+             and step.start_time > t]
+    assert later and regenerator.due(later[0], np.zeros(2), short) == "horizon"
 
 
 # ---- closed loop: stepping in place unpushed, 20 s ----------------------------------------------

@@ -42,7 +42,8 @@ What departs, and why:
   (``regeneration.lower_bounds[1]``, ``upper_bounds[1]``), and ``t_swing,min`` is what the loop
   needs of a swing to apply a plan: the regeneration latency and half the double support (the
   original's is 0 outside its dynamically consistent swing mode);
-* without ``regeneration.sagittal`` the step length is the commanded one and ``b_x`` is free;
+* without ``regeneration.sagittal`` the step length is the commanded one and the sagittal
+  equality is dropped (``b_x`` stays at its nominal): the timing follows the lateral DCM alone;
 * the original plans one step; the footstep after it keeps the commanded width from it and the
   commanded time (``T1 = T2 = T_nom``).
 
@@ -88,8 +89,8 @@ def nominal_dcm_offset(omega: float, step_time: float, step_length: float, step_
 
 
 class DcmTiming(StepAdjustment):
-    """The QP of the module docstring, built once (CasADi ``conic`` with its active-set solver
-    ``qrqp``; the original solves it with eigen-quadprog)."""
+    """The QP of the module docstring, built once (CasADi ``conic`` with DAQP, a dual active-set
+    method as the original's eigen-quadprog)."""
 
     name = "dcm_timing"
     RESOLVE = "continuous"        # re-solved every planner cycle (dcm_reactive_stepper.cpp)
@@ -109,10 +110,12 @@ class DcmTiming(StepAdjustment):
         self.swing_min = c.latency + 0.5 * setup.params.double_support_time   # [s]
         h = ca.Sparsity.diag(self.N)
         a = ca.Sparsity.dense(6, self.N)
-        # CasADi's own active-set QP (qrqp): deterministic, prints nothing when told so
-        self._solver = ca.conic("dcm_timing", "qrqp", {"h": h, "a": a},
-                                {"print_iter": False, "print_header": False,
-                                 "print_info": False, "error_on_fail": False})
+        # DAQP through CasADi: a dual active-set method, as the original's eigen-quadprog
+        # (Goldfarb-Idnani); deterministic. CasADi's qrqp failed on states whose optimum sits
+        # on several bounds at once (the shortest step, the inner width and a slack: "Failed to
+        # calculate search direction", iteration limit; tests/test_methods.py)
+        self._solver = ca.conic("dcm_timing", "daqp", {"h": h, "a": a},
+                                {"error_on_fail": False})
 
     def nominal(self, context: StepContext) -> tuple[np.ndarray, float, float]:
         """The commanded step relative to the present stance foot, (l_nom, w_nom) [m], and the
@@ -171,9 +174,8 @@ class DcmTiming(StepAdjustment):
                         math.inf, math.inf, math.inf, math.inf))
         if tau_low > tau_long:   # past the longest step: end it as soon as the swing can
             ubx[2] = tau_low
-        if not context.sagittal:   # the commanded step length: x out of the problem
-            lbx[0] = ubx[0] = u_nom[0]
-            weights[3] = 0.0
+        if not context.sagittal:   # the commanded step length: x out of the problem (u_x fixed,
+            lbx[0] = ubx[0] = u_nom[0]   # b_x at its nominal, no x equality below)
             b_x = [-math.inf, math.inf]
         # solved in τ / τ_nom (the same optimum; the QP's numbers stay of order 1)
         scale = np.ones(self.N)
@@ -192,6 +194,8 @@ class DcmTiming(StepAdjustment):
         A[5, 4], A[5, 8] = -1.0, 1.0       # -b_y + ψ3 <= -b_y,min
         lba = np.array((*lip_error, -math.inf, -math.inf, -math.inf, -math.inf))
         uba = np.array((*lip_error, b_x[1], -b_x[0], b_y[1], -b_y[0]))
+        if not context.sagittal:
+            lba[0], uba[0] = -math.inf, math.inf
         return H, g, A, lba, uba, lbx, ubx, nominal, elapsed, t_next, tau_nom
 
     def plan(self, state, context: StepContext) -> StepPlan:
@@ -209,7 +213,7 @@ class DcmTiming(StepAdjustment):
         elapsed_s = wallclock.perf_counter() - started
         z = np.asarray(out["x"]).ravel()
         if not stats.get("success", False):
-            return StepPlan.failed(f"qrqp: {stats.get('return_status', 'failed')}",
+            return StepPlan.failed(f"daqp: {stats.get('return_status', 'failed')}",
                                    self.name, elapsed_s)
         u, tau, slack = z[0:2], float(z[2]) * tau_nom, z[5:9]
         step_time = math.log(tau) / context.omega
@@ -221,7 +225,7 @@ class DcmTiming(StepAdjustment):
         used = " (viability slack used)" if float(np.max(np.abs(slack))) > 1e-6 else ""
         return StepPlan(T=(T0, t_next, t_next), step_length=float(u[0]),
                         footsteps_y=feet, lip_footsteps_y=(float(foot[1]), foot2_y),
-                        status=f"ok{used}", success=True, solver="dcm_timing/qrqp",
+                        status=f"ok{used}", success=True, solver="dcm_timing/daqp",
                         cost=float(out["cost"]) + float(0.5 * H @ nominal ** 2),
                         iterations=stats.get("iter_count"),
                         solve_time_s=elapsed_s, v=(T0, t_next, t_next, float(u[0]),
