@@ -6,7 +6,8 @@
 # (regeneration.resolve = "trigger") beside its own every-period re-solve. Results in
 # $RUNS/envelope-*/ (envelope.md,
 # envelope.png, results.parquet; RUNS=results for the shipped ones); a killed sweep resumes with
-# the same command. 4,186 cells: ~25-45 min on 2 cores. benchmarks/results_pages.py makes the
+# the same command; ONLY="dcm_timing ihmc_icp" runs those variants alone (into the same results,
+# resumed: drop their old rows first, benchmarks/drop_variants.py). 4,186 cells: ~25-45 min on 2 cores. benchmarks/results_pages.py makes the
 # README tables from results/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -22,6 +23,15 @@ VARIANTS=(
   --variant ihmc_icp=controller.regeneration=true,regeneration.method=ihmc_icp
   --variant kryczka2015_sole=controller.regeneration=true,regeneration.method=kryczka2015_sole
 )
+if [ -n "${ONLY:-}" ]; then   # ONLY="name ...": these variants only, added to the results there
+  picked=()                  # (after a change to those methods: drop their rows first)
+  for ((i = 0; i < ${#VARIANTS[@]}; i += 2)); do
+    for name in $ONLY; do
+      if [[ "${VARIANTS[i+1]}" == "$name="* ]]; then picked+=("${VARIANTS[i]}" "${VARIANTS[i+1]}"); fi
+    done
+  done
+  VARIANTS=("${picked[@]}")
+fi
 STEPPING=(experiments/push_stepping.toml --set duration=11
           --set 'push=[{step=4, phase=0.1, force=80.0, duration=0.1, direction="stance"}]')
 WALKING=(experiments/push_walking.toml --set duration=13)
