@@ -12,7 +12,6 @@ settings that made it. ``benchmarks/results_pages.py`` makes experiments/README.
 
 from __future__ import annotations
 
-import json
 import sys
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
@@ -60,10 +59,8 @@ def main() -> int:
              for name, switch in EXPERIMENTS if switch == "controller.regeneration"]
     with ProcessPoolExecutor(max_workers=2) as pool:
         runs = list(pool.map(_run, jobs))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"what": "the paper's three experiments on the four drives, seed 0",
-                               "made_by": "benchmarks/drives.py", **provenance.stamp(),
-                               "runs": runs}, indent=1) + "\n")
+    provenance.write_result(out, "the paper's three experiments on the four drives, seed 0",
+                            "benchmarks/drives.py", runs)
     for r in runs:
         print(f"{r['actuator']:5} {r['springs']:6} {r['experiment']:13} {r['method']:16} "
               f"{'on ' if r['on'] else 'off'} fell={r['fell']!s:5} {r['fall_time']}")

@@ -19,7 +19,7 @@ def drop(directory: Path, variants: set[str]) -> int:
 
     from gaitregen.sweep.results import RESULTS_FILE, read_results
 
-    table, meta = read_results(directory)
+    table, _ = read_results(directory)
     if table is None:
         raise SystemExit(f"{directory}: no {RESULTS_FILE}")
     keep = pc.invert(pc.is_in(table["variant"], value_set=pa.array(sorted(variants))))

@@ -151,19 +151,19 @@ def envelope_change_markdown(before_path: Path = RESULTS / "envelope-before.json
 
     after = envelope_summary.summary(RESULTS)
     before = json.loads(before_path.read_text()) if before_path.exists() else {"scenarios": {}}
-    lines = [f"Before and after the baselines were made their originals (before: commit "
+    lines = [(f"Before and after the baselines were made their originals (before: commit "
              f"{', '.join(f'`{c[:10]}`' for c in before.get('commits', [])) or 'unknown'}, "
              "`results/envelope-before.json`): toward the stance foot at phases 0.3-0.7, the "
              "mean largest survived force [N]; over every direction and phase, the cells where "
              "the method fell and off survived (worse) and where it survived and off fell "
              "(better); the narrowest lateral distance between consecutive planned footsteps "
              "of any regeneration [m] (the width limit: "
-             f"{RegenerationConfig().min_step_width:g} m):", ""]
+             f"{RegenerationConfig().min_step_width:g} m):"), ""]
     for scenario, per in after["scenarios"].items():
         old = before.get("scenarios", {}).get(scenario, {})
         lines += [f"`push_{scenario}`:", "",
-                  "| method | mean largest, stance 0.3-0.7 [N] | worse than off | "
-                  "better than off | narrowest planned step [m] |", "|---|---|---|---|---|"]
+                  ("| method | mean largest, stance 0.3-0.7 [N] | worse than off | "
+                  "better than off | narrowest planned step [m] |"), "|---|---|---|---|---|"]
         for variant in [v for v in envelope_table.VARIANTS if v in per]:
             now, was = per[variant], old.get(variant, {})
             lines.append(
@@ -175,8 +175,8 @@ def envelope_change_markdown(before_path: Path = RESULTS / "envelope-before.json
         lines.append("")
         directions = sorted({d for v in per.values() for d in v["by_direction"]},
                             key=lambda d: (d != "stance", d != "swing", d))
-        lines += [f"`push_{scenario}`, per push direction: the cells the method survives where "
-                  "off falls / falls where off survives:", "",
+        lines += [(f"`push_{scenario}`, per push direction: the cells the method survives where "
+                  "off falls / falls where off survives:"), "",
                   "| method | " + " | ".join(directions) + " |",
                   "|---|" + "---|" * len(directions)]
         for variant in [v for v in envelope_table.VARIANTS if v in per and v != "off"]:
@@ -197,7 +197,7 @@ def _range(values) -> str:
 def status_markdown() -> str:
     """README.md's sentence on the push envelope, from the shipped sweeps."""
     data = envelope_summary.summary(RESULTS)["scenarios"]
-    per = lambda variant, key: [s[variant][key] for s in data.values() if variant in s]  # noqa: E731
+    per = lambda variant, key: [s[variant][key] for s in data.values() if variant in s]
     worse = sum(per("kryczka2015_sole", "worse_than_off"))
     variants = sorted({v for s in data.values() for v in s})
     return (f"The push envelope (one 0.1 s push, both scenarios, {len(variants)} variants, "
@@ -223,9 +223,9 @@ def protocol_markdown() -> str:
     begun = {"planned": "at the plan's exchange",
              "measured": "at the exchange, once on the stance foot alone (measured forces)"}
     start = {"estimate": "the estimated COM state", "plan": "the running plan's"}
-    lines = ["| method | asked | no plan before a touchdown | with < "
+    lines = [("| method | asked | no plan before a touchdown | with < "
              f"{config.lower_bounds[0]:g} s of the step left | a step begins | new COM "
-             "reference from |", "|---|---|---|---|---|---|"]
+             "reference from |"), "|---|---|---|---|---|---|"]
     for name in BUILTIN:
         cls = method_class(name)
         own = cls.FREEZE_TIME
@@ -245,12 +245,12 @@ def method_markdown(method: str) -> str:
     """A method's page: its variants' envelope figures beside off's, and its runs with no push."""
     data = envelope_summary.summary(RESULTS)
     unpushed, unpushed_commit = _unpushed()
-    lines = [f"Measured: the push envelope (`results/envelope-*`, commit "
+    lines = [(f"Measured: the push envelope (`results/envelope-*`, commit "
              f"{', '.join(f'`{c[:10]}`' for c in data['commits'])}) and the same scenarios "
              f"with no push, seed 0 (`results/unpushed.json`, `benchmarks/unpushed.py`, commit "
-             f"`{(unpushed_commit or 'unknown')[:10]}`):", "",
-             "| scenario | variant | no push | fell / cells | mean largest, stance 0.3-0.7 [N] "
-             "| worse than off | better than off |", "|---|---|---|---|---|---|---|"]
+             f"`{(unpushed_commit or 'unknown')[:10]}`):"), "",
+             ("| scenario | variant | no push | fell / cells | mean largest, stance 0.3-0.7 [N] "
+             "| worse than off | better than off |"), "|---|---|---|---|---|---|---|"]
     for scenario, per in data["scenarios"].items():
         variants = [v for v in envelope_table.VARIANTS
                     if v in per and (v == "off" or v == method or v.startswith(method + "_"))]

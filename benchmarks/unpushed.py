@@ -73,10 +73,8 @@ def main() -> int:
     jobs = [(s, name, overrides) for s in SCENARIOS for name, overrides in envelope_variants()]
     with ProcessPoolExecutor(max_workers=2) as pool:
         runs = list(pool.map(_run, jobs))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"what": "the envelope's variants with no push, seed 0",
-                               "made_by": "benchmarks/unpushed.py", **provenance.stamp(),
-                               "runs": runs}, indent=1) + "\n")
+    provenance.write_result(out, "the envelope's variants with no push, seed 0",
+                            "benchmarks/unpushed.py", runs)
     for r in runs:
         print(f"{r['scenario']:13} {r['variant']:20} fell={r['fell']!s:5} {r['fall_time']}")
     return 0

@@ -6,6 +6,7 @@ Results that ship as data (``gaitregen sweep``'s ``results.parquet``, the files 
 
 from __future__ import annotations
 
+import json
 import subprocess
 from functools import cache
 from pathlib import Path
@@ -33,3 +34,12 @@ def commit() -> str | None:
 def stamp() -> dict:
     """{"gaitregen": version, "commit": commit() or None}."""
     return {"gaitregen": gaitregen.__version__, "commit": commit()}
+
+
+def write_result(path: Path, what: str, made_by: str, runs: list[dict]) -> None:
+    """A result file of ``results/``: ``{"what", "made_by", "gaitregen", "commit", "runs"}``,
+    written as indented JSON (its directory made)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"what": what, "made_by": made_by, **stamp(), "runs": runs},
+                               indent=1) + "\n")

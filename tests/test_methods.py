@@ -14,11 +14,21 @@ import pytest
 from gaitregen.errors import ScenarioError
 from gaitregen.lip import GRAVITY
 from gaitregen.methods import (
-    MethodSetup, StepAdjustment, StepContext, StepPlan, build_method, method_class,
+    MethodSetup,
+    StepAdjustment,
+    StepContext,
+    StepPlan,
+    build_method,
+    method_class,
 )
 from gaitregen.methods.dcm_timing import DcmTiming, nominal_dcm_offset
 from gaitregen.methods.ihmc_icp import (
-    COP_FROM_BACK, COP_FROM_FRONT, COP_FROM_INSIDE, COP_FROM_OUTSIDE, DEADBAND, MIN_SWING_TIME,
+    COP_FROM_BACK,
+    COP_FROM_FRONT,
+    COP_FROM_INSIDE,
+    COP_FROM_OUTSIDE,
+    DEADBAND,
+    MIN_SWING_TIME,
     IhmcIcp,
 )
 from gaitregen.scenario import RegenerationConfig, load_scenario
@@ -106,7 +116,7 @@ def dcm():
     return DcmTiming(MethodSetup(RegenerationConfig(), SimpleNamespace(double_support_time=DS)))
 
 
-def original_qp(context, config=RegenerationConfig(), sagittal=True):
+def original_qp(context, config=None, sagittal=True):
     """reactive_planners' DcmVrpPlanner QP for ``context``, built from its source's equations
     (dcm_vrp_planner.cpp lines 110-244) with this repository's documented departures (the
     lateral viability bounds, the τ weight's scaling, the running plan's LIP error and offset,
@@ -116,6 +126,7 @@ def original_qp(context, config=RegenerationConfig(), sagittal=True):
     solution (a linear KKT system) is a candidate; the optimum is the cheapest candidate within
     the hard bounds. Without ``sagittal`` the step length is the commanded one and the sagittal
     DCM equality is left out. Returns (u [m], T_step [s])."""
+    config = config or RegenerationConfig()
     import itertools
 
     w = OMEGA

@@ -14,7 +14,6 @@ import re
 import sys
 
 import pytest
-
 from conftest import EXPERIMENTS
 
 ROOT = EXPERIMENTS.parent

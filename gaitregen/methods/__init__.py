@@ -269,7 +269,7 @@ def method_class(spec: str) -> type[StepAdjustment]:
                           f"'package.module:Class', got {spec!r}")
     try:
         module = importlib.import_module(module_name)
-    except Exception as error:   # noqa: BLE001 - any import failure is the user's, reported
+    except Exception as error:
         raise MethodError(f"cannot import {module_name!r} ({type(error).__name__}: "
                           f"{error})") from error
     cls = getattr(module, attribute, None)
