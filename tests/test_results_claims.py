@@ -147,3 +147,25 @@ def test_no_planned_step_is_narrower_than_the_width_limit(envelope, unpushed):
     widths = [w for w in widths if w is not None]
     assert widths, "no regeneration recorded its planned footsteps"
     assert min(widths) >= limit - 1e-9, min(widths)
+
+
+def _survived(name: str, variant: str) -> int:
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(ROOT / "results" / name / "results.parquet").to_pylist()
+    return sum(1 for r in rows if r["variant"] == variant and not r["fell"])
+
+
+def test_what_the_noise_costs_each_drive():
+    _says("experiments/README.md", "with the paper's regeneration the push scenarios survive in "
+          "3 and 5 of 10 seeds against 5 and 8 (the always-feasible method 3 and 6 against 8 "
+          "and 7).")
+    _says("experiments/README.md", "with it off the rates rise to 6 and 6 of 10, and with every "
+          "magnitude a tenth of its default to 8 and 10 of 10.")
+    figures = [(f"realism-{s}", "on") for s in ("push_stepping", "push_walking")]
+    figures += [(f"servo-realism-{s}", "on") for s in ("push_stepping", "push_walking")]
+    figures += [(f"realism-{s}-sole", "sole") for s in ("push_stepping", "push_walking")]
+    figures += [(f"servo-realism-{s}", "sole") for s in ("push_stepping", "push_walking")]
+    figures += [(f"realism-{s}-swing", "swing_off") for s in ("push_stepping", "push_walking")]
+    figures += [(f"realism-{s}-tenth", "") for s in ("push_stepping", "push_walking")]
+    assert [_survived(*f) for f in figures] == [3, 5, 5, 8, 3, 6, 8, 7, 6, 6, 8, 10]
