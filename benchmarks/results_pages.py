@@ -25,6 +25,7 @@ its data, then this.
 
 from __future__ import annotations
 
+import functools
 import json
 import re
 import sys
@@ -124,6 +125,12 @@ def _sweep_provenance(names: list[str]) -> str:
     return ", ".join(f"`{c[:10]}`" for c in sorted(commits)) or "unknown"
 
 
+@functools.cache
+def _envelope() -> dict:
+    """The shipped envelope's per-method figures (benchmarks/envelope_summary.py), read once."""
+    return envelope_summary.summary(RESULTS)
+
+
 def envelope_markdown() -> str:
     names = sorted(p.parent.name for p in RESULTS.glob("envelope-*/results.parquet"))
     return (f"Made on commit {_sweep_provenance(names)} by `benchmarks/envelope.sh` "
@@ -132,7 +139,7 @@ def envelope_markdown() -> str:
 
 
 def envelope_cells() -> str:
-    cells = sum(v["cells"] for per in envelope_summary.summary(RESULTS)["scenarios"].values()
+    cells = sum(v["cells"] for per in _envelope()["scenarios"].values()
                 for v in per.values())
     return f"{cells:,}"
 
@@ -149,7 +156,7 @@ def envelope_change_markdown(before_path: Path = RESULTS / "envelope-before.json
     after (the shipped sweeps), and the narrowest step any regeneration planned."""
     from gaitregen.scenario import RegenerationConfig
 
-    after = envelope_summary.summary(RESULTS)
+    after = _envelope()
     before = json.loads(before_path.read_text()) if before_path.exists() else {"scenarios": {}}
     lines = [(f"Before and after the baselines were made their originals (before: commit "
              f"{', '.join(f'`{c[:10]}`' for c in before.get('commits', [])) or 'unknown'}, "
@@ -196,7 +203,7 @@ def _range(values) -> str:
 
 def status_markdown() -> str:
     """README.md's sentence on the push envelope, from the shipped sweeps."""
-    data = envelope_summary.summary(RESULTS)["scenarios"]
+    data = _envelope()["scenarios"]
     per = lambda variant, key: [s[variant][key] for s in data.values() if variant in s]
     worse = sum(per("kryczka2015_sole", "worse_than_off"))
     variants = sorted({v for s in data.values() for v in s})
@@ -243,7 +250,7 @@ def _unpushed(path: Path = RESULTS / "unpushed.json") -> dict:
 
 def method_markdown(method: str) -> str:
     """A method's page: its variants' envelope figures beside off's, and its runs with no push."""
-    data = envelope_summary.summary(RESULTS)
+    data = _envelope()
     unpushed, unpushed_commit = _unpushed()
     lines = [(f"Measured: the push envelope (`results/envelope-*`, commit "
              f"{', '.join(f'`{c[:10]}`' for c in data['commits'])}) and the same scenarios "

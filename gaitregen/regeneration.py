@@ -619,9 +619,13 @@ class Regenerator:
               if present.position + 2 < len(steps) else e2 + self.config.t_ref)
         zmp_xy = (None if zmp is None or not np.isfinite(np.asarray(zmp[:2], dtype=float)).all()
                   else np.array(zmp[:2], dtype=float))
-        omega = math.sqrt(GRAVITY / self.params.com_height)
-        now, landing = pattern.sample(t), pattern.sample(fs.touchdown_time)
-        end = pattern.sample(present.exchange_end)
+        now = pattern.sample(t)
+
+        def reference_dcm(at: float) -> np.ndarray:   # the running plan's DCM at ``at`` [m]
+            sample = pattern.sample(at)
+            return (np.array(sample.com_in_world[:2], dtype=float)
+                    + np.array(sample.com_velocity_in_world[:2], dtype=float) / self.omega)
+
         command = [self.commanded.get(i) for i in (fs.index - 1, fs.index, fs.index + 1,
                                                     fs.index + 2)]
         commanded_landings = commanded_stance = None
@@ -647,7 +651,7 @@ class Regenerator:
             nominal_times=(e1 - t, e2 - e1, e3 - e2),
             step_length_ref=float(fs.landing_in_world[0] - stance[0]),
             lip_offset=(float(offset[0]), float(offset[1])),
-            omega=math.sqrt(GRAVITY / self.params.com_height), sole_half_width=SOLE_HALF_WIDTH,
+            omega=self.omega, sole_half_width=SOLE_HALF_WIDTH,
             sole_half_length=0.5 * SOLE_LENGTH, min_step_width=self.config.min_step_width,
             max_step_width=self.config.max_step_width, sagittal=bool(self._sagittal_now),
             params=self.params, config=self.config,
@@ -655,12 +659,9 @@ class Regenerator:
             lift_off_time=float(fs.start_time), step_start_time=float(present.exchange_start),
             touchdown_time=float(fs.touchdown_time),
             double_support_time=float(self.params.double_support_time),
-            reference_dcm_in_world=np.array(now.com_in_world[:2], dtype=float)
-            + np.array(now.com_velocity_in_world[:2], dtype=float) / omega,
-            reference_dcm_at_touchdown_in_world=np.array(landing.com_in_world[:2], dtype=float)
-            + np.array(landing.com_velocity_in_world[:2], dtype=float) / omega,
-            reference_dcm_at_step_end_in_world=np.array(end.com_in_world[:2], dtype=float)
-            + np.array(end.com_velocity_in_world[:2], dtype=float) / omega,
+            reference_dcm_in_world=reference_dcm(t),
+            reference_dcm_at_touchdown_in_world=reference_dcm(fs.touchdown_time),
+            reference_dcm_at_step_end_in_world=reference_dcm(e1),
             reference_zmp_in_world=np.array(now.zmp_reference_in_world[:2], dtype=float),
             commanded_landings_in_world=commanded_landings,
             commanded_stance_in_world=commanded_stance, commanded_times=commanded_times,
