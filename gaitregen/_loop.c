@@ -74,6 +74,15 @@ typedef struct {
   double ankles_from_pelvis[2][3];
   double ankle_z[2][2];          /* x, y of each ankle frame's z axis (world axes), last update */
   double tilt_gain, tilt_support_force, tilt_offset[2];   /* the tilt correction (0: none) */
+  int estimator_kind;            /* 0: kryczka2015, 1: kalman (loop_layout.py INTS) */
+  /* the Kalman filter (estimator.py KalmanEstimator) */
+  int kf_started;
+  double kf_a[5][5], kf_b[5], kf_h[2][5], kf_q[5][5], kf_r[2], kf_p[5][5], kf_z_gain;
+  double kf_state[2][5], kf_odometry[3], kf_relative[2][3], kf_input[2], kf_z_velocity;
+  double kf_ankle_height, kf_rotations[2][9];
+  double ankle_R[2][9];          /* the ankle frames' rotations (world axes), last kinematics */
+  int cop_valid[2];              /* each foot's centre of pressure, its frame, this tick */
+  double cop[2][2];
   /* feedback (feedback.py) */
   int feedback_enabled;
   double kp, kd, ki, shift_limit, shift[2];
@@ -274,13 +283,12 @@ static void tick(Loop* L) {
     memcpy(out + GR_O_IMU_QUAT_MEASURED, quat, 4 * sizeof(double));
     memcpy(out + GR_O_ENCODERS_MEASURED, encoders, L->n_enc * sizeof(double));
   }
-  double pos[3], vel[3], quat_used[4];
-  estimate(L, quat, encoders, f_left, f_right, left, right, pos, vel, quat_used);
   /* measured ZMP (ClosedLoop._zmp) */
   double total = 0.0, zx = 0.0, zy = 0.0, wx = 0.0, wy = 0.0;
   double forces[2] = {f_left, f_right};
   for (int i = 0; i < 2; ++i) {
     double f = forces[i];
+    L->cop_valid[i] = 0;
     if (f > L->min_support_force) {
       const double* ref = i == 0 ? left : right;
       const double* R = d->xmat + 9 * L->foot_body[i];
@@ -297,6 +305,9 @@ static void tick(Loop* L) {
         sx = sx + dx;
         sy = sy + dy;
       }
+      L->cop_valid[i] = 1;
+      L->cop[i][0] = cx;
+      L->cop[i][1] = cy;
       zx += f * (ref[0] + cx);
       zy += f * (ref[1] + cy);
       wx += f * sx;
@@ -312,6 +323,9 @@ static void tick(Loop* L) {
     zmp_sim[0] = wx / total;
     zmp_sim[1] = wy / total;
   }
+  double pos[3], vel[3], quat_used[4];
+  estimate(L, quat, encoders, f_left, f_right, left, right, zmp_valid ? zmp : NULL, pos, vel,
+           quat_used);
   const double* com_ref = row + GR_ROW_COM_IN_WORLD;
   const double* com_vel_ref = row + GR_ROW_COM_VELOCITY_IN_WORLD;
   const double* zmp_ref = row + GR_ROW_ZMP_REFERENCE_IN_WORLD;
@@ -510,6 +524,23 @@ int gr_setup(Loop* L, const mjModel* m, mjData* d, const int* ints, const double
   L->tilt_support_force = doubles[GR_D_TILT_SUPPORT_FORCE];
   L->tilt_offset[0] = doubles[GR_D_TILT_OFFSET];
   L->tilt_offset[1] = doubles[GR_D_TILT_OFFSET + 1];
+  L->estimator_kind = ints[GR_I_ESTIMATOR_KIND];
+  if (L->estimator_kind < 0 || L->estimator_kind > 1) return -1;
+  for (int i = 0; i < 5; ++i) {
+    L->kf_b[i] = doubles[GR_D_KALMAN_B + i];
+    for (int j = 0; j < 5; ++j) {
+      L->kf_a[i][j] = doubles[GR_D_KALMAN_A + 5 * i + j];
+      L->kf_q[i][j] = doubles[GR_D_KALMAN_Q + 5 * i + j];
+      L->kf_p[i][j] = doubles[GR_D_KALMAN_P + 5 * i + j];
+    }
+  }
+  for (int r = 0; r < 2; ++r) {
+    L->kf_r[r] = doubles[GR_D_KALMAN_R + r];
+    for (int j = 0; j < 5; ++j) L->kf_h[r][j] = doubles[GR_D_KALMAN_H + 5 * r + j];
+  }
+  L->kf_z_gain = doubles[GR_D_KALMAN_Z_GAIN];
+  L->kf_ankle_height = doubles[GR_D_KALMAN_ANKLE_HEIGHT];
+  L->kf_started = 0;
   L->delay_ticks = ints[GR_I_DELAY_TICKS];
   if (L->delay_ticks < 0 || (L->noise_on && L->noise_width != 10 + L->n_enc)) return -1;
   free(L->delayed);

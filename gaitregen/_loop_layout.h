@@ -36,7 +36,8 @@
 #define GR_I_NOISE_WIDTH 285   /* 1: values per noise row (gaitregen.sensors.row_width) */
 #define GR_I_DELAY_TICKS 286   /* 1: [ticks] sensor-to-command delay (controller.delay_ticks) */
 #define GR_I_TICK_INDEX 287   /* 1: the index of the next tick (ClosedLoop.tick_count) */
-#define GR_I_COUNT 288
+#define GR_I_ESTIMATOR_KIND 288   /* 1: 0: kryczka2015 (moving average), 1: kalman (estimator.py) */
+#define GR_I_COUNT 289
 
 #define GR_D_DT 0   /* 1: [s] control period */
 #define GR_D_KP 1   /* 1: [-] feedback K_p^COM */
@@ -61,7 +62,15 @@
 #define GR_D_TILT_GAIN 1242   /* 1: [-] per-tick gain of the estimator's tilt correction (0: none) */
 #define GR_D_TILT_SUPPORT_FORCE 1243   /* 1: [N] the tilt correction's per-foot load threshold */
 #define GR_D_TILT_OFFSET 1244   /* 2: [rad] the tilt correction's offset (x, y) the loop starts with */
-#define GR_D_COUNT 1246
+#define GR_D_KALMAN_A 1246   /* 25: the Kalman filter's transition A, row-major (5 x 5; estimator.py) */
+#define GR_D_KALMAN_B 1271   /* 5: its input column B (the ZMP's) */
+#define GR_D_KALMAN_H 1276   /* 10: its measurement matrix H, row-major (2 x 5) */
+#define GR_D_KALMAN_Q 1286   /* 25: its process noise per tick Q, row-major (5 x 5) [SI] */
+#define GR_D_KALMAN_R 1311   /* 2: [m^2] its measurement variances (y_ref, y_odo) */
+#define GR_D_KALMAN_P 1313   /* 25: its first covariance P, row-major (5 x 5) [SI] */
+#define GR_D_KALMAN_Z_GAIN 1338   /* 1: [-] per-tick gain of the vertical velocity's low-pass */
+#define GR_D_KALMAN_ANKLE_HEIGHT 1339   /* 1: [m] the ankle axis above the sole (the odometry's roll lever) */
+#define GR_D_COUNT 1340
 
 #define GR_O_TIME 0   /* 1: [s] tick start */
 #define GR_O_REFERENCE 1   /* 17: pattern row (GR_ROW_*) */

@@ -6,7 +6,7 @@
 #ifndef GR_LOOP_LEGS_H
 #define GR_LOOP_LEGS_H
 
-/* ---- estimator kinematics (estimator.py ComEstimator._kinematics) --------------------------- */
+/* ---- estimator kinematics (estimator.py Estimator._kinematics) --------------------------- */
 static void mat_mul(const double* a, const double* b, double* c) {   /* c = a b, 3x3 row-major */
   for (int i = 0; i < 3; ++i)
     for (int j = 0; j < 3; ++j)
@@ -46,7 +46,7 @@ static void joint_rotation(int type, const double* axis, double angle, double* R
 }
 
 /* COM and both ankles relative to the pelvis origin, world axes [m].
- * Mirrors estimator.py ComEstimator._kinematics (Pinocchio's kinematics there) */
+ * Mirrors estimator.py Estimator._kinematics (Pinocchio's kinematics there) */
 static void kinematics(Loop* L, const double* quat_wxyz, const double* encoders, double* com) {
   double w1 = quat_wxyz[0], x1 = quat_wxyz[1], y1 = quat_wxyz[2], z1 = quat_wxyz[3];
   double w2 = L->imu_to_pelvis_q[0], x2 = L->imu_to_pelvis_q[1], y2 = L->imu_to_pelvis_q[2],
@@ -90,13 +90,14 @@ static void kinematics(Loop* L, const double* quat_wxyz, const double* encoders,
   for (int i = 0; i < 3; ++i) com[i] = acc[1][i] / macc[1];
   for (int s = 0; s < 2; ++s) {
     memcpy(L->ankles_from_pelvis[s], op[L->ankle_joint[s]], 3 * sizeof(double));
+    memcpy(L->ankle_R[s], oR[L->ankle_joint[s]], 9 * sizeof(double));
     L->ankle_z[s][0] = oR[L->ankle_joint[s]][2];   /* column 2, rows 0 and 1 */
     L->ankle_z[s][1] = oR[L->ankle_joint[s]][5];
   }
 }
 
 /* ---- the tilt correction (estimator.py, module docstring) ----------------------------------- */
-/* Mirrors estimator.py ComEstimator._tilted */
+/* Mirrors estimator.py Estimator._tilted */
 static void tilted(const Loop* L, const double* quat, double* q) {
   double w2 = quat[0], x2 = quat[1], y2 = quat[2], z2 = quat[3];
   double ox = L->tilt_offset[0], oy = L->tilt_offset[1];
@@ -117,7 +118,7 @@ static void tilted(const Loop* L, const double* quat, double* q) {
   for (int i = 0; i < 4; ++i) q[i] = q[i] / norm;
 }
 
-/* Mirrors estimator.py ComEstimator._pull_tilt (the feet's z axes of this tick's kinematics) */
+/* Mirrors estimator.py Estimator._pull_tilt (the feet's z axes of this tick's kinematics) */
 static void pull_tilt(Loop* L) {
   double error_x = -0.5 * (L->ankle_z[0][1] + L->ankle_z[1][1]);   /* [rad] roll error */
   double error_y = 0.5 * (L->ankle_z[0][0] + L->ankle_z[1][0]);    /* [rad] pitch error */
@@ -127,9 +128,131 @@ static void pull_tilt(Loop* L) {
   L->tilt_offset[1] = L->tilt_offset[1] - k * error_y;
 }
 
-/* Mirrors estimator.py ComEstimator.update_floats */
+/* Mirrors estimator.py KalmanEstimator.filter: p the kinematic COM, com and the ankles this
+ * tick's kinematics (relative to the pelvis), zmp the measured ZMP or NULL. The same loops in
+ * the same order as there (5 states, 2 measurements), so the same floats. */
+static void kalman(Loop* L, const double* p, const double* com, const double* zmp, double* pos,
+                   double* vel) {
+  enum { N = 5, M = 2 };
+  const double* al = L->ankles_from_pelvis[0];
+  const double* ar = L->ankles_from_pelvis[1];
+  double relative[2][3];
+  for (int i = 0; i < 3; ++i) {
+    relative[0][i] = com[i] - al[i];
+    relative[1][i] = com[i] - ar[i];
+  }
+  double wl = L->weights[0], wr = L->weights[1];
+  double* odometry = L->kf_odometry;
+  if (!L->kf_started) {
+    L->kf_started = 1;
+    for (int i = 0; i < 3; ++i) odometry[i] = p[i];
+    L->kf_input[0] = p[0];
+    L->kf_input[1] = p[1];
+    for (int a = 0; a < 2; ++a) {
+      L->kf_state[a][0] = p[a];
+      for (int i = 1; i < N; ++i) L->kf_state[a][i] = 0.0;
+    }
+    memcpy(L->kf_relative, relative, sizeof relative);
+    memcpy(L->kf_rotations, L->ankle_R, sizeof L->kf_rotations);
+    for (int i = 0; i < 3; ++i) {
+      pos[i] = p[i];
+      vel[i] = 0.0;
+    }
+    return;
+  }
+  /* KalmanEstimator._increment: each foot's step, its roll about its centre of pressure */
+  double steps[2][3];
+  for (int side = 0; side < 2; ++side) {
+    for (int j = 0; j < 3; ++j) steps[side][j] = relative[side][j] - L->kf_relative[side][j];
+    if (!L->cop_valid[side]) continue;
+    double k0 = -L->cop[side][0], k1 = -L->cop[side][1], k2 = L->kf_ankle_height;
+    const double* now = L->ankle_R[side];
+    const double* before = L->kf_rotations[side];
+    for (int j = 0; j < 3; ++j)
+      steps[side][j] = steps[side][j] + ((now[3 * j] - before[3 * j]) * k0 +
+                                         (now[3 * j + 1] - before[3 * j + 1]) * k1 +
+                                         (now[3 * j + 2] - before[3 * j + 2]) * k2);
+  }
+  odometry[0] += wl * steps[0][0] + wr * steps[1][0];
+  odometry[1] += wl * steps[0][1] + wr * steps[1][1];
+  double dz = wl * steps[0][2] + wr * steps[1][2];
+  odometry[2] += dz;
+  memcpy(L->kf_relative, relative, sizeof relative);
+  memcpy(L->kf_rotations, L->ankle_R, sizeof L->kf_rotations);
+  L->kf_z_velocity += L->kf_z_gain * (dz / L->dt - L->kf_z_velocity);
+  if (zmp) {
+    L->kf_input[0] = zmp[0];
+    L->kf_input[1] = zmp[1];
+  }
+  double (*A)[5] = L->kf_a, (*H)[5] = L->kf_h, (*P)[5] = L->kf_p;
+  for (int a = 0; a < 2; ++a) {   /* predict: x = A x + B u */
+    double x[N];
+    memcpy(x, L->kf_state[a], sizeof x);
+    for (int i = 0; i < N; ++i) {
+      double acc = 0.0;
+      for (int k = 0; k < N; ++k) acc += A[i][k] * x[k];
+      L->kf_state[a][i] = acc + L->kf_b[i] * L->kf_input[a];
+    }
+  }
+  double ap[N][N];   /* P = A P A^T + Q */
+  for (int i = 0; i < N; ++i)
+    for (int j = 0; j < N; ++j) {
+      double acc = 0.0;
+      for (int k = 0; k < N; ++k) acc += A[i][k] * P[k][j];
+      ap[i][j] = acc;
+    }
+  for (int i = 0; i < N; ++i)
+    for (int j = 0; j < N; ++j) {
+      double acc = 0.0;
+      for (int k = 0; k < N; ++k) acc += ap[i][k] * A[j][k];
+      P[i][j] = acc + L->kf_q[i][j];
+    }
+  double pht[N][M], sm[M][M];   /* K = P H^T S^-1, S = H P H^T + R */
+  for (int i = 0; i < N; ++i)
+    for (int c = 0; c < M; ++c) {
+      double acc = 0.0;
+      for (int k = 0; k < N; ++k) acc += P[i][k] * H[c][k];
+      pht[i][c] = acc;
+    }
+  for (int row = 0; row < M; ++row)
+    for (int c = 0; c < M; ++c) {
+      double acc = 0.0;
+      for (int k = 0; k < N; ++k) acc += H[row][k] * pht[k][c];
+      sm[row][c] = acc + (row == c ? L->kf_r[row] : 0.0);
+    }
+  double det = sm[0][0] * sm[1][1] - sm[0][1] * sm[1][0];
+  double inverse[M][M] = {{sm[1][1] / det, -sm[0][1] / det}, {-sm[1][0] / det, sm[0][0] / det}};
+  double gain[N][M];
+  for (int i = 0; i < N; ++i)
+    for (int c = 0; c < M; ++c) gain[i][c] = pht[i][0] * inverse[0][c] + pht[i][1] * inverse[1][c];
+  for (int a = 0; a < 2; ++a) {   /* x += K (y - H x) */
+    double* x = L->kf_state[a];
+    double y[M] = {p[a], odometry[a]}, innovation[M];
+    for (int row = 0; row < M; ++row) {
+      double acc = 0.0;
+      for (int k = 0; k < N; ++k) acc += H[row][k] * x[k];
+      innovation[row] = y[row] - acc;
+    }
+    for (int i = 0; i < N; ++i)
+      x[i] = x[i] + (gain[i][0] * innovation[0] + gain[i][1] * innovation[1]);
+  }
+  for (int i = 0; i < N; ++i)   /* P -= K H P, kept symmetric */
+    for (int j = i; j < N; ++j) P[i][j] = P[i][j] - (gain[i][0] * pht[j][0] + gain[i][1] * pht[j][1]);
+  for (int i = 0; i < N; ++i)
+    for (int j = 0; j < i; ++j) P[i][j] = P[j][i];
+  pos[0] = L->kf_state[0][0];
+  pos[1] = L->kf_state[1][0];
+  pos[2] = p[2];
+  vel[0] = L->kf_state[0][1];
+  vel[1] = L->kf_state[1][1];
+  vel[2] = L->kf_z_velocity;
+}
+
+/* Mirrors estimator.py Estimator.update_floats (measure, then ComEstimator.filter or
+ * KalmanEstimator.filter) */
 static void estimate(Loop* L, const double* quat, const double* encoders, double f_left,
-                     double f_right, const double* rl, const double* rr, double* pos, double* vel,
+                     double f_right, const double* rl, const double* rr, const double* zmp,
+                     double* pos, double* vel,
                      double* quat_used) {   /* quat_used: estimator.py imu_quat_used */
   double com[3];
   if (L->tilt_gain != 0.0) tilted(L, quat, quat_used);
@@ -159,6 +282,11 @@ static void estimate(Loop* L, const double* quat, const double* encoders, double
     for (int i = 0; i < 3; ++i) p[i] += wl * (rl[i] + com[i] - al[i]);
   if (wr > 0.0)
     for (int i = 0; i < 3; ++i) p[i] += wr * (rr[i] + com[i] - ar[i]);
+  if (L->estimator_kind == 1) {
+    kalman(L, p, com, zmp, pos, vel);
+    return;
+  }
+  /* ComEstimator.filter */
   double previous[3];
   if (L->has_previous) memcpy(previous, L->previous, sizeof previous);
   else memcpy(previous, p, sizeof previous);

@@ -53,7 +53,8 @@ import numpy as np
 
 from gaitregen import backend, cbuild
 from gaitregen.contacts import LIFTOFF_FORCE, TOUCHDOWN_FORCE
-from gaitregen.estimator import MIN_SUPPORT_FORCE, TILT_SUPPORT_FORCE, ComEstimate
+from gaitregen.estimator import (MIN_SUPPORT_FORCE, TILT_SUPPORT_FORCE, ComEstimate,
+                                 ComEstimator, KalmanEstimator, is_builtin)
 from gaitregen.feedback import FeedbackOutput
 from gaitregen.loop_layout import DOUBLES, HEADER, INTS, MAX_JOINTS, OUT, ROW, STATS
 from gaitregen.model import HIP_OFFSET_Y, SHANK_LENGTH, SIDES, THIGH_LENGTH
@@ -113,7 +114,10 @@ def make_ticker(loop: ClosedLoop, guard):
     """CompiledTicks for ``loop`` if the C loop builds here and :mod:`gaitregen.backend` asks
     for it (``GAITREGEN_BACKEND``, or ``GAITREGEN_LOOP`` where set), else PythonTicks.
     ``guard``: the run's SensorGuard (used by PythonTicks)."""
-    if backend.compiled("loop"):
+    if backend.compiled("loop") and not is_builtin(loop.estimator):
+        log.info("estimator %r is not a built-in: running the Python loop",
+                 getattr(loop.estimator, "name", "") or type(loop.estimator).__name__)
+    elif backend.compiled("loop"):
         try:
             return CompiledTicks(loop, guard)
         except (OSError, subprocess.SubprocessError, ValueError, AttributeError) as error:
@@ -238,12 +242,17 @@ class CompiledTicks:
         if not all(np.array_equal(f.placement.homogeneous, np.eye(4)) for f in ankle_frames):
             raise OSError("compiled loop: an ankle frame is not at its joint")
         gains = config.gains
+        estimator = config.estimator
+        if not is_builtin(estimator):
+            raise ValueError(f"compiled loop: estimator {type(estimator).__name__} is a plug-in")
         ints = {"substeps": config.substeps, "quat_adr": int(robot.imu_quat_slice.start),
                 "force_adr": [int(w.start) + 3 for w in wrench],   # vertical force [N]
                 "cop_adr": [int(w.start) + 7 for w in wrench],     # centre of pressure [m]
                 "foot_body": [int(robot.foot_body_id[s]) for s in SIDES],
                 "pelvis_body": int(robot.pelvis_body_id),
-                "window_len": config.velocity_window,
+                "window_len": (estimator.velocity_window
+                               if isinstance(estimator, ComEstimator) else 1),
+                "estimator_kind": 1 if isinstance(estimator, KalmanEstimator) else 0,
                 "feedback_enabled": int(config.feedback_enabled),
                 "swing_feedback": int(config.swing_foot_feedback),
                 "ankle_joint": [int(f.parentJoint) for f in ankle_frames],
@@ -266,8 +275,11 @@ class CompiledTicks:
                    "imu_to_pelvis_r": config.imu_to_pelvis_rotation,
                    "encoder_quantum": (config.sensor_noise.quantum
                                        if config.sensor_noise is not None else 0.0),
-                   "tilt_gain": config.tilt_gain, "tilt_support_force": TILT_SUPPORT_FORCE,
-                   "tilt_offset": config.tilt_offset}
+                   "tilt_gain": estimator.tilt_gain, "tilt_support_force": TILT_SUPPORT_FORCE,
+                   "tilt_offset": estimator.tilt_offset}
+        kalman = (estimator.parameters() if isinstance(estimator, KalmanEstimator)
+                  else KalmanEstimator.UNUSED)
+        doubles.update({f"kalman_{key}": value for key, value in kalman.items()})
         joints = {name: [] for name in ("joint_parent", "joint_type", "joint_encoder",
                                         "joint_axis", "joint_place_r", "joint_place_p",
                                         "joint_mass", "joint_lever")}

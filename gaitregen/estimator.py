@@ -1,34 +1,57 @@
-"""COM state estimator (paper Sec. III-A), run every 1 kHz tick.
+"""COM state estimators (paper Sec. III-A and a Kalman filter on the LIP), run every 1 kHz tick.
 
-From the link-side encoders (after the springs) and the pelvis IMU orientation, the kinematic
-model gives the COM relative to each ankle. The COM in the world is that relative position added to
-the *reference* position of the stance ankle (the robot does not know where its foot really is):
-the estimate is in the pattern's world (``_in_world``, gaitregen.pattern), not MuJoCo's.
-In double support the two feet's estimates are blended by their share of the measured vertical
-ground reaction (a smooth version of "the stance ankle"; with one foot loaded it is exactly the
-paper's rule). Velocity: backward difference of the position, then a moving average over
-``velocity_window`` samples (paper: 30 samples at 1 kHz).
+Built-ins (``estimator.method``), both run in the compiled tick (gaitregen/_loop_legs.h):
 
-Tilt correction (``estimator.tilt_correction = "kinematic"``, opt-in; not the paper's): the IMU's
-roll and pitch drift with its gyro bias (gaitregen.sensors, experiments/README.md "Why the noisy
-seeds fall"). With both feet loaded (double support, both vertical forces above
+| name | class | velocity |
+|---|---|---|
+| ``"kryczka2015"`` | :class:`ComEstimator` | the paper's: backward difference, 30-sample moving average |
+| ``"kalman"`` | :class:`KalmanEstimator` | a Kalman filter on the LIP with the measured ZMP |
+| ``"package.module:Class"`` | the user's | a subclass of :class:`Estimator` (the Python loop) |
+
+Both share the kinematic measurement of :class:`Estimator`. From the link-side encoders (after
+the springs) and the pelvis IMU orientation, the kinematic model gives the COM relative to each
+ankle. The COM in the world is that relative position added to the *reference* position of the
+stance ankle (the robot does not know where its foot really is): the estimate is in the pattern's
+world (``_in_world``, gaitregen.pattern), not MuJoCo's. In double support the two feet's
+estimates are blended by their share of the measured vertical ground reaction (a smooth version
+of "the stance ankle"; with one foot loaded it is exactly the paper's rule). The paper's velocity
+is the backward difference of that position, averaged over ``velocity_window`` samples (paper:
+30 samples at 1 kHz).
+
+Tilt correction (``estimator.tilt_correction = "kinematic"``, opt-in, either estimator; not the
+paper's): the IMU's roll and pitch drift with its gyro bias (gaitregen.sensors, experiments/README.md
+"Why the noisy seeds fall"). With both feet loaded (double support, both vertical forces above
 ``TILT_SUPPORT_FORCE``) and both soles assumed flat on the level floor, the leg kinematics say
 where "up" is in the pelvis frame: each foot's z axis. A world-frame roll/pitch offset is added to
 the IMU orientation and pulled, first order with ``TILT_CORRECTION_TIME``, toward the one that
 makes both feet level; in single support it is held. Yaw is not observable this way and is left
 to the IMU. Mirrored in gaitregen/_loop_legs.h (tilted, pull_tilt).
+
+The Kalman filter, its model and the derivation of its covariances: :class:`KalmanEstimator`
+and :func:`kalman_noise`.
+
+A plug-in subclasses :class:`Estimator` and implements :meth:`Estimator.filter` (the kinematic
+measurement is done for it), or overrides :meth:`Estimator.update_floats` whole; it is built as
+``Class.from_setup(setup)`` with an :class:`EstimatorSetup`. The compiled tick runs the
+built-ins only: a plug-in runs on the Python loop (gaitregen.compiled.make_ticker says so once).
 """
 
 from __future__ import annotations
 
+import importlib
 import math
-from typing import NamedTuple
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import pinocchio as pin
 
 from gaitregen.contacts import TOUCHDOWN_FORCE
+from gaitregen.errors import GaitregenError
 from gaitregen.model import SIDES, Robot
+
+if TYPE_CHECKING:
+    from gaitregen.scenario import EstimatorConfig, SensorsConfig
 
 # Vertical force [N] below which a foot does not count as supporting (assumed: ~5 % of body weight,
 # above contact-solver noise, below any real load).
@@ -46,6 +69,16 @@ TILT_SUPPORT_FORCE = TOUCHDOWN_FORCE
 # (sensors.attitude_correction_time), whose slowly drifting error it is meant to remove.
 TILT_CORRECTION_TIME = 0.3
 
+GRAVITY = 9.81   # [m/s^2] the LIP's (gaitregen.regeneration's)
+
+BUILTIN = ("kryczka2015", "kalman")
+"""The names ``estimator.method`` accepts besides ``"package.module:Class"``."""
+
+
+class EstimatorError(GaitregenError, ValueError):
+    """``estimator.method`` names nothing usable (one line; the command line exits 2 before
+    anything is written)."""
+
 
 class ComEstimate(NamedTuple):
     """The COM estimate, in the pattern's world."""
@@ -54,18 +87,43 @@ class ComEstimate(NamedTuple):
     velocity_in_world: np.ndarray   # [m/s] (3,)
 
 
-class ComEstimator:
-    """Per tick: one Pinocchio forward-kinematics pass, the rest in plain floats; the only numpy
-    arrays made per tick are the two returned by ``update`` (none by ``update_floats``).
+@dataclass(frozen=True)
+class EstimatorSetup:
+    """What an estimator is built from, once per run.
 
-    ``ankles_from_pelvis`` keeps the two ankles of the last update's kinematics (see
-    ``kinematics``), for the swing-foot placement of the same tick.
+    Attributes:
+        robot: the controller's robot model (its Pinocchio model, IMU placement, ankle frames).
+        control_period: the estimator's sample time [s] (1 ms).
+        config: the scenario's ``[estimator]`` table (gaitregen.scenario.EstimatorConfig).
+        sensors: the sensor model (gaitregen.scenario.SensorsConfig): the figures of the
+            sensors the robot carries, whether or not ``sensors.noise`` simulates them.
+        com_height: the LIP's COM height above the floor [m] (the pattern's).
+        step_time: the gait's step time [s] (the pattern's).
     """
 
-    def __init__(self, robot: Robot, control_period: float, velocity_window: int = 30,
-                 tilt_correction: str = "none", tilt_correction_time: float = TILT_CORRECTION_TIME):
-        """control_period: estimator sample time [s] (1 ms); velocity_window: samples (paper: 30);
-        tilt_correction: one of TILT_CORRECTIONS (module docstring); tilt_correction_time [s]."""
+    robot: Robot
+    control_period: float
+    config: EstimatorConfig
+    sensors: SensorsConfig
+    com_height: float
+    step_time: float
+
+
+class Estimator:
+    """The kinematic COM measurement (module docstring) and the interface of every estimator.
+
+    Per tick: one Pinocchio forward-kinematics pass, the rest in plain floats. Subclasses
+    implement :meth:`filter`. ``ankles_from_pelvis`` keeps the two ankles of the last update's
+    kinematics (see ``kinematics``), for the swing-foot placement of the same tick;
+    ``imu_quat_used`` the orientation it used.
+    """
+
+    name = ""   # set by build_estimator for plug-ins that leave it empty
+
+    def __init__(self, robot: Robot, control_period: float, *, tilt_correction: str = "none",
+                 tilt_correction_time: float = TILT_CORRECTION_TIME):
+        """control_period: estimator sample time [s] (1 ms); tilt_correction: one of
+        TILT_CORRECTIONS (module docstring); tilt_correction_time [s]."""
         if tilt_correction not in TILT_CORRECTIONS:
             raise ValueError(f"tilt_correction {tilt_correction!r}: expected one of "
                              f"{TILT_CORRECTIONS}")
@@ -82,13 +140,12 @@ class ComEstimator:
         imu_in_pelvis = pin.Quaternion(robot.imu_in_pelvis)
         self._imu_to_pelvis = (imu_in_pelvis.w, -imu_in_pelvis.x, -imu_in_pelvis.y, -imu_in_pelvis.z)
         self._ankle_frames = [robot.pin_ankle_frame[s] for s in SIDES]
-        self._window = [(0.0, 0.0, 0.0)] * velocity_window   # derivatives [m/s], a ring
-        self._window_sum = (0.0, 0.0, 0.0)
-        self._window_index = 0
-        self._window_fill = 0
-        self._previous_position: tuple[float, float, float] | None = None
         self._weights = (0.5, 0.5)
         self.ankles_from_pelvis: list[list[float]] | None = None   # [m] (left, right), last update
+        self.com_from_pelvis: list[float] | None = None            # [m] the COM, last update
+        # the ankle frames' rotations, world axes, row-major (9 floats each), last update
+        self.ankle_rotations: list[list[float]] | None = None
+        self.cops = None   # the feet's centres of pressure (update_floats), last update
         self.tilt_correction = tilt_correction
         # per-tick gain of the first-order pull: exactly exp(-dt / tau) left after one tick
         self._tilt_gain = (-math.expm1(-control_period / tilt_correction_time)
@@ -98,10 +155,16 @@ class ComEstimator:
         # tilt correction the corrected one (the swing-foot placement's, gaitregen.simulation)
         self.imu_quat_used = None
 
+    @classmethod
+    def from_setup(cls, setup: EstimatorSetup) -> Estimator:
+        """The estimator of a run (plug-ins may override it to read their own options)."""
+        return cls(setup.robot, setup.control_period,
+                   tilt_correction=setup.config.tilt_correction)
+
     @property
-    def velocity_window(self) -> int:
-        """Samples of the velocity moving average (paper: 30)."""
-        return len(self._window)
+    def weights(self) -> tuple[float, float]:
+        """The feet's shares (left, right) of the last update's blend [-]."""
+        return self._weights
 
     @property
     def tilt_gain(self) -> float:
@@ -129,8 +192,10 @@ class ComEstimator:
         model, data = self.model, self.data
         com = pin.centerOfMass(model, data, q, False).tolist()   # runs the forward kinematics
         left, right = self._ankle_frames
-        return com, [pin.updateFramePlacement(model, data, left).translation.tolist(),
-                     pin.updateFramePlacement(model, data, right).translation.tolist()]
+        left, right = pin.updateFramePlacement(model, data, left), \
+            pin.updateFramePlacement(model, data, right)
+        self.ankle_rotations = [left.rotation.ravel().tolist(), right.rotation.ravel().tolist()]
+        return com, [left.translation.tolist(), right.translation.tolist()]
 
     def kinematics(self, imu_quat_wxyz: np.ndarray, link_positions: np.ndarray):
         """COM and both ankles [m] relative to the pelvis origin, axes aligned with the world's
@@ -144,33 +209,51 @@ class ComEstimator:
         return np.array(com), [np.array(a) for a in ankles]
 
     def update(self, imu_quat_wxyz: np.ndarray, link_positions: np.ndarray,
-               foot_vertical_force: np.ndarray, reference_ankles_in_world: np.ndarray) -> ComEstimate:
+               foot_vertical_force: np.ndarray, reference_ankles_in_world: np.ndarray,
+               zmp_in_world=None) -> ComEstimate:
         """One tick.
 
         foot_vertical_force: measured vertical ground reaction [N], (left, right).
         reference_ankles_in_world: pattern ankle positions [m], shape (2, 3), (left, right).
+        zmp_in_world: the measured ZMP (x, y) [m] in the pattern's world, or None (no foot
+        loaded).
         """
         f_left, f_right = np.asarray(foot_vertical_force, dtype=float).tolist()
         reference_left, reference_right = np.asarray(reference_ankles_in_world).tolist()
+        zmp = None if zmp_in_world is None else tuple(np.asarray(zmp_in_world, float).tolist())
         position, velocity = self.update_floats(imu_quat_wxyz, link_positions, f_left, f_right,
-                                                reference_left, reference_right)
+                                                reference_left, reference_right, zmp)
         return ComEstimate(np.array(position), np.array(velocity))
 
     def update_floats(self, imu_quat_wxyz, link_positions: np.ndarray, f_left: float,
-                      f_right: float, reference_left, reference_right):
-        """``update`` on plain floats (the 1 kHz loop): same arithmetic, no arrays made.
+                      f_right: float, reference_left, reference_right, zmp=None, cops=None):
+        """``update`` on plain floats (the 1 kHz loop): the kinematic measurement
+        (:meth:`measure`), then :meth:`filter`.
 
         imu_quat_wxyz: 4 floats (or an array); link_positions: joint angles [rad], actuator
         order (an array); f_left, f_right: vertical ground reactions [N]; reference_left,
-        reference_right: pattern ankle positions [m], 3 floats each.
+        reference_right: pattern ankle positions [m], 3 floats each; zmp: the measured ZMP
+        (x, y) [m], pattern's world, or None; cops: each foot's centre of pressure (x, y) [m] in
+        its own frame (what its force/torque sensor gives), or None where it is not loaded,
+        (left, right), or None.
         Returns (position (x, y, z) [m], velocity (x, y, z) [m/s]) as tuples of floats.
-        Mirrored in gaitregen/_loop.c: estimate().
+        Mirrored in gaitregen/_loop_legs.h: estimate().
         """
+        self.cops = cops
+        position = self.measure(imu_quat_wxyz, link_positions, f_left, f_right,
+                                reference_left, reference_right)
+        return self.filter(position, zmp)
+
+    def measure(self, imu_quat_wxyz, link_positions, f_left: float, f_right: float,
+                reference_left, reference_right) -> tuple[float, float, float]:
+        """The kinematic COM in the pattern's world [m] (module docstring); sets
+        ``ankles_from_pelvis``, ``com_from_pelvis``, ``imu_quat_used`` and ``weights``."""
         if self._tilt_gain:
             imu_quat_wxyz = self._tilted(imu_quat_wxyz)
         self.imu_quat_used = imu_quat_wxyz
         com, ankles = self._kinematics(imu_quat_wxyz, link_positions)
         self.ankles_from_pelvis = ankles
+        self.com_from_pelvis = com
         if self._tilt_gain and f_left > TILT_SUPPORT_FORCE and f_right > TILT_SUPPORT_FORCE:
             self._pull_tilt()
         f_left, f_right = max(f_left, 0.0), max(f_right, 0.0)   # as np.maximum: NaN stays NaN
@@ -195,24 +278,14 @@ class ComEstimator:
             px += wr * (rr[0] + cx - ar[0])
             py += wr * (rr[1] + cy - ar[1])
             pz += wr * (rr[2] + cz - ar[2])
+        return px, py, pz
 
-        previous = self._previous_position
-        if previous is None:
-            previous = (px, py, pz)
-        self._previous_position = (px, py, pz)
-        dt = self.dt
-        derivative = ((px - previous[0]) / dt, (py - previous[1]) / dt, (pz - previous[2]) / dt)
-        window = self._window
-        slot = self._window_index
-        (ox, oy, oz), (sx, sy, sz) = window[slot], self._window_sum
-        sx += derivative[0] - ox
-        sy += derivative[1] - oy
-        sz += derivative[2] - oz
-        self._window_sum = (sx, sy, sz)
-        window[slot] = derivative
-        self._window_index = (slot + 1) % len(window)
-        self._window_fill = fill = min(self._window_fill + 1, len(window))
-        return (px, py, pz), (sx / fill, sy / fill, sz / fill)
+    def filter(self, position, zmp):
+        """The estimate from this tick's kinematic COM ``position`` (x, y, z) [m] and measured
+        ``zmp`` (x, y) [m] or None, both in the pattern's world: (position (3,) [m], velocity
+        (3,) [m/s]) as tuples of floats. The kinematics of the tick are in
+        ``com_from_pelvis``, ``ankles_from_pelvis`` and ``weights``."""
+        raise NotImplementedError(f"{type(self).__name__} does not implement filter()")
 
     def _tilted(self, imu_quat_wxyz) -> list[float]:
         """The IMU orientation with the tilt offset in front (world frame): exp(offset / 2) (x) q,
@@ -249,3 +322,405 @@ class ComEstimator:
         k = self._tilt_gain
         ox, oy = self.tilt_offset
         self.tilt_offset = (ox - k * error_x, oy - k * error_y)
+
+
+class ComEstimator(Estimator):
+    """The paper's estimator (``estimator.method = "kryczka2015"``, Sec. III-A): the kinematic
+    COM, its velocity the backward difference averaged over ``velocity_window`` samples. The only
+    numpy arrays made per tick are the two returned by ``update`` (none by ``update_floats``)."""
+
+    name = "kryczka2015"
+
+    def __init__(self, robot: Robot, control_period: float, velocity_window: int = 30,
+                 tilt_correction: str = "none", tilt_correction_time: float = TILT_CORRECTION_TIME):
+        """velocity_window: samples (paper: 30); the rest as :class:`Estimator`."""
+        super().__init__(robot, control_period, tilt_correction=tilt_correction,
+                         tilt_correction_time=tilt_correction_time)
+        self._window = [(0.0, 0.0, 0.0)] * velocity_window   # derivatives [m/s], a ring
+        self._window_sum = (0.0, 0.0, 0.0)
+        self._window_index = 0
+        self._window_fill = 0
+        self._previous_position: tuple[float, float, float] | None = None
+
+    @classmethod
+    def from_setup(cls, setup: EstimatorSetup) -> ComEstimator:
+        return cls(setup.robot, setup.control_period, setup.config.velocity_window,
+                   tilt_correction=setup.config.tilt_correction)
+
+    @property
+    def velocity_window(self) -> int:
+        """Samples of the velocity moving average (paper: 30)."""
+        return len(self._window)
+
+    def filter(self, position, zmp):
+        """Backward difference and moving average (zmp unused). Mirrored in
+        gaitregen/_loop_legs.h: estimate()'s "kryczka2015" block."""
+        px, py, pz = position
+        previous = self._previous_position
+        if previous is None:
+            previous = (px, py, pz)
+        self._previous_position = (px, py, pz)
+        dt = self.dt
+        derivative = ((px - previous[0]) / dt, (py - previous[1]) / dt, (pz - previous[2]) / dt)
+        window = self._window
+        slot = self._window_index
+        (ox, oy, oz), (sx, sy, sz) = window[slot], self._window_sum
+        sx += derivative[0] - ox
+        sy += derivative[1] - oy
+        sz += derivative[2] - oz
+        self._window_sum = (sx, sy, sz)
+        window[slot] = derivative
+        self._window_index = (slot + 1) % len(window)
+        self._window_fill = fill = min(self._window_fill + 1, len(window))
+        return (px, py, pz), (sx / fill, sy / fill, sz / fill)
+
+
+Z_VELOCITY_TIME = 0.015
+"""[s] the Kalman estimator's vertical velocity: the odometry's backward difference through a
+first-order low-pass of this time constant (assumed: the delay of the paper's 30-sample average;
+the LIP says nothing about the height, which no method plans from)."""
+
+INITIAL_VELOCITY_SIGMA = 0.1
+"""[m/s] 1-sigma of the Kalman filter's first velocity, 0 (assumed: the run starts from the
+settled, standing robot; 0.1 m/s lets a start in motion converge within a few ticks)."""
+
+
+class KalmanNoise(NamedTuple):
+    """The Kalman filter's covariances (derivation: :func:`kalman_noise`)."""
+
+    kinematic: float    # [m^2] R of either kinematic COM (reference-anchored, odometry), per tick
+    model: float        # [m^2/s^3] q of the LIP's acceleration error (white, continuous)
+    tilt: float         # [m^2/s] q of the kinematic COM's offset from the IMU's drift (random walk)
+    tilt_start: float   # [m^2] the offset's variance at the start
+    landing: float      # [m^2] variance of the reference-anchored COM's error (Gauss-Markov)
+    landing_time: float  # [s] its correlation time
+    odometry: float     # [m^2/s] q of the odometry's drift (random walk)
+
+
+def kalman_noise(setup: EstimatorSetup) -> KalmanNoise:
+    """The Kalman filter's covariances from the sensor model and the robot (per axis, the same
+    for x and y; ``h`` is the COM's height above the ankle axis).
+
+    * ``kinematic``: the white error of the kinematic COM relative to the stance ankle. Every
+      joint angle error ``e`` of the stance leg moves the COM by its lever (the COM's height
+      above that joint) times ``e``; the IMU's tilt error moves it by ``h`` times that tilt.
+      Encoders: the quantum's uniform rounding error (``q / sqrt(12)``, taken as white, an upper
+      bound for a leg that moves) and their white noise; IMU: its white orientation noise.
+      Sagittal chain, the larger of the two (ankle, knee and hip pitch, levers ``h``,
+      ``h - shank``, ``h - shank - thigh``)::
+
+          R_k = (h s_imu)^2 + s_enc^2 (h^2 + (h - shank)^2 + (h - shank - thigh)^2)
+
+    * ``tilt``: the kinematic COM's slow offset, ``h`` times the attitude filter's drift. That
+      drift is a Gauss-Markov process driven by the gyro's rate noise ``N`` and by the bias's
+      walk ``s_bw`` times the correction time ``tau`` (the bias settles at ``bias x tau``,
+      gaitregen.sensors); over the filter's seconds it is a random walk of intensity::
+
+          q_d = h^2 (N^2 + (tau s_bw)^2)
+
+      and it starts within the tilt the initial bias settles at, ``tilt_start = (h bias
+      tau)^2`` (``tau = 0``, no correction: the bias integrates, the walk's 1 s figure).
+    * ``landing``, ``landing_time``: the reference-anchored COM's error, a first-order
+      Gauss-Markov process: the feet land ``estimator.kalman_reference_noise`` off their
+      references, once a step, which that COM takes over at each change of support, and a
+      stance foot that rolls moves it as much; sigma that figure, correlation time the gait's
+      step time.
+    * ``odometry``: the leg odometry's own drift, a random walk of ``ODOMETRY_DRIFT``.
+    * ``model`` (``estimator.kalman_model_noise``): the scenario's figure, with its source.
+    """
+    from gaitregen.model import ANKLE_HEIGHT, SHANK_LENGTH, THIGH_LENGTH
+
+    s, c = setup.sensors, setup.config
+    h = setup.com_height - ANKLE_HEIGHT        # [m] COM above the ankle axis
+    knee, hip = h - SHANK_LENGTH, h - SHANK_LENGTH - THIGH_LENGTH
+    encoder = s.encoder_quantum ** 2 / 12.0 + s.encoder_noise ** 2        # [rad^2]
+    kinematic = (h * s.imu_orientation_noise) ** 2 + encoder * (h * h + knee * knee + hip * hip)
+    tau = s.attitude_correction_time if s.attitude_correction_time > 0.0 else 1.0   # [s]
+    tilt = h * h * (s.gyro_noise_density ** 2 + (tau * s.gyro_bias_walk) ** 2)
+    tilt_start = (h * s.gyro_bias * tau) ** 2
+    return KalmanNoise(kinematic, c.kalman_model_noise, tilt, tilt_start,
+                       c.kalman_reference_noise ** 2, setup.step_time, ODOMETRY_DRIFT ** 2)
+
+
+ODOMETRY_DRIFT = 1e-3
+"""[m/sqrt(s)] the leg odometry's own drift (assumed: a stance foot that slides by ~1 mm a
+step, the order of the feet's creep the swing-foot placement leaves, experiments/README.md)."""
+
+_N, _M = 5, 2   # the filter's states (c, v, d, b, o) and measurements (y_ref, y_odo), per axis
+
+
+class KalmanEstimator(Estimator):
+    """A Kalman filter on the LIP (``estimator.method = "kalman"``; not the paper's).
+
+    Per horizontal axis the state is the COM ``c`` [m] (the pattern's world), its velocity
+    ``v`` [m/s], the kinematic COM's offset ``d`` [m] from it (the IMU's attitude drift, a
+    model error: Stephens' COM offset), the reference-anchored COM's error ``b`` [m] and the
+    odometry's drift ``o`` [m]. The model is the LIP with the measured ZMP ``p`` as its input,
+    held over the tick (``c'' = w^2 (c - p)``, ``w = sqrt(g / com_height)``, discretised
+    exactly); ``d`` and ``o`` are random walks, ``b`` a first-order Gauss-Markov process (it
+    returns to the references: the feet are placed relative to each other). Two measurements a
+    tick:
+
+    * the paper's kinematic COM, anchored at the reference ankles (:meth:`Estimator.measure`):
+      ``y_ref = c + d + b``. It moves by the feet's landing error whenever the support moves
+      from one foot to the other (the blend's weights change while the two feet's estimates
+      differ), and it takes a rolling stance foot for a flat one;
+    * leg odometry, ``y_odo = c + d + o``: the same kinematics summed from their increments,
+      each foot's weighted by its share of the load: the COM relative to the ankle, plus the
+      ankle relative to the foot's centre of pressure, taken as the point the foot rolls about
+      (``y_odo += sum_i w_i (d(c - a_i) + dR_i k_i)``, ``R_i`` the foot's orientation from the
+      IMU and the encoders, ``k_i`` the ankle seen from the centre of pressure in the foot's
+      frame, ``(-cop_x, -cop_y, ankle height)``). No jump at a change of support, and a stance
+      foot that rolls on its edge under a push carries the COM with it; a slow drift ``o``.
+
+    So the odometry gives the motion, the reference-anchored COM where it is, over about a step.
+
+    The LIP ties ``c`` to the measured ZMP, which is what separates it from ``d``: a kinematic
+    COM offset by a tilt ``d`` would have to accelerate by ``w^2 d`` more than the ZMP says. The
+    acceleration the LIP leaves out (the multi-body's angular momentum, a push) is the model
+    noise ``q_a``, as white acceleration. Stephens (Humanoids 2011, "State estimation for
+    force-controlled humanoid balance using simple models in the presence of modeling error")
+    and Xinjilefu and Atkeson (Humanoids 2012) fuse the kinematic COM and the measured CoP on
+    the LIP the same way. Output: ``c`` and ``v``. Both axes share one covariance (their models
+    and noises are the same), so one gain a tick. Covariances: :func:`kalman_noise`. Vertical:
+    the kinematic height, its velocity :data:`Z_VELOCITY_TIME`'s low-pass of the odometry's.
+
+    The filter is written as plain loops over its matrices (no numpy: the tick's floats), the
+    same loops in the same order as gaitregen/_loop_legs.h's kalman(), so both loops give the
+    same floats.
+    """
+
+    name = "kalman"
+
+    def __init__(self, robot: Robot, control_period: float, com_height: float,
+                 noise: KalmanNoise, *, tilt_correction: str = "none",
+                 tilt_correction_time: float = TILT_CORRECTION_TIME):
+        """com_height: the LIP's [m]; noise: the covariances (:func:`kalman_noise`); the rest
+        as :class:`Estimator`."""
+        super().__init__(robot, control_period, tilt_correction=tilt_correction,
+                         tilt_correction_time=tilt_correction_time)
+        if not com_height > 0.0:
+            raise ValueError(f"com_height {com_height!r}: must be > 0 m")
+        self.noise = noise
+        self.omega = omega = math.sqrt(GRAVITY / com_height)   # [1/s]
+        dt = control_period
+        ch, sh = math.cosh(omega * dt), math.sinh(omega * dt)
+        # x+ = A x + B p: (c, v) the LIP's exact transition over a tick with p held
+        keep = math.exp(-dt / noise.landing_time)   # b's Gauss-Markov factor per tick
+        self._a = [[ch, sh / omega, 0.0, 0.0, 0.0], [omega * sh, ch, 0.0, 0.0, 0.0],
+                   [0.0, 0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, keep, 0.0],
+                   [0.0, 0.0, 0.0, 0.0, 1.0]]
+        self._b = [1.0 - ch, -omega * sh, 0.0, 0.0, 0.0]
+        qa = noise.model   # white acceleration on (c, v): q_a [[dt^3/3, dt^2/2], [dt^2/2, dt]]
+        q = [[0.0] * _N for _ in range(_N)]
+        q[0][0], q[0][1], q[1][0], q[1][1] = (qa * dt ** 3 / 3.0, qa * dt ** 2 / 2.0,
+                                              qa * dt ** 2 / 2.0, qa * dt)
+        q[2][2] = noise.tilt * dt
+        q[3][3] = noise.landing * (1.0 - keep * keep)   # keeps b's variance at ``landing``
+        q[4][4] = noise.odometry * dt
+        self._process = q
+        self._h = [[1.0, 0.0, 1.0, 1.0, 0.0], [1.0, 0.0, 1.0, 0.0, 1.0]]   # y_ref, y_odo
+        self._r = [noise.kinematic, noise.kinematic]
+        p = [[0.0] * _N for _ in range(_N)]
+        p[0][0], p[1][1] = noise.kinematic, INITIAL_VELOCITY_SIGMA ** 2
+        p[2][2], p[3][3] = noise.tilt_start, noise.landing
+        self._p = p
+        self._z_gain = -math.expm1(-dt / Z_VELOCITY_TIME)   # [-] per tick
+        self._started = False
+        self._state = [[0.0] * _N, [0.0] * _N]   # (c, v, d, b, o) per axis x, y
+        self._odometry = [0.0, 0.0, 0.0]      # [m] y_odo, x y z
+        self._relative = None                 # [m] COM minus each ankle, last tick (2, 3)
+        self._rotations = None                # the ankle frames' rotations, last tick (2, 9)
+        from gaitregen.model import ANKLE_HEIGHT
+        self._ankle_height = ANKLE_HEIGHT     # [m] the ankle axis above the sole
+        self._input = [0.0, 0.0]              # [m] the ZMP the model holds (the last measured)
+        self._z_velocity = 0.0                # [m/s]
+
+    @classmethod
+    def from_setup(cls, setup: EstimatorSetup) -> KalmanEstimator:
+        return cls(setup.robot, setup.control_period, setup.com_height, kalman_noise(setup),
+                   tilt_correction=setup.config.tilt_correction)
+
+    def _increment(self, relative, rotations) -> tuple[float, float, float]:
+        """The odometry's increment this tick (class docstring) [m], x y z."""
+        (l0, l1, l2), (r0, r1, r2) = self._relative
+        (m0, m1, m2), (n0, n1, n2) = relative
+        steps = [m0 - l0, m1 - l1, m2 - l2], [n0 - r0, n1 - r1, n2 - r2]
+        cops = self.cops
+        height = self._ankle_height
+        for side in (0, 1):
+            cop = cops[side] if cops is not None else None
+            if cop is None:
+                continue
+            k0, k1, k2 = -cop[0], -cop[1], height
+            now, before, step = rotations[side], self._rotations[side], steps[side]
+            for j in range(3):
+                step[j] = step[j] + ((now[3 * j] - before[3 * j]) * k0
+                                     + (now[3 * j + 1] - before[3 * j + 1]) * k1
+                                     + (now[3 * j + 2] - before[3 * j + 2]) * k2)
+        wl, wr = self._weights
+        (a0, a1, a2), (b0, b1, b2) = steps
+        return wl * a0 + wr * b0, wl * a1 + wr * b1, wl * a2 + wr * b2
+
+    def filter(self, position, zmp):
+        """One predict (skipped at the first tick) and one update (class docstring).
+        Mirrored in gaitregen/_loop_legs.h: kalman()."""
+        com, (al, ar) = self.com_from_pelvis, self.ankles_from_pelvis
+        relative = ((com[0] - al[0], com[1] - al[1], com[2] - al[2]),
+                    (com[0] - ar[0], com[1] - ar[1], com[2] - ar[2]))
+        odometry, rotations = self._odometry, self.ankle_rotations
+        if not self._started:
+            self._started = True
+            odometry[0], odometry[1], odometry[2] = position
+            self._input = [position[0], position[1]]
+            self._state = [[position[0]] + [0.0] * (_N - 1), [position[1]] + [0.0] * (_N - 1)]
+            self._relative, self._rotations = relative, rotations
+            return (position[0], position[1], position[2]), (0.0, 0.0, 0.0)
+        dx, dy, dz = self._increment(relative, rotations)
+        odometry[0] += dx
+        odometry[1] += dy
+        odometry[2] += dz
+        self._relative, self._rotations = relative, rotations
+        self._z_velocity += self._z_gain * (dz / self.dt - self._z_velocity)
+        if zmp is not None:
+            self._input = [zmp[0], zmp[1]]
+        a, b, h, r, p = self._a, self._b, self._h, self._r, self._p
+        n, m = _N, _M
+        # predict: x = A x + B u; P = A P A^T + Q
+        for axis, u in zip(self._state, self._input):
+            x = axis[:]
+            for i in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += a[i][k] * x[k]
+                axis[i] = acc + b[i] * u
+        ap = [[0.0] * n for _ in range(n)]
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += a[i][k] * p[k][j]
+                ap[i][j] = acc
+        q = self._process
+        for i in range(n):
+            for j in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += ap[i][k] * a[j][k]
+                p[i][j] = acc + q[i][j]
+        # gain: K = P H^T S^-1, S = H P H^T + R
+        pht = [[0.0] * m for _ in range(n)]
+        for i in range(n):
+            for c in range(m):
+                acc = 0.0
+                for k in range(n):
+                    acc += p[i][k] * h[c][k]
+                pht[i][c] = acc
+        sm = [[0.0] * m for _ in range(m)]
+        for row in range(m):
+            for c in range(m):
+                acc = 0.0
+                for k in range(n):
+                    acc += h[row][k] * pht[k][c]
+                sm[row][c] = acc + (r[row] if row == c else 0.0)
+        det = sm[0][0] * sm[1][1] - sm[0][1] * sm[1][0]
+        inverse = [[sm[1][1] / det, -sm[0][1] / det], [-sm[1][0] / det, sm[0][0] / det]]
+        gain = [[pht[i][0] * inverse[0][c] + pht[i][1] * inverse[1][c] for c in range(m)]
+                for i in range(n)]
+        # update: x += K (y - H x); P -= K (H P), (H P)[c][j] = pht[j][c]; kept symmetric
+        for axis, y_ref, y_odo in zip(self._state, position, odometry):
+            innovation = []
+            for row, y in zip(h, (y_ref, y_odo)):
+                acc = 0.0
+                for k in range(n):
+                    acc += row[k] * axis[k]
+                innovation.append(y - acc)
+            for i in range(n):
+                axis[i] = axis[i] + (gain[i][0] * innovation[0] + gain[i][1] * innovation[1])
+        for i in range(n):
+            for j in range(i, n):
+                p[i][j] = p[i][j] - (gain[i][0] * pht[j][0] + gain[i][1] * pht[j][1])
+        for i in range(n):
+            for j in range(i):
+                p[i][j] = p[j][i]
+        (cx, vx, *_), (cy, vy, *_) = self._state
+        return (cx, cy, position[2]), (vx, vy, self._z_velocity)
+
+    UNUSED = {"a": 0.0, "b": 0.0, "h": 0.0, "q": 0.0, "r": 0.0, "p": 0.0, "z_gain": 0.0,
+              "ankle_height": 0.0}
+    """:meth:`parameters` for a loop without the filter (gaitregen.compiled)."""
+
+    def parameters(self) -> dict:
+        """What the compiled tick's copy of the filter starts from (gaitregen.loop_layout's
+        ``kalman_*`` doubles, row-major): A, B, H, Q, R, the first covariance P and the
+        vertical low-pass gain. The filter must not have started."""
+        if self._started:
+            raise ValueError("KalmanEstimator.parameters: the filter has already started")
+        return {"a": self._a, "b": self._b, "h": self._h, "q": self._process, "r": self._r,
+                "p": self._p, "z_gain": self._z_gain, "ankle_height": self._ankle_height}
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """The state's covariance (5, 5) [SI] of (c, v, d, b, o), one axis's (both share it)."""
+        return np.array(self._p)
+
+    @property
+    def offsets(self) -> tuple[tuple[float, float], ...]:
+        """The kinematic COM's offset ``d``, the reference-anchored COM's error ``b`` and the
+        odometry's drift ``o`` [m], (x, y) each."""
+        (_, _, dx, bx, ox), (_, _, dy, by, oy) = self._state
+        return (dx, dy), (bx, by), (ox, oy)
+
+
+def estimator_class(spec: str) -> type[Estimator]:
+    """The class ``estimator.method`` names; :class:`EstimatorError` (one line) if none. Imports
+    a plug-in's module: the run's building, not the scenario's validation."""
+    if spec == "kryczka2015":
+        return ComEstimator
+    if spec == "kalman":
+        return KalmanEstimator
+    problem = spec_problem(spec)
+    if problem is not None:
+        raise EstimatorError(problem)
+    module_name, _, attribute = spec.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as error:
+        raise EstimatorError(f"estimator.method: cannot import {module_name!r} "
+                             f"({type(error).__name__}: {error})") from error
+    cls = getattr(module, attribute, None)
+    if cls is None:
+        raise EstimatorError(f"estimator.method: module {module_name!r} has no {attribute!r}")
+    if not (isinstance(cls, type) and issubclass(cls, Estimator)):
+        raise EstimatorError(f"estimator.method: {spec!r} is not a subclass of "
+                             "gaitregen.estimator.Estimator")
+    if cls.filter is Estimator.filter and cls.update_floats is Estimator.update_floats:
+        raise EstimatorError(f"estimator.method: {spec!r} implements neither filter() nor "
+                             "update_floats()")
+    return cls
+
+
+def spec_problem(spec: str) -> str | None:
+    """Why ``spec`` cannot name an estimator, by its form only (no import), or None."""
+    if spec in BUILTIN:
+        return None
+    module_name, colon, attribute = spec.partition(":")
+    if not colon or not module_name or not attribute or not all(
+            part.isidentifier() for part in module_name.split(".")) or not attribute.isidentifier():
+        return (f"must be one of {', '.join(repr(m) for m in BUILTIN)} or "
+                f"'package.module:Class', got {spec!r}")
+    return None
+
+
+def build_estimator(setup: EstimatorSetup) -> Estimator:
+    """The configured estimator, built once (:class:`EstimatorError` if it cannot be)."""
+    spec = setup.config.method
+    estimator = estimator_class(spec).from_setup(setup)
+    if not getattr(estimator, "name", ""):
+        estimator.name = spec
+    return estimator
+
+
+def is_builtin(estimator: Estimator) -> bool:
+    """Whether the compiled tick runs ``estimator`` (a built-in's own class, not a subclass)."""
+    return type(estimator) in (ComEstimator, KalmanEstimator)

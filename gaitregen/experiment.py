@@ -43,6 +43,7 @@ import gaitregen
 from gaitregen import backend, cbuild
 from gaitregen.compiled import make_ticker
 from gaitregen.contacts import FallDetector, StepDetector
+from gaitregen.estimator import estimator_class
 from gaitregen.model import ANKLE_HEIGHT, SIDES, Robot, apply_model_error, lumped_robot, model_hash
 from gaitregen.multibody import PinocchioMultiBody
 from gaitregen.pattern import (
@@ -154,6 +155,7 @@ class Experiment:
         initial, multibody, preview = build_planner(robot, scenario)
         self.multibody, self.preview = multibody, preview
         check_against_plan(scenario, initial.footsteps)  # bad input the plan shows: nothing written
+        estimator_class(scenario.estimator.method)   # a plug-in that does not load: nothing written
         out_dir.mkdir(parents=True, exist_ok=True)
         self.pattern = pattern = RunningPattern(initial)
         self.regenerator = (build_regenerator(scenario, initial, multibody, preview)
@@ -172,6 +174,9 @@ class Experiment:
         self.pushes = PushSchedule(scenario.pushes, pattern.footsteps, robot)
         self.planned = {fs.index: fs.duration for fs in pattern.footsteps}   # step -> [s]
         self.summary = _new_summary(scenario)
+        self.summary["estimator"] = loop.estimator.name
+        # sums of squares and maxima of the estimate's position and velocity errors, samples
+        self.estimate_error = [0.0, 0.0, 0.0, 0.0, 0]
         # regeneration.method: the step-adjustment method, "off" without regeneration
         self.summary["method"] = (self.regenerator.method.name if self.regenerator is not None
                                   else "off")
@@ -342,12 +347,42 @@ class Experiment:
                                   if event == "start" else None)
         self.recorder.write(state, d, com_in_sim, ankles_in_sim, forces)
         if not summary["fell"]:
+            self._estimate_error(state, d, com_in_sim)
             reason = self.falls.check(d)
             if reason is not None:
                 summary.update(fell=True, fall_time=round(d.time, 6), fall_reason=reason)
                 self._fault(d.time, "fall", reason)
                 self.stop_tick = min(self.n_ticks,
                                      tick_index + round(FALL_GRACE / self.timing.control_period))
+
+    def _estimate_error(self, state, d, com_in_sim) -> None:
+        """The estimate's horizontal error against the true COM, at a reference tick before a
+        fall (summed into ``summary.json``'s ``estimate_error`` by :meth:`finish`).
+
+        Velocity: against MuJoCo's COM velocity (``subtree_linvel``, which the recorder has just
+        computed). Position: against the true COM moved into the estimator's frame, the pattern's
+        world, by the measured ZMP: the COM relative to the centre of pressure on the floor is
+        the same in both worlds (``com_in_sim + zmp_measured_in_world - zmp_in_sim``; the
+        sensors' torque noise shifts both ZMPs alike), so neither the feet's drift from their
+        references nor a stance foot rolling about its edge counts as an error of the estimate
+        (``max_true_com_error`` has the drift). Ticks with no foot loaded are left out. The true
+        state is the one after this tick's physics, one physics step after what the tick read:
+        ~0.1 mm and ~1 mm/s at these speeds and accelerations, below what is measured here."""
+        if state.zmp_measured_in_world is None:
+            return
+        true = com_in_sim[:2] + (state.zmp_measured_in_world - state.zmp_in_sim)
+        estimate = state.estimate
+        position = float(np.hypot(*(estimate.position_in_world[:2] - true)))
+        velocity = float(np.hypot(*(estimate.velocity_in_world[:2]
+                                    - d.subtree_linvel[self.pelvis_id][:2])))
+        if not math.isfinite(position + velocity):
+            return   # the estimator_nan fault counts those ticks
+        e = self.estimate_error
+        e[0] += position * position
+        e[1] = max(e[1], position)
+        e[2] += velocity * velocity
+        e[3] = max(e[3], velocity)
+        e[4] += 1
 
     # ---- records ---------------------------------------------------------------------------
     def _record_push(self, time: float, message: dict, entry: dict | None) -> None:
@@ -383,6 +418,13 @@ class Experiment:
         summary["ik_unreachable_ticks"] = ticks.ik_unreachable_ticks
         summary["loop"] = ticks.backend   # "compiled" or "python" (gaitregen.compiled)
         summary["backends"] = backend.ran(ticks, self.multibody, self.preview, self.regenerator)
+        total_p2, max_p, total_v2, max_v, n = self.estimate_error
+        summary["estimate_error"] = {   # gaitregen.experiment Experiment._estimate_error
+            "position_rms": round(math.sqrt(total_p2 / n), 6) if n else None,   # [m]
+            "position_max": round(max_p, 6) if n else None,                     # [m]
+            "velocity_rms": round(math.sqrt(total_v2 / n), 6) if n else None,   # [m/s]
+            "velocity_max": round(max_v, 6) if n else None,                     # [m/s]
+            "samples": n}
         summary["foot_bounces"] = self.steps.bounces
         summary["lift_off_chatter"] = self.steps.chatter
         self.summary = summary = _json_safe(summary)

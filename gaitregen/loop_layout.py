@@ -113,6 +113,7 @@ INTS = Layout("GR_I", (
     ("noise_width", 1, "values per noise row (gaitregen.sensors.row_width)"),
     ("delay_ticks", 1, "[ticks] sensor-to-command delay (controller.delay_ticks)"),
     ("tick_index", 1, "the index of the next tick (ClosedLoop.tick_count)"),
+    ("estimator_kind", 1, "0: kryczka2015 (moving average), 1: kalman (estimator.py)"),
 ))
 
 DOUBLES = Layout("GR_D", (
@@ -139,6 +140,14 @@ DOUBLES = Layout("GR_D", (
     ("tilt_gain", 1, "[-] per-tick gain of the estimator's tilt correction (0: none)"),
     ("tilt_support_force", 1, "[N] the tilt correction's per-foot load threshold"),
     ("tilt_offset", 2, "[rad] the tilt correction's offset (x, y) the loop starts with"),
+    ("kalman_a", 25, "the Kalman filter's transition A, row-major (5 x 5; estimator.py)"),
+    ("kalman_b", 5, "its input column B (the ZMP's)"),
+    ("kalman_h", 10, "its measurement matrix H, row-major (2 x 5)"),
+    ("kalman_q", 25, "its process noise per tick Q, row-major (5 x 5) [SI]"),
+    ("kalman_r", 2, "[m^2] its measurement variances (y_ref, y_odo)"),
+    ("kalman_p", 25, "its first covariance P, row-major (5 x 5) [SI]"),
+    ("kalman_z_gain", 1, "[-] per-tick gain of the vertical velocity's low-pass"),
+    ("kalman_ankle_height", 1, "[m] the ankle axis above the sole (the odometry's roll lever)"),
 ))
 
 OUT = Layout("GR_O", (

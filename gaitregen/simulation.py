@@ -4,8 +4,9 @@ Per control tick (``control_period``, 1 ms):
 1. read the sensors: pelvis IMU orientation, link-side encoders, foot contact wrenches;
 2. take the reference from the gait pattern (stored every ``reference_period``, 10 ms, and
    interpolated linearly in between);
-3. estimate the COM (estimator.py) and, if feedback is on, run the two-stage COM feedback
-   (feedback.py), giving a horizontal pelvis shift;
+3. measure the ZMP from the foot sensors, estimate the COM (estimator.py, ``estimator.method``)
+   and, if feedback is on, run the two-stage COM feedback (feedback.py), giving a horizontal
+   pelvis shift;
 4. leg IK from the (shifted) pelvis and the ankle references -> joint position commands to the SEA
    motors (waist and arms hold their nominal posture);
 5. advance the physics by control_period / timestep substeps.
@@ -31,7 +32,8 @@ import mujoco
 import numpy as np
 
 from gaitregen import setupcache
-from gaitregen.estimator import MIN_SUPPORT_FORCE, ComEstimate, ComEstimator
+from gaitregen.estimator import (MIN_SUPPORT_FORCE, ComEstimate, Estimator, EstimatorSetup,
+                                 build_estimator)
 from gaitregen.feedback import ComFeedback, FeedbackGains, FeedbackOutput
 from gaitregen.ik import leg_ik_flat_foot, legs_ik_flat_feet
 from gaitregen.model import SIDES, Robot
@@ -129,14 +131,12 @@ class LoopConfig:
     feedback_enabled: bool
     swing_foot_feedback: bool
     swing_blend_time: float                  # [s]
-    velocity_window: int                     # [samples] the estimator's moving average
+    estimator: Estimator                     # the loop's (its kind and state at hand-over)
     imu_to_pelvis_quaternion: tuple[float, float, float, float]   # (w, x, y, z), the estimator's
     imu_to_pelvis_rotation: np.ndarray       # (3, 3) read-only, the swing-foot placement's
     sensor_noise: SensorNoise | None = None  # the noise rows (sensors.noise), or None
     delay_ticks: int = 0                     # [ticks] controller.delay_ticks
     tick_count: int = 0                      # ticks the loop has run (the next tick's index)
-    tilt_gain: float = 0.0                   # [-] estimator.tilt_correction's per-tick gain (0: none)
-    tilt_offset: tuple[float, float] = (0.0, 0.0)   # [rad] the estimator's tilt offset (x, y)
 
     @property
     def substeps(self) -> int:
@@ -156,22 +156,27 @@ class ClosedLoop:
 
     @classmethod
     def from_config(cls, robot: Robot, pattern, scenario) -> ClosedLoop:
-        """The loop of a scenario (gaitregen.scenario.Scenario): its ``[sim]`` timing and its
-        ``[controller]`` feedback switch, gains, velocity window and swing-foot feedback."""
+        """The loop of a scenario (gaitregen.scenario.Scenario): its ``[sim]`` timing, its
+        ``[controller]`` feedback switch, gains and swing-foot feedback, and its ``[estimator]``
+        (gaitregen.estimator.build_estimator; EstimatorError if a plug-in cannot be loaded)."""
         c = scenario.controller
         timing = LoopTiming.from_config(scenario.sim)
         noise = (SensorNoise(scenario.sensors, scenario.seed, len(robot.link_encoder_adr),
                              timing.control_period) if scenario.sensors.noise else None)
-        return cls(robot, pattern, timing, c.feedback, FeedbackGains.from_config(c),
-                   c.velocity_window, swing_foot_feedback=c.swing_foot_feedback,
-                   sensor_noise=noise, delay_ticks=c.delay_ticks,
-                   tilt_correction=scenario.estimator.tilt_correction)
+        estimator = build_estimator(EstimatorSetup(robot, timing.control_period,
+                                                   scenario.estimator, scenario.sensors,
+                                                   pattern.parameters.com_height,
+                                                   pattern.parameters.step_time))
+        return cls(robot, pattern, timing, c.feedback, FeedbackGains.from_config(c), estimator,
+                   swing_foot_feedback=c.swing_foot_feedback, sensor_noise=noise,
+                   delay_ticks=c.delay_ticks)
 
     def __init__(self, robot: Robot, pattern, timing: LoopTiming, feedback_enabled: bool,
-                 gains: FeedbackGains, velocity_window: int, *, swing_foot_feedback: bool,
+                 gains: FeedbackGains, estimator: Estimator, *, swing_foot_feedback: bool,
                  swing_blend_time: float = SWING_BLEND_TIME,
-                 sensor_noise: SensorNoise | None = None, delay_ticks: int = 0,
-                 tilt_correction: str = "none"):
+                 sensor_noise: SensorNoise | None = None, delay_ticks: int = 0):
+        """estimator: the COM estimator (gaitregen.estimator), built for ``robot`` and
+        ``timing.control_period``."""
         self.robot = robot
         self.m = robot.mj_model
         self.m.opt.timestep = timing.physics_timestep
@@ -179,8 +184,7 @@ class ClosedLoop:
         self.pattern = pattern
         self.timing = timing
         self.feedback_enabled = feedback_enabled
-        self.estimator = ComEstimator(robot, timing.control_period, velocity_window,
-                                      tilt_correction=tilt_correction)
+        self.estimator = estimator
         self.feedback = ComFeedback(gains)
         self.nominal_joints = np.zeros(self.m.nu)      # waist and arms [rad], actuator order
         self._leg_act = [robot.leg_actuator_index[s].tolist() for s in SIDES]
@@ -188,6 +192,7 @@ class ClosedLoop:
         self._leg_slices = [slice(a[0], a[-1] + 1) if a == list(range(a[0], a[-1] + 1)) else None
                             for a in self._leg_act]
         self.ik_unreachable_ticks = 0
+        self.cops = [None, None]   # the last tick's centres of pressure (_zmp)
         self._substeps = timing.substeps
         # Sensor addresses, and views of the MuJoCo buffers they are read from (MjData's arrays
         # keep their memory for its lifetime, so a view made here is read afresh every tick).
@@ -231,10 +236,9 @@ class ClosedLoop:
         rotation = np.array(self._imu_to_pelvis, dtype=float)
         rotation.setflags(write=False)
         return LoopConfig(self.robot, self.timing, self.feedback.gains, self.feedback_enabled,
-                          self.swing_foot_feedback, self.swing_blend_time,
-                          self.estimator.velocity_window, self.estimator.imu_to_pelvis, rotation,
-                          self.sensor_noise, self.delay_ticks, self.tick_count,
-                          self.estimator.tilt_gain, self.estimator.tilt_offset)
+                          self.swing_foot_feedback, self.swing_blend_time, self.estimator,
+                          self.estimator.imu_to_pelvis, rotation, self.sensor_noise,
+                          self.delay_ticks, self.tick_count)
 
     # ---- set-up ------------------------------------------------------------------------------
     def joint_commands(self, pelvis_in_world: np.ndarray, ankles_in_world: np.ndarray) -> np.ndarray:
@@ -319,9 +323,12 @@ class ClosedLoop:
         """measured_zmp on floats: forces [N], reference ankles [m] and the sensor data as a
         list; returns ((x, y) in the pattern's world, (x, y) in MuJoCo's) or (None, None).
         torques: the sensor noise's foot torques [N m] (left t_x, t_y, right t_x, t_y), each
-        foot's centre of pressure then shifted by (-t_y, t_x) / f, or None.
+        foot's centre of pressure then shifted by (-t_y, t_x) / f, or None. Keeps each loaded
+        foot's centre of pressure in its own frame, (x, y) [m] or None, in ``cops`` (the
+        estimator's).
         Mirrored in gaitregen/_loop.c: tick()'s "measured ZMP" block."""
         total = zx = zy = wx = wy = 0.0
+        cops = self.cops = [None, None]   # each loaded foot's (x, y) in its frame [m]
         for i, f, reference in ((0, f_left, left), (1, f_right, right)):
             if f > MIN_SUPPORT_FORCE:
                 # centre of pressure in the foot frame: foot rotation^T (cop - foot origin)
@@ -332,6 +339,7 @@ class ClosedLoop:
                 if torques is not None:
                     dx, dy = -torques[2 * i + 1] / f, torques[2 * i] / f
                     cx, cy, sx, sy = cx + dx, cy + dy, sx + dx, sy + dy
+                cops[i] = (cx, cy)
                 zx += f * (reference[0] + cx)
                 zy += f * (reference[1] + cy)
                 wx += f * sx
@@ -417,9 +425,9 @@ class ClosedLoop:
             readings = SensorReadings(np.array(true[0]), np.array(quat), true[1],
                                       np.array(encoders), np.array(true[2:]),
                                       np.array([f_left, f_right]))
-        position, velocity = self.estimator.update_floats(quat, encoders, f_left, f_right,
-                                                          left, right)
         zmp, zmp_in_sim = self._zmp(f_left, f_right, left, right, values, torques)   # pattern's
+        position, velocity = self.estimator.update_floats(quat, encoders, f_left, f_right,
+                                                          left, right, zmp, self.cops)
         px, py, pz = ref.pelvis_in_world.tolist()
         cx, cy, _ = ref.com_in_world.tolist()
         error = (position[0] - cx, position[1] - cy)   # the tick's COM error, derived here only

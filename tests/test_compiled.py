@@ -17,11 +17,12 @@ import pytest
 from gaitregen import cbuild, compiled, loop_layout
 from gaitregen.compiled import EVENT_CONTACT, EVENT_PUSH, CompiledTicks, PythonTicks, make_ticker
 from gaitregen.errors import GaitregenError
+from gaitregen.estimator import ComEstimator, EstimatorSetup, build_estimator
 from gaitregen.experiment import build_pattern, run_experiment
 from gaitregen.feedback import FeedbackGains
 from gaitregen.pattern import RunningPattern
 from gaitregen.model import Robot
-from gaitregen.scenario import RobotConfig, SimConfig, load_scenario
+from gaitregen.scenario import EstimatorConfig, RobotConfig, SimConfig, load_scenario
 from gaitregen.simulation import ClosedLoop, LoopTiming, SensorGuard
 from conftest import EXPERIMENTS, run_on_both_loops
 
@@ -36,11 +37,18 @@ def patterns(robot):
     return scenario, build_pattern(robot, scenario), build_pattern(robot, other)
 
 
-def _loop(robot, scenario, pattern, feedback=True):
+def _loop(robot, scenario, pattern, feedback=True, estimator="kryczka2015"):
     c = scenario.controller
-    loop = ClosedLoop(robot, RunningPattern(pattern), LoopTiming.from_config(scenario.sim), feedback,
-                      FeedbackGains(c.com_kp, c.com_kd, c.zmp_ki, c.pelvis_shift_limit),
-                      c.velocity_window, swing_foot_feedback=c.swing_foot_feedback)
+    timing = LoopTiming.from_config(scenario.sim)
+    if estimator == "kryczka2015":
+        built = ComEstimator(robot, timing.control_period, scenario.estimator.velocity_window)
+    else:
+        built = build_estimator(EstimatorSetup(
+            robot, timing.control_period, EstimatorConfig(method=estimator), scenario.sensors,
+            pattern.parameters.com_height, pattern.parameters.step_time))
+    loop = ClosedLoop(robot, RunningPattern(pattern), timing, feedback,
+                      FeedbackGains(c.com_kp, c.com_kd, c.zmp_ki, c.pelvis_shift_limit), built,
+                      swing_foot_feedback=c.swing_foot_feedback)
     loop.settle()
     return loop
 
@@ -62,17 +70,19 @@ def servo_patterns():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("actuator", ["motor", "servo"])
-@pytest.mark.parametrize("feedback", [True, False])
+@pytest.mark.parametrize(("actuator", "feedback", "estimator"), [
+    ("motor", True, "kryczka2015"), ("motor", False, "kryczka2015"),
+    ("servo", True, "kryczka2015"), ("servo", False, "kryczka2015"), ("motor", True, "kalman")])
 def test_compiled_ticks_give_the_python_loops_commands(robot, patterns, servo_patterns, feedback,
-                                                       actuator):
-    """The default robot (the motor model: rotors behind springs) and the servo model."""
+                                                       actuator, estimator):
+    """The default robot (the motor model: rotors behind springs) and the servo model, with the
+    paper's estimator; the Kalman filter on the default robot."""
     if actuator == "servo":
         robot, patterns = servo_patterns
     assert robot.actuator == actuator
     scenario, first, second = patterns
-    python_loop, c_loop = _loop(robot, scenario, first, feedback), _loop(robot, scenario, first,
-                                                                          feedback)
+    python_loop, c_loop = (_loop(robot, scenario, first, feedback, estimator),
+                           _loop(robot, scenario, first, feedback, estimator))
     assert np.array_equal(python_loop.d.qpos, c_loop.d.qpos)
     python = PythonTicks(python_loop, SensorGuard(python_loop.m, python_loop.d))
     fast = CompiledTicks(c_loop, SensorGuard(c_loop.m, c_loop.d))
@@ -302,7 +312,8 @@ def test_the_configuration_is_read_from_the_loops_public_config(robot, patterns)
     assert ints.keys() == loop_layout.INTS.fields.keys()
     assert doubles.keys() == loop_layout.DOUBLES.fields.keys()
     assert ints["substeps"] == config.substeps == LoopTiming.from_config(SimConfig()).substeps
-    assert ints["window_len"] == scenario.controller.velocity_window
+    assert ints["window_len"] == scenario.estimator.velocity_window
+    assert ints["estimator_kind"] == 0
     with pytest.raises(AttributeError):
         config.substeps = 2
     assert not config.imu_to_pelvis_rotation.flags.writeable

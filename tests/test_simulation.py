@@ -5,7 +5,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from gaitregen.estimator import MIN_SUPPORT_FORCE
+from gaitregen.estimator import MIN_SUPPORT_FORCE, ComEstimator
 from gaitregen.experiment import build_pattern
 from gaitregen.feedback import FeedbackGains
 from gaitregen.ik import legs_ik
@@ -106,9 +106,9 @@ def loops(robot, pattern, feedback):
     made = []
     for _ in range(2):
         controller = ControllerConfig(feedback=True, regeneration=False)
-        loop = ClosedLoop(robot, pattern, LoopTiming.from_config(SimConfig()), feedback,
-                          FeedbackGains.from_config(controller), controller.velocity_window,
-                          swing_foot_feedback=True)
+        timing = LoopTiming.from_config(SimConfig())
+        loop = ClosedLoop(robot, pattern, timing, feedback, FeedbackGains.from_config(controller),
+                          ComEstimator(robot, timing.control_period), swing_foot_feedback=True)
         loop.settle()
         made.append(loop)
     return made

@@ -148,10 +148,6 @@ class ControllerConfig:
     pelvis_shift_limit: float = param(
         0.05, "m", "saturation of the pelvis shift produced by the ZMP stage (assumed)", gt=0.0
     )
-    velocity_window: int = param(
-        30, "samples", "moving-average window of the COM velocity estimate (paper III-A)", ge=1,
-        constraint="x sim.control_period <= gait.step_time",
-    )
     swing_foot_feedback: bool = param(
         True, "",
         "swing leg IK from the IMU's pelvis orientation, so the swing foot lands where the "
@@ -561,9 +557,39 @@ TILT_CORRECTIONS = ("none", "kinematic")   # gaitregen.estimator.TILT_CORRECTION
 
 @dataclass(frozen=True, kw_only=True)
 class EstimatorConfig:
-    """The controller's multi-body model (the COM estimator's and the pattern's multi-body
-    stage)."""
+    """The COM state estimator (gaitregen.estimator) and the controller's multi-body model (the
+    estimator's and the pattern's multi-body stage)."""
 
+    method: str = param(
+        "kryczka2015", "",
+        "'kryczka2015': the paper's (III-A), the kinematic COM and its backward difference "
+        "averaged over velocity_window samples; 'kalman': a Kalman filter on the LIP with the "
+        "measured ZMP, fusing the kinematic COM and leg odometry (gaitregen.estimator "
+        "KalmanEstimator; not the paper's); or 'package.module:Class', a subclass of "
+        "gaitregen.estimator.Estimator, run on the Python loop",
+        constraint="a built-in name or 'package.module:Class' (imported when the run starts)",
+    )
+    velocity_window: int = param(
+        30, "samples",
+        "'kryczka2015' only: moving-average window of the COM velocity estimate (paper III-A)",
+        ge=1, constraint="x sim.control_period <= gait.step_time",
+    )
+    kalman_reference_noise: float = param(
+        0.005, "m",
+        "'kalman' only: 1-sigma distance from its reference at which a foot lands, which the "
+        "kinematic COM anchored at the reference ankles takes over at each change of support: "
+        "how fast, per step, the filter lets the leg odometry and that COM part (assumed: a few "
+        "mm, what the swing-foot placement leaves, experiments/README.md 'Swing-foot placement')",
+        gt=0.0, le=0.1,
+    )
+    kalman_model_noise: float = param(
+        0.03, "m^2/s^3",
+        "'kalman' only: intensity of the white acceleration the LIP leaves out (the multi-body's "
+        "angular momentum): measured by benchmarks/lip_residual.py on push_stepping without "
+        "noise, the lateral residual 0.46-0.52 m/s^2 rms with a 0.05-0.08 s correlation time, "
+        "white-equivalent 2 sigma^2 tau = 0.027, rounded up",
+        gt=0.0, le=100.0,
+    )
     model: str = param(
         "exact", "",
         "'exact': the simulated robot's own mass distribution (the MJCF's); 'lumped': 7 point "
@@ -582,6 +608,13 @@ class EstimatorConfig:
         "in both loops (experiments/README.md 'Kinematic tilt correction')",
         choices=TILT_CORRECTIONS,
     )
+
+    def _problems(self) -> Iterator[tuple[str, str]]:
+        from gaitregen.estimator import spec_problem   # the name's form only: nothing imported
+
+        problem = spec_problem(self.method)
+        if problem is not None:
+            yield "method", problem
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -817,11 +850,11 @@ class Scenario:
     def _regeneration_and_feedback_problems(self) -> Iterator[tuple[str, str]]:
         """Timings of the feedback and the regeneration against the step and the run."""
         step_time, regeneration = self.gait.step_time, self.regeneration
-        window = self.controller.velocity_window * self.sim.control_period  # [s]
+        window = self.estimator.velocity_window * self.sim.control_period  # [s]
         if window > step_time + _TIME_TOLERANCE:
             # a moving average over more than a step averages the lateral sway out
-            yield "controller.velocity_window", (
-                f"must span at most one step: {self.controller.velocity_window} samples x "
+            yield "estimator.velocity_window", (
+                f"must span at most one step: {self.estimator.velocity_window} samples x "
                 f"sim.control_period ({self.sim.control_period!r} s) = {window:.6g} s, more "
                 f"than gait.step_time ({step_time!r} s)"
             )
