@@ -30,13 +30,13 @@ _PREFIX = {"left": "L", "right": "R"}
 LEG_JOINT_SUFFIXES = ("HipSag", "HipLat", "HipYaw", "KneeSag", "AnkLat", "AnkSag")
 
 # Ankle axis above the sole [m]: URDF l_sole / r_sole frame at z = -0.09 in the foot
-# (models/coman_mjcf/README.md, as the rest of this block).
+# (models/coman_mjcf/README.md).
 ANKLE_HEIGHT = 0.09
-# Hip centre in the pelvis (Waist) frame [m]: HipSag origin (0, +-0.023, 0) + HipLat (0, +-0.0496, 0);
-# the three hip axes intersect there.
-HIP_OFFSET_Y = 0.0726
-THIGH_LENGTH = 0.2258   # hip centre to knee [m], 0.1024 + 0.1234 (URDF joint origins)
-SHANK_LENGTH = 0.201    # knee to ankle [m] (URDF joint origin)
+# The bodies RobotDescription.from_model reads the leg from, pelvis to foot (coman.xml): the hip
+# centre is ThighUpLeg's origin (HipSag's and HipLat's bodies), the knee LowLeg's, the ankle Foot's.
+_HIP_BODIES = ("HipMot", "ThighUpLeg")
+_THIGH_BODIES = ("ThighLowLeg", "LowLeg")
+_SHANK_BODIES = ("Footmot", "Foot")
 
 # Standing / walking posture of public ADVR/XBot test code [rad].
 STANDING_POSTURE = {"HipSag": np.deg2rad(-25.0), "KneeSag": np.deg2rad(50.0),
@@ -158,6 +158,86 @@ def _id(m: mujoco.MjModel, kind: mujoco.mjtObj, name: str) -> int:
     return i
 
 
+@dataclass(frozen=True)
+class RobotDescription:
+    """The robot's physical figures, read from its MJCF once (:meth:`from_model`): what the
+    controller, the regenerator and the step-adjustment methods use of the robot's body.
+
+    Attributes:
+        mass: [kg] total mass, the sum of the robot's body masses (COMAN: 33.964 kg, the
+            URDF's 31.464 kg and the assumed 2.5 kg battery, models/coman_mjcf/README.md).
+        sole_toe: [m] stance ankle to the sole's front edge, along the foot (the foot collision
+            box ``l_sole`` / ``r_sole``, 0.20 x 0.10 m centred 0.03 m ahead of the ankle:
+            0.13 m).
+        sole_heel: [m] stance ankle to the sole's back edge (the same box: 0.07 m).
+        sole_half_width: [m] half the sole's width, the ankle centred across it (the same box:
+            0.05 m).
+        thigh: [m] hip centre to knee (the KneeSag body's origin: 0.1024 + 0.1234 = 0.2258 m,
+            the URDF's joint origins).
+        shank: [m] knee to ankle (the ankle joints' body origin: 0.201 m).
+        hip_offset: [m] lateral offset of each hip centre from the pelvis (Waist) origin, where
+            the three hip axes intersect (HipSag origin 0.023 + HipLat origin 0.0496 = 0.0726 m).
+        sensors: names of the sensors the MJCF declares, in its order.
+    """
+
+    mass: float
+    sole_toe: float
+    sole_heel: float
+    sole_half_width: float
+    thigh: float
+    shank: float
+    hip_offset: float
+    sensors: tuple[str, ...] = ()
+
+    @property
+    def sole_length(self) -> float:
+        """[m] the sole's length, heel to toe."""
+        return self.sole_toe + self.sole_heel
+
+    @classmethod
+    def from_model(cls, m: mujoco.MjModel) -> RobotDescription:
+        """The description of the robot in ``m`` (``coman.xml``, or a scene including it, the
+        motor model's rotors left out): body masses, the sole boxes and the leg's body origins
+        as compiled. Raises ModelError if the two legs or soles are not mirror images, a sole is
+        not an axis-aligned box, or a leg does not hang straight at q = 0 (the IK assumes all
+        three)."""
+        pelvis = _id(m, mujoco.mjtObj.mjOBJ_BODY, "Waist")
+        mass = float(np.sum(m.body_mass[m.body_rootid == pelvis]))
+        soles, legs = [], []
+        for side in SIDES:
+            geom = _id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{side[0]}_sole")
+            foot = _id(m, mujoco.mjtObj.mjOBJ_BODY, f"{_PREFIX[side]}Foot")
+            centre, size = m.geom_pos[geom], m.geom_size[geom]
+            if (m.geom_type[geom] != mujoco.mjtGeom.mjGEOM_BOX or m.geom_bodyid[geom] != foot
+                    or tuple(m.geom_quat[geom]) != (1.0, 0.0, 0.0, 0.0) or centre[1] != 0.0):
+                raise ModelError(f"geom {side[0]}_sole: not an axis-aligned box centred across "
+                                 f"the {side} foot")
+            # toe: the box's centre ahead of the ankle plus its half length; heel: the other way
+            soles.append((float(centre[0] + size[0]), float(size[0] - centre[0]), float(size[1])))
+            hip, knee, ankle = (
+                sum(m.body_pos[_id(m, mujoco.mjtObj.mjOBJ_BODY, _PREFIX[side] + b)] for b in bodies)
+                for bodies in (_HIP_BODIES, _THIGH_BODIES, _SHANK_BODIES))
+            if hip[0] != 0.0 or hip[2] != 0.0 or any(v[0] != 0.0 or v[1] != 0.0
+                                                    for v in (knee, ankle)):
+                raise ModelError(f"the {side} leg does not hang straight below the hip at q = 0")
+            legs.append((abs(float(hip[1])), float(-knee[2]), float(-ankle[2])))
+        if soles[0] != soles[1] or legs[0] != legs[1]:
+            raise ModelError("the left and right legs or soles are not mirror images")
+        (toe, heel, half_width), (hip_offset, thigh, shank) = soles[0], legs[0]
+        return cls(mass=mass, sole_toe=toe, sole_heel=heel, sole_half_width=half_width,
+                   thigh=thigh, shank=shank, hip_offset=hip_offset,
+                   sensors=tuple(m.sensor(i).name for i in range(m.nsensor)))
+
+
+COMAN = RobotDescription.from_model(mujoco.MjModel.from_xml_path(str(ROBOT_XML)))
+"""``coman.xml``'s :class:`RobotDescription`, read at import (the MJCF compiled once, ~5 ms). The
+leg's three figures below are its, as the IK (gaitregen.ik, the compiled loop) takes them as
+constants; :meth:`Robot.load` refuses a model whose leg differs."""
+HIP_OFFSET_Y = COMAN.hip_offset   # [m] hip centre from the pelvis origin, laterally (0.0726)
+THIGH_LENGTH = COMAN.thigh        # [m] hip centre to knee (0.2258)
+SHANK_LENGTH = COMAN.shank        # [m] knee to ankle (0.201)
+
+
 _SCENES: dict[tuple, mujoco.MjModel] = {}   # (path, files' mtime and size, variant) -> model
 
 
@@ -189,24 +269,35 @@ class Robot:
     Index arrays are in actuator order (``actuator_names``): one series-elastic actuator per
     actuated joint, named as its (link-side) joint. ``actuator`` and ``springs`` are the MuJoCo
     model's variant (scenario ``[robot]``, gaitregen.actuation); the Pinocchio model is the
-    link-side robot of ``coman.xml`` whatever they are.
+    link-side robot of ``coman.xml`` whatever they are. ``description`` is the robot's mass,
+    sole and leg as the MJCF gives them (:class:`RobotDescription`), read once at
+    :meth:`load`, before any ``[model_error]`` changes the simulated robot: the controller's
+    figures.
     """
 
     mj_model: mujoco.MjModel
     pin_model: pin.Model
+    description: RobotDescription
     actuator: str = "servo"
     springs: str = "free"
 
     @classmethod
     def load(cls, scene: Path = SCENE_XML, robot: Path = ROBOT_XML, config=None) -> Robot:
         """The scene and the robot model; ``config``: the scenario's ``[robot]``
-        (gaitregen.scenario.RobotConfig), its defaults if None."""
+        (gaitregen.scenario.RobotConfig), its defaults if None. Raises ModelError for a robot
+        whose leg is not the one the IK is built for (:data:`COMAN`)."""
         if config is None:
             from gaitregen.scenario import RobotConfig
 
             config = RobotConfig()
-        return cls(_compiled_scene(Path(scene), config.actuator, config.springs),
-                   pin.buildModelFromMJCF(str(robot)), config.actuator, config.springs)
+        mj_model = _compiled_scene(Path(scene), config.actuator, config.springs)
+        description = RobotDescription.from_model(mj_model)
+        leg = (description.hip_offset, description.thigh, description.shank)
+        if leg != (HIP_OFFSET_Y, THIGH_LENGTH, SHANK_LENGTH):
+            raise ModelError(f"the leg of {scene} (hip offset, thigh, shank {leg} m) is not the "
+                             f"IK's, coman.xml's ({HIP_OFFSET_Y}, {THIGH_LENGTH}, {SHANK_LENGTH})")
+        return cls(mj_model, pin.buildModelFromMJCF(str(robot)), description, config.actuator,
+                   config.springs)
 
     # ---- MuJoCo lookups ----------------------------------------------------------------------
     @cached_property

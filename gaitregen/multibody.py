@@ -48,7 +48,7 @@ import pinocchio as pin
 from gaitregen import backend, cbuild
 from gaitregen.errors import ModelError
 from gaitregen.ik import leg_ik, legs_ik_upright_flat
-from gaitregen.model import HIP_OFFSET_Y, SHANK_LENGTH, SIDES, THIGH_LENGTH, Robot, leg_joint_names
+from gaitregen.model import SIDES, Robot, leg_joint_names
 
 log = logging.getLogger("gaitregen")
 
@@ -303,7 +303,8 @@ class VectorizedMultiBody:
             self._constants = np.ascontiguousarray(np.concatenate(
                 [[self.mass, self._rigid_mass], self._rigid_com, *per_body]), dtype=float)
             self._axes_c = np.ascontiguousarray(self._axes, dtype=np.intc)
-            self._ik_constants = np.array([HIP_OFFSET_Y, THIGH_LENGTH, SHANK_LENGTH])
+            body = robot.description   # the IK's leg (Robot.load: gaitregen.ik's)
+            self._ik_constants = np.array([body.hip_offset, body.thigh, body.shank])
 
     def _compiled(self, dt, pelvis_in_world, l_ankle_in_world, r_ankle_in_world, zmp=False):
         """COM (N, 3) [m], and for ``dt`` [s] not None also ``[P, L]`` (N, 6), or with ``zmp``

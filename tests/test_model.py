@@ -1,11 +1,24 @@
 """The COMAN MJCF: compiles, mass and height, MuJoCo/Pinocchio agreement, SEA static deflection."""
 
+import dataclasses
+
 import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
 
-from gaitregen.model import ROBOT_XML, SIDES
+from gaitregen.model import (
+    COMAN,
+    HIP_OFFSET_Y,
+    ROBOT_XML,
+    SHANK_LENGTH,
+    SIDES,
+    THIGH_LENGTH,
+    Robot,
+    RobotDescription,
+    apply_model_error,
+)
+from gaitregen.scenario import SOLE_WIDTH, ModelErrorConfig, RobotConfig
 
 
 def test_scene_steps_two_seconds_without_warnings(robot):
@@ -32,6 +45,40 @@ def test_mass_and_height(robot):
     top = d.geom("head").xpos[2] + head.size[2]
     sole = min(d.site(f"{s[0]}_sole").xpos[2] for s in SIDES)
     assert top - sole == pytest.approx(0.95, abs=0.03)
+
+
+def _body(description):
+    """A description without its sensors (the scene adds the foot contact sensors, the motor
+    model its rotors' encoders)."""
+    return dataclasses.replace(description, sensors=())
+
+
+def test_the_description_is_the_models_documented_figures(robot):
+    """Robot.description, read from the MJCF, is models/coman_mjcf/README.md's COMAN exactly
+    (the controller's, the regenerator's and the methods' figures; the IK's leg)."""
+    d = robot.description
+    assert _body(d) == _body(COMAN)   # the scene's robot is coman.xml's
+    assert d.mass == pytest.approx(33.96, abs=0.005)   # README: 31.464 kg URDF + 2.5 kg battery
+    assert d.mass == robot.total_mass
+    assert d.mass == pytest.approx(pin.computeTotalMass(robot.pin_model), rel=1e-12)
+    assert (d.sole_toe, d.sole_heel, d.sole_half_width, d.sole_length) == (0.13, 0.07, 0.05, 0.20)
+    assert (d.hip_offset, d.thigh, d.shank) == (0.0726, 0.2258, 0.201)
+    assert (HIP_OFFSET_Y, THIGH_LENGTH, SHANK_LENGTH) == (d.hip_offset, d.thigh, d.shank)
+    assert {"imu_quat", "imu_gyro", "l_foot_wrench", "r_foot_wrench"} <= set(d.sensors)
+
+
+def test_the_schemas_sole_width_is_the_models():
+    """SOLE_WIDTH, a bound of the scenario schema (no model loaded there), is the sole's width."""
+    assert SOLE_WIDTH == 2.0 * COMAN.sole_half_width
+
+
+@pytest.mark.parametrize("actuator,springs", [("servo", "free"), ("motor", "locked")])
+def test_the_description_is_read_before_the_model_error_and_without_the_rotors(actuator, springs):
+    robot = Robot.load(config=RobotConfig(actuator=actuator, springs=springs))
+    apply_model_error(robot, ModelErrorConfig(mass_scale=1.1, torso_mass_offset=2.0))
+    assert robot.total_mass > COMAN.mass + 5.0       # the simulated robot is heavier
+    assert _body(robot.description) == _body(COMAN)   # the controller's figures are not
+    assert RobotDescription.from_model(robot.mj_model).mass == pytest.approx(robot.total_mass)
 
 
 def test_pinocchio_matches_mujoco_on_random_configurations(robot):

@@ -47,7 +47,9 @@ _MAX_SEED = 2**63 - 1  # assumed: a signed 64-bit integer, so trace and JSON rea
 SOLE_WIDTH = 0.10
 """[m] lateral width of the COMAN sole, the URDF collision box 0.20 x 0.10 m, ±0.05 m about the
 ankle (models/coman_mjcf/README.md; models/coman_mjcf/coman.xml geoms l_sole, r_sole). Ankles
-closer than this put the soles on top of each other."""
+closer than this put the soles on top of each other. A bound of the schema, so a figure here:
+validating a scenario loads no robot model (``2 * Robot.description.sole_half_width``, which
+the regenerator uses, is checked equal to it by the tests)."""
 _WEIGHT_SHIFT_ALLOWANCE = 1.0  # [s] see max_step_index
 
 # Limits that refuse values making a run pointless or unbounded (each with its reason).
