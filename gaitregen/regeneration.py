@@ -64,12 +64,13 @@ import logging
 import math
 import time as wallclock
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gaitregen.contacts import TOUCHDOWN_FORCE
 from gaitregen.lip import GRAVITY
-from gaitregen.methods import SOLE_LENGTH, MethodSetup, StepContext, StepPlan, build_method
+from gaitregen.methods import MethodSetup, StepContext, StepPlan, build_method
 from gaitregen.pattern import (
     MULTIBODY_PASSES,
     SAMPLED_FIELDS,
@@ -82,9 +83,10 @@ from gaitregen.pattern import (
     support_phases,
     zmp_reference_trajectory,
 )
-from gaitregen.scenario import SOLE_WIDTH
 
-SOLE_HALF_WIDTH = 0.5 * SOLE_WIDTH  # [m] the sole is 0.10 m wide, ankle centred (URDF)
+if TYPE_CHECKING:
+    from gaitregen.model import RobotDescription
+    from gaitregen.scenario import RegenerationConfig
 
 log = logging.getLogger("gaitregen")
 
@@ -93,9 +95,6 @@ EXTRA_STEPS = 2  # commanded steps planned after the optimised three (paper II-B
 #                  a closing step after the optimised ones)
 
 # ---- sagittal: the deviation the sole absorbs ---------------------------------------------------
-SOLE_TOE = 0.13   # [m] stance ankle to the toe edge along the sole (models/coman_mjcf/README.md:
-#                   the URDF collision box, 0.20 m long, centred 0.03 m ahead of the ankle)
-SOLE_HEEL = 0.07  # [m] stance ankle to the heel edge (same source)
 SAGITTAL_COP_MARGIN = 0.0  # [m] sole length kept back at toe and heel: none, measured. The COM
 #                   feedback alone (regeneration off) holds a sagittal DCM deviation up to the
 #                   heel edge: push_stepping, backward at phase 0.6, 65 N survived with the
@@ -107,9 +106,10 @@ SAGITTAL_COP_MARGIN = 0.0  # [m] sole length kept back at toe and heel: none, me
 #                   -48..+46 mm (walk 0.1 m/s): 22 mm inside the heel edge at worst
 
 
-def sagittal_capture_room() -> tuple[float, float]:
+def sagittal_capture_room(robot: RobotDescription) -> tuple[float, float]:
     """(backward, forward) [m]: how far the sagittal DCM may deviate from the pattern's and the
-    stance ankle still hold it. The pattern's ZMP reference is at the stance ankle in single
+    stance ankle still hold it, on ``robot``'s sole (its heel and toe from the ankle, 0.07 and
+    0.13 m for COMAN). The pattern's ZMP reference is at the stance ankle in single
     support (:func:`gaitregen.pattern.zmp_reference_trajectory`); the deviation of the DCM
     ``xi = x + xd / omega`` from the pattern's obeys ``d(dxi)/dt = omega (dxi - dp)`` with
     ``dp`` the CoP's offset from the reference, so a CoP held at ``dp = dxi`` stops it and one
@@ -117,7 +117,7 @@ def sagittal_capture_room() -> tuple[float, float]:
     other step, however long the step has left; at the next exchange the next sole offers the
     same room.
     In double support the support polygon spans both feet, so the room is larger there."""
-    return SOLE_HEEL - SAGITTAL_COP_MARGIN, SOLE_TOE - SAGITTAL_COP_MARGIN
+    return robot.sole_heel - SAGITTAL_COP_MARGIN, robot.sole_toe - SAGITTAL_COP_MARGIN
 
 
 def sagittal_excess(dcm_deviation: float, room: tuple[float, float]) -> float:
@@ -247,8 +247,10 @@ class Regenerator:
     Args:
         params: the commanded gait (the initial pattern's parameters).
         optimizer: a :class:`gaitregen.optimizer.StepOptimizer`, built once.
-        config: the scenario's ``[regeneration]`` table (RegenerationConfig).
-        multibody: the multi-body model of the initial pattern.
+        config: the scenario's ``[regeneration]`` table.
+        multibody: the multi-body model of the initial pattern; its robot's description
+            (``multibody.robot.description``: mass, sole, leg) is what the regenerator and the
+            method take of the robot.
         preview: the preview controller of the initial pattern (same dt and COM height).
         unconstrained: the paper's problem without width limits (``when_infeasible =
             "clamp"``), or None.
@@ -256,8 +258,9 @@ class Regenerator:
             next steps go; None builds ``config.method`` (:func:`gaitregen.methods.build_method`).
     """
 
-    def __init__(self, params: GaitParameters, optimizer, config, multibody, preview,
-                 commanded_steps, multibody_passes: int = MULTIBODY_PASSES, unconstrained=None,
+    def __init__(self, params: GaitParameters, optimizer, config: RegenerationConfig, multibody,
+                 preview, commanded_steps, multibody_passes: int = MULTIBODY_PASSES,
+                 unconstrained=None,
                  method=None):
         self.params = params
         self.config = config         # read where used: no copies of its fields
@@ -267,6 +270,7 @@ class Regenerator:
         self.optimizer = optimizer
         self.unconstrained = unconstrained   # paper's problem without width limits, or None
         self.multibody = multibody
+        self.robot: RobotDescription = multibody.robot.description
         self.preview = preview
         self.multibody_passes = multibody_passes
         self.omega = math.sqrt(GRAVITY / params.com_height)   # [1/s] the LIP's
@@ -278,7 +282,8 @@ class Regenerator:
         self._velocity_samples: list[tuple[float, float, float]] = []
         # where and when the next steps go: regeneration.method (gaitregen.methods)
         self.method = (method if method is not None else
-                       build_method(MethodSetup(config, params, optimizer, unconstrained)))
+                       build_method(MethodSetup(config, params, self.robot, optimizer,
+                                                unconstrained)))
 
     @property
     def late_policy(self) -> str:
@@ -286,8 +291,7 @@ class Regenerator:
         left than eq. (4)'s lower bound of ``T0`` (``regeneration.late_regeneration``; its
         default ``"method"`` takes the method's ``LATE_REGENERATION``)."""
         policy = self.config.late_regeneration
-        return policy if policy != "method" else getattr(self.method, "LATE_REGENERATION",
-                                                         "freeze")
+        return policy if policy != "method" else self.method.LATE_REGENERATION
 
     def _late_min_remaining(self) -> float:
         return self.config.lower_bounds[0] if self.late_policy == "freeze" else 0.0
@@ -299,14 +303,14 @@ class Regenerator:
         (``regeneration.touchdown``; its default ``"method"`` takes the method's
         ``TOUCHDOWN``)."""
         policy = self.config.touchdown
-        return policy if policy != "method" else getattr(self.method, "TOUCHDOWN", "planned")
+        return policy if policy != "method" else self.method.TOUCHDOWN
 
     @property
     def resolve_policy(self) -> str:
         """``"trigger"`` or ``"continuous"``: how often the method is asked
         (``regeneration.resolve``; its default ``"method"`` takes the method's ``RESOLVE``)."""
-        policy = getattr(self.config, "resolve", "method")
-        return policy if policy != "method" else getattr(self.method, "RESOLVE", "trigger")
+        policy = self.config.resolve
+        return policy if policy != "method" else self.method.RESOLVE
 
     @property
     def freeze_time(self) -> float:
@@ -314,8 +318,7 @@ class Regenerator:
         its own re-solve rule (``regeneration.resolve = "method"``), else
         ``regeneration.freeze_time``; never less than the latency (a later plan would take
         effect after the touchdown)."""
-        own = (getattr(self.method, "FREEZE_TIME", None)
-               if getattr(self.config, "resolve", "method") == "method" else None)
+        own = self.method.FREEZE_TIME if self.config.resolve == "method" else None
         return max(self.config.freeze_time if own is None else float(own), self.config.latency)
 
     def _frozen(self, t, pattern, foot_force) -> str | None:
@@ -365,7 +368,7 @@ class Regenerator:
         else:
             dcm = float(com_error_xy[0]) + (0.0 if com_velocity_error_xy is None else
                                             float(com_velocity_error_xy[0]) / self.omega)
-            com_error = math.hypot(sagittal_excess(dcm, sagittal_capture_room()),
+            com_error = math.hypot(sagittal_excess(dcm, sagittal_capture_room(self.robot)),
                                    com_error_xy[1])
         if com_error > self.config.com_error_threshold:
             return "com_error"
@@ -431,7 +434,7 @@ class Regenerator:
         new = None
         if solution.success:
             own = pattern.sample(t)
-            if keep or getattr(self.method, "START", "estimate") == "plan":
+            if keep or self.method.START == "plan":
                 # the plan's own COM state: a continuation (keep), or a method that re-plans the
                 # steps under the running reference (START = "plan")
                 start_position = np.array(own.com_in_world, dtype=float)
@@ -518,7 +521,7 @@ class Regenerator:
         dx = float(com_position[0] - own.com_in_world[0])
         dxd = float(com_velocity[0] - own.com_velocity_in_world[0])
         dcm = dx + dxd / self.omega
-        excess = sagittal_excess(dcm, sagittal_capture_room())
+        excess = sagittal_excess(dcm, sagittal_capture_room(self.robot))
         share = excess / dcm if excess != 0.0 else 0.0   # in [0, 1): same sign as dcm
         position = np.array(com_position, dtype=float)
         velocity = np.array(com_velocity, dtype=float)
@@ -582,7 +585,7 @@ class Regenerator:
         """``self.method.plan``, never raising; a plan counts as successful only when the method
         says so, every number the new pattern uses is finite, and it took fewer than
         ``max_iterations`` iterations (where the method reports them)."""
-        name = getattr(self.method, "name", "") or type(self.method).__name__
+        name = self.method.name or type(self.method).__name__
         try:
             plan = self.method.plan(state, context)
         except Exception as error:   # noqa: BLE001 - a method bug must not stop the closed loop
@@ -651,8 +654,7 @@ class Regenerator:
             nominal_times=(e1 - t, e2 - e1, e3 - e2),
             step_length_ref=float(fs.landing_in_world[0] - stance[0]),
             lip_offset=(float(offset[0]), float(offset[1])),
-            omega=self.omega, sole_half_width=SOLE_HALF_WIDTH,
-            sole_half_length=0.5 * SOLE_LENGTH, min_step_width=self.config.min_step_width,
+            omega=self.omega, robot=self.robot, min_step_width=self.config.min_step_width,
             max_step_width=self.config.max_step_width, sagittal=bool(self._sagittal_now),
             params=self.params, config=self.config,
             swing_phase=min(max((t - fs.start_time) / fs.single_support_time, 0.0), 1.0),
@@ -714,7 +716,8 @@ class Regenerator:
         # clamped to the sole ("cop"; the foot is 0.10 m wide, not a point).
         pivot = float(stance[1])
         if self.config.pivot == "cop" and zmp is not None and math.isfinite(zmp[1]):
-            pivot += min(max(float(zmp[1]) - pivot, -SOLE_HALF_WIDTH), SOLE_HALF_WIDTH)
+            half_width = self.robot.sole_half_width
+            pivot += min(max(float(zmp[1]) - pivot, -half_width), half_width)
         state = RegenerationState(
             com_height=self.params.com_height,
             y0=float(com_position[1] - pivot), yd0=float(com_velocity[1]),

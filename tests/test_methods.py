@@ -31,6 +31,7 @@ from gaitregen.methods.ihmc_icp import (
     MIN_SWING_TIME,
     IhmcIcp,
 )
+from gaitregen.model import COMAN
 from gaitregen.scenario import RegenerationConfig, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,7 +81,7 @@ def periodic_context(elapsed: float, dcm_error=(0.0, 0.0), side: int = 1, sagitt
         com_position_in_world=np.array((*com, Z)), com_velocity_in_world=np.zeros(3),
         zmp_in_world=None, planned_landings_in_world=np.array((landing1, landing2)),
         nominal_times=(T_STEP - elapsed, T_STEP, T_STEP), step_length_ref=0.0,
-        lip_offset=(0.0, 0.0), omega=OMEGA, sole_half_width=0.05, sole_half_length=0.10,
+        lip_offset=(0.0, 0.0), omega=OMEGA, robot=COMAN,
         min_step_width=config.min_step_width, max_step_width=config.max_step_width,
         sagittal=sagittal, params=None, config=config,
         lift_off_time=10.0 + DS / 2, step_start_time=10.0, touchdown_time=touchdown,
@@ -113,7 +114,8 @@ def dcm():
     from types import SimpleNamespace
 
     # what it reads of the commanded gait: the double support
-    return DcmTiming(MethodSetup(RegenerationConfig(), SimpleNamespace(double_support_time=DS)))
+    return DcmTiming(MethodSetup(RegenerationConfig(), SimpleNamespace(double_support_time=DS),
+                                 COMAN))
 
 
 def original_qp(context, config=None, sagittal=True):
@@ -275,7 +277,7 @@ def test_dcm_timing_sagittal_error_moves_the_step_forward(dcm):
 # ---- ihmc_icp: against IHMC's rules, worked out here independently -----------------------------
 @pytest.fixture(scope="module")
 def icp():
-    return IhmcIcp(MethodSetup(RegenerationConfig(), None))
+    return IhmcIcp(MethodSetup(RegenerationConfig(), None, COMAN))
 
 
 def test_ihmc_icp_leaves_the_step_alone_while_the_icp_is_in_the_cop_area(icp):
@@ -379,7 +381,7 @@ def test_position_only_footsteps_bring_an_integrated_lip_onto_the_limit_cycle(pu
     from gaitregen.optimizer import StepOptimizer
 
     config = RegenerationConfig()
-    method = PositionOnly(MethodSetup(config, None, optimizer=StepOptimizer()))
+    method = PositionOnly(MethodSetup(config, None, COMAN, optimizer=StepOptimizer()))
     elapsed = 0.4
     state = nominal_state(elapsed, side=side, push=push)
     context = periodic_context(elapsed, side=side, config=config)
@@ -398,14 +400,15 @@ def test_position_only_footsteps_bring_an_integrated_lip_onto_the_limit_cycle(pu
 
 
 def test_timing_false_is_an_alias_of_position_only():
-    method = build_method(MethodSetup(RegenerationConfig(timing=False), None, optimizer=object()))
+    method = build_method(MethodSetup(RegenerationConfig(timing=False), None, COMAN,
+                                      optimizer=object()))
     assert method.name == "position_only"
 
 
 def test_a_user_method_plugs_in_by_import_path():
     spec = f"{__name__}:MyMethod"
     assert method_class(spec) is MyMethod
-    method = build_method(MethodSetup(RegenerationConfig(method=spec), None))
+    method = build_method(MethodSetup(RegenerationConfig(method=spec), None, COMAN))
     plan = method.plan(None, periodic_context(0.3))
     assert plan.success and plan.footsteps_y == (-WIDTH / 2, WIDTH / 2)
 
@@ -544,7 +547,7 @@ def test_the_readme_example_method_runs():
     cls = namespace["MyMethod"]
     assert issubclass(cls, StepAdjustment)
     context = periodic_context(0.3)
-    plan = cls(MethodSetup(RegenerationConfig(), None)).plan(None, context)
+    plan = cls(MethodSetup(RegenerationConfig(), None, COMAN)).plan(None, context)
     tau = math.exp(OMEGA * 0.7)
     # undisturbed: the capture point at the exchange, W / (1 + e^{ωT}) inside the nominal foot
     capture = context.stance_in_world[1] + context.dcm_in_stance()[1] * tau

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from gaitregen.experiment import build_planner, build_regenerator
+from gaitregen.methods import StepAdjustment, StepPlan
 from gaitregen.pattern import RunningPattern
 from gaitregen.regeneration import exchange_times, frozen_reason, present_step
 from gaitregen.scenario import load_scenario
@@ -263,15 +264,13 @@ def test_ipopt_is_tried_only_where_it_can_help(planner, regenerator, status, ret
         assert outcome.record["solver"] == "ipopt"
 
 
-class _Outward:
+class _Outward(StepAdjustment):
     """A stub step-adjustment method: the next two footsteps 8 cm outward of the plan's, the
     timing kept (the shift over ~4.5 cm puts the commanded step after them on the same ground)."""
 
     name = "outward"
 
     def plan(self, state, context):
-        from gaitregen.methods import StepPlan
-
         side = context.stance_side
         landing1, landing2 = context.planned_landings_in_world
         feet = (float(landing1[1]) - side * 0.08, float(landing2[1]) - side * 0.08)
@@ -283,7 +282,7 @@ class _Outward:
 def test_every_step_of_a_new_plan_keeps_the_width_limits(planner):
     scenario, pattern, multibody, preview = planner
     regenerator = build_regenerator(scenario, pattern, multibody, preview)
-    regenerator.method = _Outward()
+    regenerator.method = _Outward(regenerator.method.setup)
     t = 5.0
     position, velocity = _pattern_state(pattern, t)
     outcome = regenerator.regenerate(t, pattern, position, velocity)

@@ -19,11 +19,9 @@ import pytest
 
 from gaitregen.experiment import build_planner, build_regenerator, run_experiment
 from gaitregen.lip import GRAVITY
-from gaitregen.model import Robot
+from gaitregen.model import COMAN, Robot
 from gaitregen.regeneration import (
     SAGITTAL_COP_MARGIN,
-    SOLE_HEEL,
-    SOLE_TOE,
     exchange_times,
     frozen_reason,
     present_step,
@@ -39,9 +37,10 @@ EXPERIMENTS = ROOT / "experiments"
 # ---- the capture room and the excess ---------------------------------------------------------
 
 def test_sole_edges_are_the_models():
-    """SOLE_TOE / SOLE_HEEL are the MJCF sole box's front and back edges in the foot (ankle)
-    frame, for both feet."""
+    """The description's sole_toe / sole_heel are the MJCF sole box's front and back edges in the
+    foot (ankle) frame, for both feet: 0.13 and 0.07 m (models/coman_mjcf/README.md)."""
     robot = Robot.load()
+    assert (robot.description.sole_toe, robot.description.sole_heel) == (0.13, 0.07)
     m = robot.mj_model
     for side in ("l", "r"):
         geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{side}_sole")
@@ -50,14 +49,14 @@ def test_sole_edges_are_the_models():
         assert np.allclose(m.geom_quat[geom], [1, 0, 0, 0])   # box aligned with the foot
         front = m.geom_pos[geom][0] + m.geom_size[geom][0]
         back = m.geom_size[geom][0] - m.geom_pos[geom][0]
-        assert front == pytest.approx(SOLE_TOE, abs=1e-9)
-        assert back == pytest.approx(SOLE_HEEL, abs=1e-9)
+        assert front == pytest.approx(robot.description.sole_toe, abs=1e-9)
+        assert back == pytest.approx(robot.description.sole_heel, abs=1e-9)
 
 
 def test_capture_room_is_the_sole_less_the_margin():
-    backward, forward = sagittal_capture_room()
-    assert backward == pytest.approx(SOLE_HEEL - SAGITTAL_COP_MARGIN)
-    assert forward == pytest.approx(SOLE_TOE - SAGITTAL_COP_MARGIN)
+    backward, forward = sagittal_capture_room(COMAN)
+    assert backward == pytest.approx(COMAN.sole_heel - SAGITTAL_COP_MARGIN)
+    assert forward == pytest.approx(COMAN.sole_toe - SAGITTAL_COP_MARGIN)
     assert 0.0 < backward < forward      # the ankle sits behind the sole's centre
 
 
@@ -75,7 +74,7 @@ def test_a_dcm_deviation_inside_the_room_is_held_by_the_cop_and_one_beyond_is_no
     inside the room, and one beyond it grows, whatever the gain (independent of
     sagittal_capture_room's arithmetic)."""
     omega = math.sqrt(GRAVITY / 0.524)   # COM height 0.524 m, models/coman_mjcf/README.md
-    backward, forward = sagittal_capture_room()
+    backward, forward = sagittal_capture_room(COMAN)
 
     def final_dcm(dcm):
         x, xd = dcm, 0.0          # the deviation as position (DCM = x at rest)
@@ -132,7 +131,7 @@ def test_sagittal_deviation_beyond_the_sole_triggers(walking):
     """A DCM deviation more than the threshold beyond the room fires, either way; the lateral
     error still fires alone at the threshold."""
     scenario, pattern, regenerator = walking
-    backward, forward = sagittal_capture_room()
+    backward, forward = sagittal_capture_room(COMAN)
     threshold = scenario.regeneration.com_error_threshold
     t = _early_in_step(pattern)
     omega = regenerator.omega
@@ -157,7 +156,7 @@ def test_planned_state_keeps_what_the_sole_holds(walking):
         planned_p, planned_v, (dcm, excess) = regenerator._planned_com(t, pattern, position,
                                                                        velocity)
         assert dcm == pytest.approx(dx + dxd / omega)
-        assert excess == pytest.approx(sagittal_excess(dcm, sagittal_capture_room()))
+        assert excess == pytest.approx(sagittal_excess(dcm, sagittal_capture_room(COMAN)))
         fed = (planned_p[0] - own_x) + (planned_v[0] - own_xd) / omega
         assert fed == pytest.approx(excess, abs=1e-12)
         assert planned_p[1] == position[1] and planned_v[1] == velocity[1]
@@ -229,7 +228,7 @@ def test_sole_method_leaves_the_cop_to_what_the_ankle_holds(walking):
     with 'raw' the same push is met partly by a CoP offset (its own sole model)."""
     _, pattern, regenerator = walking
     t = _early_in_step(pattern)
-    backward, _ = sagittal_capture_room()
+    backward, _ = sagittal_capture_room(COMAN)
     dcm = -(backward + 0.03)          # 30 mm beyond the heel edge
     state, context = _backward_state(regenerator, pattern, t, dcm)
     assert state.xd0 < float(pattern.sample(t).com_velocity_in_world[0])   # the excess is seen
@@ -275,7 +274,7 @@ def test_sagittal_step_is_replanned_only_beyond_the_sole(mode):
     stance = (own.l_ankle_in_world if present.footstep.stance_foot == "left"
               else own.r_ankle_in_world)
     planned_x = present.footstep.landing_in_world[0]
-    backward, _ = sagittal_capture_room()
+    backward, _ = sagittal_capture_room(COMAN)
     for dcm, beyond in ((0.02, False), (-(backward + 0.03), True)):
         position = np.array(own.com_in_world, dtype=float) + [0.0, 0.012, 0.0]
         velocity = np.array(own.com_velocity_in_world, dtype=float)
@@ -291,7 +290,7 @@ def test_sagittal_step_is_replanned_only_beyond_the_sole(mode):
                                               abs=1e-12)
             dcm_recorded, excess = outcome.record["sagittal_dcm_deviation"]
             assert dcm_recorded == pytest.approx(dcm)
-            assert excess == pytest.approx(sagittal_excess(dcm, sagittal_capture_room()))
+            assert excess == pytest.approx(sagittal_excess(dcm, sagittal_capture_room(COMAN)))
         else:
             assert landing_x == pytest.approx(planned_x, abs=1e-12)
         if beyond:

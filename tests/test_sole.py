@@ -142,10 +142,10 @@ def test_sagittal_off_keeps_the_patterns_sagittal_com(stepping):
 
 # ---- kryczka2015_sole ----------------------------------------------------------------------------
 
-def _sole_regenerator(planner):
+def _sole_regenerator(planner, **settings):
     scenario, pattern, multibody, preview = planner
     variant = dataclasses.replace(scenario, regeneration=dataclasses.replace(
-        scenario.regeneration, method="kryczka2015_sole"))
+        scenario.regeneration, method="kryczka2015_sole", **settings))
     return variant, build_regenerator(variant, pattern, multibody, preview)
 
 
@@ -179,8 +179,8 @@ def _lip_end(state, context, plan):
 
 def test_sole_on_a_feasible_state_is_the_papers_optimum(stepping):
     """On a state the paper's problem solves, the method's plan (the relaxed problem) is the
-    paper's optimum to its grid's resolution: p ~ 0, eq. (7)'s footsteps; with ``paper_first``
-    (the earlier rule, kept to compare) it is the paper's exactly."""
+    paper's optimum to its grid's resolution: p ~ 0, eq. (7)'s footsteps; with
+    ``regeneration.paper_first`` (the earlier rule, kept to compare) it is the paper's exactly."""
     _, regenerator = _sole_regenerator(stepping)
     pattern = stepping[1]
     state, context = _problem(regenerator, pattern, 5.0, _side(pattern, 5.0) * 0.05)
@@ -192,8 +192,8 @@ def test_sole_on_a_feasible_state_is_the_papers_optimum(stepping):
     assert plan.T[0] == pytest.approx(paper.T[0], abs=0.05)
     assert plan.T[1:] == pytest.approx(paper.T[1:], abs=0.05)
     assert plan.lip_footsteps_y == pytest.approx((paper.foot1_y, paper.foot2_y), abs=3e-3)
-    _, first = _sole_regenerator(stepping)
-    first.method.paper_first = True
+    _, first = _sole_regenerator(stepping, paper_first=True)
+    assert first.method.paper_first
     exact = first.method.plan(state, context)
     assert exact.success and exact.cop_offset == (0.0, 0.0)
     assert exact.T == pytest.approx(paper.T, abs=1e-6)
@@ -287,12 +287,35 @@ def test_sole_closed_loop(tmp_path, name):
 
 # ---- the swing must be able to follow the plan (never worse than off late in a step) ----------
 
+def test_swing_accel_max_is_the_documented_figure():
+    """8.8 m/s^2 for COMAN: the bound was set with the model's mass as 34.0 kg (33.964 kg to
+    0.1 kg; the unrounded mass would change this method's plans)."""
+    from gaitregen.methods.kryczka2015_sole import COP_MARGIN_Y, SWING_LEG_MOMENT, swing_accel_max
+    from gaitregen.model import COMAN
+
+    assert round(COMAN.mass, 1) == 34.0
+    assert swing_accel_max(COMAN) == COP_MARGIN_Y * 34.0 * GRAVITY / SWING_LEG_MOMENT
+    assert swing_accel_max(COMAN) == pytest.approx(8.8, abs=0.05)
+
+
+def test_paper_first_and_limit_landing_move_are_scenario_keys(stepping):
+    scenario = load_scenario(ROOT / "experiments" / "push_stepping.toml", [
+        "regeneration.method=kryczka2015_sole", "regeneration.paper_first=true",
+        "regeneration.limit_landing_move=false"])
+    assert scenario.regeneration.paper_first and not scenario.regeneration.limit_landing_move
+    _, pattern, multibody, preview = stepping
+    method = build_regenerator(scenario, pattern, multibody, preview).method
+    assert method.paper_first and not method.limit_landing_move
+    _, default = _sole_regenerator(stepping)
+    assert not default.method.paper_first and default.method.limit_landing_move
+
+
 def test_landing_move_limit_is_the_quintics_acceleration_bound(stepping):
     """``landing_move_limit``: a rest-to-rest quintic of that length over the swing time left
-    peaks at SWING_ACCEL_MAX (finite differences of pattern.py's profile, not the formula)."""
+    peaks at swing_accel_max (finite differences of pattern.py's profile, not the formula)."""
     from gaitregen.methods.kryczka2015_sole import (
-        SWING_ACCEL_MAX,
         landing_move_limit,
+        swing_accel_max,
         swing_time_left,
     )
     from gaitregen.pattern import _quintic
@@ -309,7 +332,7 @@ def test_landing_move_limit_is_the_quintics_acceleration_bound(stepping):
         time = np.linspace(0.0, swing, 4001)
         y = D * _quintic(time / swing)
         accel = np.diff(y, 2) / (time[1] - time[0]) ** 2
-        assert np.max(np.abs(accel)) == pytest.approx(SWING_ACCEL_MAX, rel=2e-3)
+        assert np.max(np.abs(accel)) == pytest.approx(swing_accel_max(context.robot), rel=2e-3)
 
 
 def test_sole_late_landing_point_moves_no_further_than_the_swing_can(stepping):
@@ -343,10 +366,10 @@ def test_sole_late_landing_point_moves_no_further_than_the_swing_can(stepping):
 def test_sole_new_swing_stays_within_its_acceleration(stepping):
     """Early in step 5 with the COM 0.2 m/s faster toward the swing side, the paper's answer
     T0 = 0.3 s leaves the swing 0.2 s to lift 4 cm and land (7x the nominal swing's vertical
-    acceleration); kryczka2015_sole's new pattern swings the foot with at most SWING_ACCEL_MAX
+    acceleration); kryczka2015_sole's new pattern swings the foot with at most swing_accel_max
     (second differences of the new pattern's ankle height)."""
     from gaitregen.methods.kryczka2015 import Kryczka2015
-    from gaitregen.methods.kryczka2015_sole import SWING_ACCEL_MAX
+    from gaitregen.methods.kryczka2015_sole import swing_accel_max
 
     _, regenerator = _sole_regenerator(stepping)
     pattern = stepping[1]
@@ -367,7 +390,8 @@ def test_sole_new_swing_stays_within_its_acceleration(stepping):
     touchdown = t + outcome.record["T"][0] - 0.05
     inside = new.time <= touchdown + 1e-9
     accel = np.diff(z[inside], 2) / (new.time[1] - new.time[0]) ** 2
-    assert np.max(np.abs(accel)) <= SWING_ACCEL_MAX * 1.02, (outcome.record["T"], accel.max())
+    limit = swing_accel_max(regenerator.robot)
+    assert np.max(np.abs(accel)) <= limit * 1.02, (outcome.record["T"], accel.max())
     assert outcome.record["T"][0] > paper.T[0] + 0.05
 
 

@@ -26,16 +26,18 @@ import abc
 import importlib
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+if TYPE_CHECKING:
+    from gaitregen.model import RobotDescription
+    from gaitregen.optimizer import StepOptimizer
+    from gaitregen.pattern import GaitParameters
+    from gaitregen.scenario import RegenerationConfig
+
 BUILTIN = ("kryczka2015", "kryczka2015_sole", "position_only", "dcm_timing", "ihmc_icp")
 """The method names ``regeneration.method`` accepts besides ``"package.module:Class"``."""
-
-SOLE_LENGTH = 0.20  # [m] COMAN's sole, 0.10 m wide and 0.20 m long (the URDF's collision box)
-SOLE_CENTRE_X = 0.03  # [m] the sole's centre ahead of the ankle (the same box: toe +0.13, heel
-#                       -0.07 m; models/coman_mjcf/README.md)
 
 
 @dataclass(frozen=True)
@@ -43,16 +45,18 @@ class MethodSetup:
     """What a method is built from, once per run.
 
     Attributes:
-        config: the scenario's ``[regeneration]`` table (RegenerationConfig).
-        params: the commanded gait (GaitParameters of the initial pattern).
-        optimizer: the paper's problem with the width limits (StepOptimizer), or None.
+        config: the scenario's ``[regeneration]`` table.
+        params: the commanded gait (of the initial pattern).
+        robot: the robot's mass, sole and leg (``Robot.description``).
+        optimizer: the paper's problem with the width limits, or None.
         unconstrained: the paper's problem without width limits, or None.
     """
 
-    config: Any
-    params: Any
-    optimizer: Any = None
-    unconstrained: Any = None
+    config: RegenerationConfig
+    params: GaitParameters
+    robot: RobotDescription
+    optimizer: StepOptimizer | None = None
+    unconstrained: StepOptimizer | None = None
 
 
 @dataclass(frozen=True)
@@ -72,10 +76,11 @@ class StepContext:
         lip_offset: the running plan's two lateral footsteps minus eq. (7)'s for its own state
             (its LIP model error) [m]; used by ``kryczka2015`` and ``position_only``.
         omega: LIP natural frequency sqrt(g / z) [1/s].
-        sole_half_width, sole_half_length: of the stance sole around the ankle [m].
+        robot: the robot's mass, sole (toe and heel from the ankle, half width) and leg
+            (``Robot.description``).
         min_step_width, max_step_width: lateral ankle distance limits (non-crossing, reach) [m].
         sagittal: whether the sagittal step may change (``regeneration.sagittal``).
-        params: the commanded gait (GaitParameters).
+        params: the commanded gait.
         config: the ``[regeneration]`` table.
         swing_phase: phase of the present swing at ``time`` in [0, 1] (0 before its lift-off),
             as the new pattern continues it (:func:`gaitregen.pattern.ankle_trajectories`).
@@ -111,13 +116,12 @@ class StepContext:
     step_length_ref: float
     lip_offset: tuple[float, float]
     omega: float
-    sole_half_width: float
-    sole_half_length: float
+    robot: RobotDescription
     min_step_width: float
     max_step_width: float
     sagittal: bool
-    params: Any
-    config: Any
+    params: GaitParameters
+    config: RegenerationConfig
     swing_phase: float = 0.0
     lift_off_time: float = math.nan
     step_start_time: float = math.nan
@@ -282,29 +286,28 @@ def method_class(spec: str) -> type[StepAdjustment]:
     return cls
 
 
-def effective_method(config) -> str:
+def effective_method(config: RegenerationConfig) -> str:
     """The method a ``[regeneration]`` table selects: ``method``, with the older
     ``timing = false`` meaning ``"position_only"``."""
-    method = getattr(config, "method", "kryczka2015")
-    if not getattr(config, "timing", True) and method == "kryczka2015":
+    if not config.timing and config.method == "kryczka2015":
         return "position_only"
-    return method
+    return config.method
 
 
 def build_method(setup: MethodSetup) -> StepAdjustment:
     """The configured method, built once (:class:`MethodError` if it cannot be)."""
     spec = effective_method(setup.config)
     method = method_class(spec)(setup)
-    if not getattr(method, "name", ""):
+    if not method.name:
         method.name = spec
     return method
 
 
-def method_problem(config) -> str | None:
+def method_problem(config: RegenerationConfig) -> str | None:
     """Why a ``[regeneration]`` table's ``method`` is unusable, None if it is usable (the
     scenario loader's check: it imports a user's module)."""
-    method = getattr(config, "method", "kryczka2015")
-    if not getattr(config, "timing", True) and method not in ("kryczka2015", "position_only"):
+    method = config.method
+    if not config.timing and method not in ("kryczka2015", "position_only"):
         return (f"regeneration.timing = false means method 'position_only', which conflicts "
                 f"with method = {method!r}; drop timing = false")
     try:

@@ -49,13 +49,14 @@ import time as wallclock
 
 import numpy as np
 
-from gaitregen.methods import SOLE_CENTRE_X, StepAdjustment, StepContext, StepPlan
+from gaitregen.methods import StepAdjustment, StepContext, StepPlan
 from gaitregen.model import SHANK_LENGTH, THIGH_LENGTH
 
 ATLAS_LEG_LENGTH = 0.422 + 0.374
 """[m] Atlas's thigh and shin (AtlasPhysicalProperties ``thighLength``, ``shinLength``)."""
 LENGTH_SCALE = (THIGH_LENGTH + SHANK_LENGTH) / ATLAS_LEG_LENGTH
-"""[-] COMAN's leg over Atlas's: IHMC's lengths are scaled by this, its times by its root."""
+"""[-] COMAN's leg (thigh and shank as coman.xml gives them, gaitregen.model.COMAN) over Atlas's:
+IHMC's lengths are scaled by this, its times by its root."""
 TIME_SCALE = math.sqrt(LENGTH_SCALE)
 
 DEADBAND = 0.02 * LENGTH_SCALE
@@ -182,9 +183,9 @@ class IhmcIcp(StepAdjustment):
     def cop_area(self, context: StepContext) -> np.ndarray:
         """The allowable CoP area about the stance ankle, x and y [m], a polygon."""
         side = context.stance_side   # +1: left stance, its outside is +y
-        toe = context.sole_half_length + SOLE_CENTRE_X    # the toe 0.13 m ahead of the ankle
-        heel = context.sole_half_length - SOLE_CENTRE_X   # the heel 0.07 m behind it
-        half = context.sole_half_width
+        toe = context.robot.sole_toe     # [m] the toe ahead of the ankle (COMAN: 0.13)
+        heel = context.robot.sole_heel   # [m] the heel behind it (COMAN: 0.07)
+        half = context.robot.sole_half_width
         outer, inner = half - COP_FROM_OUTSIDE, half - COP_FROM_INSIDE
         y = sorted((side * outer, -side * inner))
         return box(np.array((-heel + COP_FROM_BACK, y[0])),

@@ -93,7 +93,7 @@ class Kryczka2015(StepAdjustment):
         self.solver = config.solver
         self.fallback = config.fallback_to_ipopt
         self.continuation = config.continuation
-        self.max_iterations = getattr(config, "max_iterations", None)   # [iterations] or None
+        self.max_iterations = config.max_iterations   # [iterations]
         self.lower_bounds, self.upper_bounds = config.lower_bounds, config.upper_bounds
         self._previous = None    # (step index, v, time) of the last successful plan
 
@@ -157,7 +157,7 @@ class Kryczka2015(StepAdjustment):
                 status=f"non-finite solution reported as {solution.status!r}: "
                        f"T = {_numbers(solution.T)}, x_SL = {_number(solution.step_length)}")
         limit = self.max_iterations
-        if limit is not None and solution.iterations is not None and solution.iterations >= limit:
+        if solution.iterations is not None and solution.iterations >= limit:
             return dataclasses.replace(
                 solution, success=False,
                 status=f"iteration limit: {solution.iterations} iterations, "

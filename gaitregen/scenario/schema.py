@@ -321,6 +321,22 @@ class RegenerationConfig:
         "up), or 'package.module:Class', a subclass of gaitregen.methods.StepAdjustment",
         constraint="a built-in name or an importable StepAdjustment",
     )
+    paper_first: bool = param(
+        False, "",
+        "kryczka2015_sole only: the paper's constrained solve decides wherever it succeeds and "
+        "the swing can follow it, the relaxed problem only where it does not (the method's "
+        "earlier rule, kept to compare: late in a step it adopted shortened steps and landing "
+        "points moved 6-15 cm that fell, experiments/README.md); false: the relaxed problem "
+        "decides every plan (ours)",
+    )
+    limit_landing_move: bool = param(
+        True, "",
+        "kryczka2015_sole only: the present swing's landing point moves at most as far as the "
+        "swing can go in the time left, and no times too short for it to land (the swing "
+        "foot's lateral acceleration kept within the CoP margin left to the COM feedback, "
+        "gaitregen.methods.kryczka2015_sole.swing_accel_max; ours: without it late pushes fell "
+        "where regeneration off survives, experiments/README.md); false: the method without it",
+    )
     continuation: bool = param(
         True, "",
         "re-planning the same step starts the solver from that step's last plan (no grid), so "
