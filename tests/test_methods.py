@@ -32,7 +32,7 @@ from gaitregen.methods.ihmc_icp import (
     IhmcIcp,
 )
 from gaitregen.model import COMAN
-from gaitregen.scenario import RegenerationConfig, load_scenario
+from gaitregen.scenario import RegenerationConfig, check_method, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 Z = 0.524                      # [m] COMAN's LIP height: its COM height (models/coman_mjcf/README.md)
@@ -413,17 +413,51 @@ def test_a_user_method_plugs_in_by_import_path():
     assert plan.success and plan.footsteps_y == (-WIDTH / 2, WIDTH / 2)
 
 
+@pytest.mark.parametrize("spec", ["nonsense", "pkg.mod", "pkg..mod:Cls", ":Cls", "pkg.mod:",
+                                  "pkg.mod:Cls.attr", "pkg-1.mod:Cls"])
+def test_a_malformed_method_is_a_one_line_scenario_error_at_load(spec):
+    with pytest.raises(ScenarioError, match="must be one of") as info:
+        load_scenario(ROOT / "experiments" / "com_feedback.toml",
+                      [f"regeneration.method={spec}"])
+    assert "regeneration.method" in str(info.value) and "\n" not in str(info.value)
+
+
 @pytest.mark.parametrize("spec,problem", [
-    ("nonsense", "must be one of"),
     ("no_such_package.mod:Cls", "cannot import"),
     (f"{__name__}:Missing", "has no"),
     (f"{__name__}:NotAMethod", "not a subclass"),
 ])
-def test_a_bad_method_is_a_one_line_scenario_error(spec, problem):
+def test_a_method_that_does_not_load_is_a_one_line_scenario_error_when_the_run_is_built(
+        tmp_path, spec, problem):
+    """Loading checks the name's form only, importing nothing; the run's build imports the
+    module (before anything is written) and the sweep's check of its cells does the same."""
+    import sys
+
+    from gaitregen.experiment import run_experiment
+
+    path = ROOT / "experiments" / "com_feedback.toml"
+    scenario = load_scenario(path, [f"regeneration.method={spec}"])   # the form is right
+    assert "no_such_package" not in sys.modules
     with pytest.raises(ScenarioError, match=problem) as info:
-        load_scenario(ROOT / "experiments" / "com_feedback.toml",
-                      [f"regeneration.method={spec}"])
+        check_method(scenario)
     assert "regeneration.method" in str(info.value) and "\n" not in str(info.value)
+    out = tmp_path / "run"
+    with pytest.raises(ScenarioError, match=problem):
+        run_experiment(scenario, out)
+    assert not out.exists()   # nothing written
+
+
+def test_the_cli_reports_a_method_that_does_not_load_in_one_line_exit_2_nothing_written(
+        tmp_path, capsys):
+    from gaitregen.cli import main
+
+    out = tmp_path / "run"
+    code = main(["run", str(ROOT / "experiments" / "com_feedback.toml"), "--set",
+                 "regeneration.method=no_such_package.mod:Cls", "--out", str(out)])
+    _, err = capsys.readouterr()
+    assert code == 2
+    assert err.count("\n") == 1 and "regeneration.method: cannot import" in err, err
+    assert not out.exists()
 
 
 def test_timing_false_conflicts_with_another_method():

@@ -100,6 +100,9 @@ def test_cells_are_the_product_times_the_variants():
     (["--grid", "push.0.force=50", "--set", "duration=-1"], "duration"),
     (["--grid", "push.0.force=50:40:5"], "push.0.force"),
     (["--grid", "push.0.force=50", "--backend", "local", "--address", "x:1"], "--address"),
+    # a well-formed plug-in name whose module does not import: found by loading it
+    (["--grid", "regeneration.method=kryczka2015,no_such_package.mod:Cls"],
+     "regeneration.method: cannot import"),
 ])
 def test_bad_input_refused_before_anything_is_written(tmp_path, capsys, args, names):
     out = tmp_path / "sweep"

@@ -18,6 +18,11 @@ A method is built once per run, ``Class(setup)`` with a :class:`MethodSetup`, an
 ``plan(state, context) -> StepPlan`` at every regeneration. It must not raise for a bad state:
 it returns a :class:`StepPlan` with ``success = False`` and a ``status`` saying why (the
 regenerator still guards against exceptions and non-finite numbers, and keeps the last pattern).
+
+A scenario's ``method`` is checked for its form when the scenario is loaded
+(:func:`method_problem`: nothing is imported then) and loaded when the run is built
+(:func:`method_class`, through :func:`gaitregen.scenario.check_method`: a user's module is
+imported there).
 """
 
 from __future__ import annotations
@@ -247,11 +252,29 @@ class StepAdjustment(abc.ABC):
 
 
 class MethodError(ValueError):
-    """``regeneration.method`` names nothing usable (the scenario loader reports it, exit 2)."""
+    """``regeneration.method`` names nothing usable: its form, when the scenario is loaded
+    (:func:`method_problem`), or what it names, when the run is built (:func:`method_class`,
+    through :func:`gaitregen.scenario.check_method`); either is a one-line ScenarioError,
+    exit 2, nothing written."""
+
+
+def spec_problem(spec: str) -> str | None:
+    """Why ``spec`` is neither a built-in method name nor of the form ``"package.module:Class"``
+    (dotted Python identifiers, a colon, an identifier), None if it is one of them. Nothing is
+    imported."""
+    if spec in BUILTIN:
+        return None
+    module_name, colon, attribute = spec.partition(":")
+    if (colon and attribute.isidentifier()
+            and all(part.isidentifier() for part in module_name.split("."))):
+        return None
+    return (f"must be one of {', '.join(repr(m) for m in BUILTIN)} or "
+            f"'package.module:Class', got {spec!r}")
 
 
 def method_class(spec: str) -> type[StepAdjustment]:
-    """The class ``regeneration.method`` names; :class:`MethodError` (one line) if none."""
+    """The class ``regeneration.method`` names, a user's module imported; :class:`MethodError`
+    (one line) if none."""
     if spec == "kryczka2015":
         from gaitregen.methods.kryczka2015 import Kryczka2015
         return Kryczka2015
@@ -267,10 +290,10 @@ def method_class(spec: str) -> type[StepAdjustment]:
     if spec == "ihmc_icp":
         from gaitregen.methods.ihmc_icp import IhmcIcp
         return IhmcIcp
-    module_name, colon, attribute = spec.partition(":")
-    if not colon or not module_name or not attribute:
-        raise MethodError(f"must be one of {', '.join(repr(m) for m in BUILTIN)} or "
-                          f"'package.module:Class', got {spec!r}")
+    problem = spec_problem(spec)
+    if problem is not None:
+        raise MethodError(problem)
+    module_name, _, attribute = spec.partition(":")
     try:
         module = importlib.import_module(module_name)
     except Exception as error:
@@ -304,14 +327,12 @@ def build_method(setup: MethodSetup) -> StepAdjustment:
 
 
 def method_problem(config: RegenerationConfig) -> str | None:
-    """Why a ``[regeneration]`` table's ``method`` is unusable, None if it is usable (the
-    scenario loader's check: it imports a user's module)."""
+    """Why a ``[regeneration]`` table's ``method`` is malformed, None if its form is right (the
+    scenario loader's check: a built-in name or ``"package.module:Class"``, and no conflict
+    with ``timing = false``). Nothing is imported: whether a user's class loads is found when
+    the run is built (:func:`method_class`)."""
     method = config.method
     if not config.timing and method not in ("kryczka2015", "position_only"):
         return (f"regeneration.timing = false means method 'position_only', which conflicts "
                 f"with method = {method!r}; drop timing = false")
-    try:
-        method_class(method)
-    except MethodError as error:
-        return str(error)
-    return None
+    return spec_problem(method)

@@ -7,8 +7,9 @@ One concept per module:
 - :mod:`.validate`: the generic engine that checks a TOML table against those dataclasses;
 - :mod:`.overrides`: ``--set KEY=VALUE``, applied to the parsed file before validation;
 - :mod:`.load`: :func:`load_scenario` (read, override, validate);
-- :mod:`.plan`: the checks that need the gait plan, run by the experiment after planning and
-  before anything is written (:func:`check_against_plan`);
+- :mod:`.plan`: the checks that need the gait plan or a user's code (``regeneration.method``:
+  loading checks only its form), run by the experiment after planning and before anything is
+  written (:func:`check_against_plan`, :func:`check_method`);
 - :mod:`.keyref`: the key reference of ``experiments/README.md`` and its command line,
   ``python -m gaitregen.scenario --update-readme experiments/README.md``.
 
@@ -28,7 +29,7 @@ from gaitregen.scenario.keyref import (
     update_readme,
 )
 from gaitregen.scenario.load import load_scenario
-from gaitregen.scenario.plan import check_against_plan
+from gaitregen.scenario.plan import check_against_plan, check_method
 from gaitregen.scenario.schema import (
     FOOT_CHOICES,
     MAX_DURATION,
@@ -85,6 +86,7 @@ __all__ = [
     "SensorsConfig",
     "SimConfig",
     "check_against_plan",
+    "check_method",
     "keys_markdown",
     "load_scenario",
     "max_step_index",

@@ -1,4 +1,5 @@
-"""Checks of a scenario that need its gait plan: run after planning, before anything is written.
+"""Checks of a scenario that need its gait plan or its code: run when the run is built, after
+planning, before anything is written.
 
 A push by step and phase starts at its step's planned lift-off plus ``phase`` x the step's
 planned duration, and only the planned footsteps (:func:`gaitregen.pattern.plan_footsteps`, the
@@ -7,6 +8,9 @@ each starts. Loading checks the step against :func:`~gaitregen.scenario.schema.m
 an upper bound of the planned count from the nominal gait; :func:`check_against_plan` checks the
 plan itself. Regenerations may later move a step; the check is against the initial plan, the
 one the run starts with.
+
+``regeneration.method = "package.module:Class"`` is loaded here too, not at load: loading the
+scenario checks the name's form only, and importing a user's module is building the run.
 """
 
 from __future__ import annotations
@@ -21,7 +25,8 @@ _TIME_TOLERANCE = 1e-9  # [s] slack of the end-of-run comparison (sums of decima
 
 
 def check_against_plan(scenario: Scenario, footsteps: Sequence[Any]) -> None:
-    """Refuse pushes by step that the initial gait plan cannot hold.
+    """Refuse pushes by step that the initial gait plan cannot hold, and a step-adjustment
+    method that does not load.
 
     Args:
         scenario: the loaded scenario; messages name ``scenario.source_path``.
@@ -30,8 +35,12 @@ def check_against_plan(scenario: Scenario, footsteps: Sequence[Any]) -> None:
 
     Raises:
         ScenarioError: a push in a step the plan does not have (it would never happen), or one
-            that starts in the plan but ends after the run's ``duration``.
+            that starts in the plan but ends after the run's ``duration``; a
+            ``regeneration.method`` whose module does not import, has no such attribute, or
+            whose attribute is not a :class:`gaitregen.methods.StepAdjustment` subclass
+            (:func:`check_method`).
     """
+    check_method(scenario)
     by_index = {}
     for footstep in footsteps:
         by_index.setdefault(footstep.index, footstep)
@@ -51,3 +60,24 @@ def check_against_plan(scenario: Scenario, footsteps: Sequence[Any]) -> None:
                 f"push extends past the end of the run: step {push.step} at phase "
                 f"{push.phase!r} starts at {start:.6g} s in the gait plan and the push ends at "
                 f"{end:.6g} s, after duration {scenario.duration!r} s"))
+
+
+def check_method(scenario: Scenario) -> None:
+    """Load a user's ``regeneration.method`` (``"package.module:Class"``: its module imported,
+    :func:`gaitregen.methods.method_class`); the built-in names need no loading. Checked with
+    regeneration off too, as the name's form is at load.
+
+    Raises:
+        ScenarioError: one line naming ``regeneration.method``, if the module does not import,
+            has no such attribute, or the attribute is no :class:`gaitregen.methods.
+            StepAdjustment` subclass implementing ``plan``.
+    """
+    from gaitregen.methods import BUILTIN, MethodError, effective_method, method_class
+
+    spec = effective_method(scenario.regeneration)
+    if spec in BUILTIN:
+        return
+    try:
+        method_class(spec)
+    except MethodError as error:
+        raise one_line_error(scenario.source_path, "regeneration.method", str(error)) from None

@@ -319,7 +319,7 @@ class RegenerationConfig:
         "(the paper's eqs. 1-14), 'position_only' (eq. 7 at the nominal times), 'dcm_timing' "
         "(Khadiv et al., Humanoids 2016 / T-RO 2020), 'ihmc_icp' (capture point, swing sped "
         "up), or 'package.module:Class', a subclass of gaitregen.methods.StepAdjustment",
-        constraint="a built-in name or an importable StepAdjustment",
+        constraint="a built-in name or 'package.module:Class' (imported when the run is built)",
     )
     paper_first: bool = param(
         False, "",
@@ -404,7 +404,7 @@ class RegenerationConfig:
                 )
         if not any(self.weights):
             yield "weights", "at least one weight must be > 0"
-        from gaitregen.methods import method_problem   # imports a user's module: lazily
+        from gaitregen.methods import method_problem   # the form only: nothing imported
 
         problem = method_problem(self)
         if problem is not None:
