@@ -327,15 +327,16 @@ class RegenerationConfig:
         "the swing can follow it, the relaxed problem only where it does not (the method's "
         "earlier rule, kept to compare: late in a step it adopted shortened steps and landing "
         "points moved 6-15 cm that fell, experiments/README.md); false: the relaxed problem "
-        "decides every plan (ours)",
+        "decides every plan (not in the paper)",
     )
     limit_landing_move: bool = param(
         True, "",
         "kryczka2015_sole only: the present swing's landing point moves at most as far as the "
         "swing can go in the time left, and no times too short for it to land (the swing "
         "foot's lateral acceleration kept within the CoP margin left to the COM feedback, "
-        "gaitregen.methods.kryczka2015_sole.swing_accel_max; ours: without it late pushes fell "
-        "where regeneration off survives, experiments/README.md); false: the method without it",
+        "gaitregen.methods.kryczka2015_sole.swing_accel_max; not in the paper: without it late "
+        "pushes fell where regeneration off survives, experiments/README.md); false: the method "
+        "without it",
     )
     continuation: bool = param(
         True, "",
