@@ -31,7 +31,8 @@ from gaitregen.methods.ihmc_icp import (
     MIN_SWING_TIME,
     IhmcIcp,
 )
-from gaitregen.scenario import RegenerationConfig, load_scenario
+from gaitregen.model import COMAN
+from gaitregen.scenario import RegenerationConfig, check_method, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 Z = 0.524                      # [m] COMAN's LIP height: its COM height (models/coman_mjcf/README.md)
@@ -80,7 +81,7 @@ def periodic_context(elapsed: float, dcm_error=(0.0, 0.0), side: int = 1, sagitt
         com_position_in_world=np.array((*com, Z)), com_velocity_in_world=np.zeros(3),
         zmp_in_world=None, planned_landings_in_world=np.array((landing1, landing2)),
         nominal_times=(T_STEP - elapsed, T_STEP, T_STEP), step_length_ref=0.0,
-        lip_offset=(0.0, 0.0), omega=OMEGA, sole_half_width=0.05, sole_half_length=0.10,
+        lip_offset=(0.0, 0.0), omega=OMEGA, robot=COMAN,
         min_step_width=config.min_step_width, max_step_width=config.max_step_width,
         sagittal=sagittal, params=None, config=config,
         lift_off_time=10.0 + DS / 2, step_start_time=10.0, touchdown_time=touchdown,
@@ -113,7 +114,8 @@ def dcm():
     from types import SimpleNamespace
 
     # what it reads of the commanded gait: the double support
-    return DcmTiming(MethodSetup(RegenerationConfig(), SimpleNamespace(double_support_time=DS)))
+    return DcmTiming(MethodSetup(RegenerationConfig(), SimpleNamespace(double_support_time=DS),
+                                 COMAN))
 
 
 def original_qp(context, config=None, sagittal=True):
@@ -275,7 +277,7 @@ def test_dcm_timing_sagittal_error_moves_the_step_forward(dcm):
 # ---- ihmc_icp: against IHMC's rules, worked out here independently -----------------------------
 @pytest.fixture(scope="module")
 def icp():
-    return IhmcIcp(MethodSetup(RegenerationConfig(), None))
+    return IhmcIcp(MethodSetup(RegenerationConfig(), None, COMAN))
 
 
 def test_ihmc_icp_leaves_the_step_alone_while_the_icp_is_in_the_cop_area(icp):
@@ -379,7 +381,7 @@ def test_position_only_footsteps_bring_an_integrated_lip_onto_the_limit_cycle(pu
     from gaitregen.optimizer import StepOptimizer
 
     config = RegenerationConfig()
-    method = PositionOnly(MethodSetup(config, None, optimizer=StepOptimizer()))
+    method = PositionOnly(MethodSetup(config, None, COMAN, optimizer=StepOptimizer()))
     elapsed = 0.4
     state = nominal_state(elapsed, side=side, push=push)
     context = periodic_context(elapsed, side=side, config=config)
@@ -398,29 +400,64 @@ def test_position_only_footsteps_bring_an_integrated_lip_onto_the_limit_cycle(pu
 
 
 def test_timing_false_is_an_alias_of_position_only():
-    method = build_method(MethodSetup(RegenerationConfig(timing=False), None, optimizer=object()))
+    method = build_method(MethodSetup(RegenerationConfig(timing=False), None, COMAN,
+                                      optimizer=object()))
     assert method.name == "position_only"
 
 
 def test_a_user_method_plugs_in_by_import_path():
     spec = f"{__name__}:MyMethod"
     assert method_class(spec) is MyMethod
-    method = build_method(MethodSetup(RegenerationConfig(method=spec), None))
+    method = build_method(MethodSetup(RegenerationConfig(method=spec), None, COMAN))
     plan = method.plan(None, periodic_context(0.3))
     assert plan.success and plan.footsteps_y == (-WIDTH / 2, WIDTH / 2)
 
 
+@pytest.mark.parametrize("spec", ["nonsense", "pkg.mod", "pkg..mod:Cls", ":Cls", "pkg.mod:",
+                                  "pkg.mod:Cls.attr", "pkg-1.mod:Cls"])
+def test_a_malformed_method_is_a_one_line_scenario_error_at_load(spec):
+    with pytest.raises(ScenarioError, match="must be one of") as info:
+        load_scenario(ROOT / "experiments" / "com_feedback.toml",
+                      [f"regeneration.method={spec}"])
+    assert "regeneration.method" in str(info.value) and "\n" not in str(info.value)
+
+
 @pytest.mark.parametrize("spec,problem", [
-    ("nonsense", "must be one of"),
     ("no_such_package.mod:Cls", "cannot import"),
     (f"{__name__}:Missing", "has no"),
     (f"{__name__}:NotAMethod", "not a subclass"),
 ])
-def test_a_bad_method_is_a_one_line_scenario_error(spec, problem):
+def test_a_method_that_does_not_load_is_a_one_line_scenario_error_when_the_run_is_built(
+        tmp_path, spec, problem):
+    """Loading checks the name's form only, importing nothing; the run's build imports the
+    module (before anything is written) and the sweep's check of its cells does the same."""
+    import sys
+
+    from gaitregen.experiment import run_experiment
+
+    path = ROOT / "experiments" / "com_feedback.toml"
+    scenario = load_scenario(path, [f"regeneration.method={spec}"])   # the form is right
+    assert "no_such_package" not in sys.modules
     with pytest.raises(ScenarioError, match=problem) as info:
-        load_scenario(ROOT / "experiments" / "com_feedback.toml",
-                      [f"regeneration.method={spec}"])
+        check_method(scenario)
     assert "regeneration.method" in str(info.value) and "\n" not in str(info.value)
+    out = tmp_path / "run"
+    with pytest.raises(ScenarioError, match=problem):
+        run_experiment(scenario, out)
+    assert not out.exists()   # nothing written
+
+
+def test_the_cli_reports_a_method_that_does_not_load_in_one_line_exit_2_nothing_written(
+        tmp_path, capsys):
+    from gaitregen.cli import main
+
+    out = tmp_path / "run"
+    code = main(["run", str(ROOT / "experiments" / "com_feedback.toml"), "--set",
+                 "regeneration.method=no_such_package.mod:Cls", "--out", str(out)])
+    _, err = capsys.readouterr()
+    assert code == 2
+    assert err.count("\n") == 1 and "regeneration.method: cannot import" in err, err
+    assert not out.exists()
 
 
 def test_timing_false_conflicts_with_another_method():
@@ -544,7 +581,7 @@ def test_the_readme_example_method_runs():
     cls = namespace["MyMethod"]
     assert issubclass(cls, StepAdjustment)
     context = periodic_context(0.3)
-    plan = cls(MethodSetup(RegenerationConfig(), None)).plan(None, context)
+    plan = cls(MethodSetup(RegenerationConfig(), None, COMAN)).plan(None, context)
     tau = math.exp(OMEGA * 0.7)
     # undisturbed: the capture point at the exchange, W / (1 + e^{ωT}) inside the nominal foot
     capture = context.stance_in_world[1] + context.dcm_in_stance()[1] * tau

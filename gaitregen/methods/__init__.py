@@ -18,6 +18,11 @@ A method is built once per run, ``Class(setup)`` with a :class:`MethodSetup`, an
 ``plan(state, context) -> StepPlan`` at every regeneration. It must not raise for a bad state:
 it returns a :class:`StepPlan` with ``success = False`` and a ``status`` saying why (the
 regenerator still guards against exceptions and non-finite numbers, and keeps the last pattern).
+
+A scenario's ``method`` is checked for its form when the scenario is loaded
+(:func:`method_problem`: nothing is imported then) and loaded when the run is built
+(:func:`method_class`, through :func:`gaitregen.scenario.check_method`: a user's module is
+imported there).
 """
 
 from __future__ import annotations
@@ -26,16 +31,18 @@ import abc
 import importlib
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+if TYPE_CHECKING:
+    from gaitregen.model import RobotDescription
+    from gaitregen.optimizer import StepOptimizer
+    from gaitregen.pattern import GaitParameters
+    from gaitregen.scenario import RegenerationConfig
+
 BUILTIN = ("kryczka2015", "kryczka2015_sole", "position_only", "dcm_timing", "ihmc_icp")
 """The method names ``regeneration.method`` accepts besides ``"package.module:Class"``."""
-
-SOLE_LENGTH = 0.20  # [m] COMAN's sole, 0.10 m wide and 0.20 m long (the URDF's collision box)
-SOLE_CENTRE_X = 0.03  # [m] the sole's centre ahead of the ankle (the same box: toe +0.13, heel
-#                       -0.07 m; models/coman_mjcf/README.md)
 
 
 @dataclass(frozen=True)
@@ -43,16 +50,18 @@ class MethodSetup:
     """What a method is built from, once per run.
 
     Attributes:
-        config: the scenario's ``[regeneration]`` table (RegenerationConfig).
-        params: the commanded gait (GaitParameters of the initial pattern).
-        optimizer: the paper's problem with the width limits (StepOptimizer), or None.
+        config: the scenario's ``[regeneration]`` table.
+        params: the commanded gait (of the initial pattern).
+        robot: the robot's mass, sole and leg (``Robot.description``).
+        optimizer: the paper's problem with the width limits, or None.
         unconstrained: the paper's problem without width limits, or None.
     """
 
-    config: Any
-    params: Any
-    optimizer: Any = None
-    unconstrained: Any = None
+    config: RegenerationConfig
+    params: GaitParameters
+    robot: RobotDescription
+    optimizer: StepOptimizer | None = None
+    unconstrained: StepOptimizer | None = None
 
 
 @dataclass(frozen=True)
@@ -72,10 +81,11 @@ class StepContext:
         lip_offset: the running plan's two lateral footsteps minus eq. (7)'s for its own state
             (its LIP model error) [m]; used by ``kryczka2015`` and ``position_only``.
         omega: LIP natural frequency sqrt(g / z) [1/s].
-        sole_half_width, sole_half_length: of the stance sole around the ankle [m].
+        robot: the robot's mass, sole (toe and heel from the ankle, half width) and leg
+            (``Robot.description``).
         min_step_width, max_step_width: lateral ankle distance limits (non-crossing, reach) [m].
         sagittal: whether the sagittal step may change (``regeneration.sagittal``).
-        params: the commanded gait (GaitParameters).
+        params: the commanded gait.
         config: the ``[regeneration]`` table.
         swing_phase: phase of the present swing at ``time`` in [0, 1] (0 before its lift-off),
             as the new pattern continues it (:func:`gaitregen.pattern.ankle_trajectories`).
@@ -111,13 +121,12 @@ class StepContext:
     step_length_ref: float
     lip_offset: tuple[float, float]
     omega: float
-    sole_half_width: float
-    sole_half_length: float
+    robot: RobotDescription
     min_step_width: float
     max_step_width: float
     sagittal: bool
-    params: Any
-    config: Any
+    params: GaitParameters
+    config: RegenerationConfig
     swing_phase: float = 0.0
     lift_off_time: float = math.nan
     step_start_time: float = math.nan
@@ -243,11 +252,29 @@ class StepAdjustment(abc.ABC):
 
 
 class MethodError(ValueError):
-    """``regeneration.method`` names nothing usable (the scenario loader reports it, exit 2)."""
+    """``regeneration.method`` names nothing usable: its form, when the scenario is loaded
+    (:func:`method_problem`), or what it names, when the run is built (:func:`method_class`,
+    through :func:`gaitregen.scenario.check_method`); either is a one-line ScenarioError,
+    exit 2, nothing written."""
+
+
+def spec_problem(spec: str) -> str | None:
+    """Why ``spec`` is neither a built-in method name nor of the form ``"package.module:Class"``
+    (dotted Python identifiers, a colon, an identifier), None if it is one of them. Nothing is
+    imported."""
+    if spec in BUILTIN:
+        return None
+    module_name, colon, attribute = spec.partition(":")
+    if (colon and attribute.isidentifier()
+            and all(part.isidentifier() for part in module_name.split("."))):
+        return None
+    return (f"must be one of {', '.join(repr(m) for m in BUILTIN)} or "
+            f"'package.module:Class', got {spec!r}")
 
 
 def method_class(spec: str) -> type[StepAdjustment]:
-    """The class ``regeneration.method`` names; :class:`MethodError` (one line) if none."""
+    """The class ``regeneration.method`` names, a user's module imported; :class:`MethodError`
+    (one line) if none."""
     if spec == "kryczka2015":
         from gaitregen.methods.kryczka2015 import Kryczka2015
         return Kryczka2015
@@ -263,10 +290,10 @@ def method_class(spec: str) -> type[StepAdjustment]:
     if spec == "ihmc_icp":
         from gaitregen.methods.ihmc_icp import IhmcIcp
         return IhmcIcp
-    module_name, colon, attribute = spec.partition(":")
-    if not colon or not module_name or not attribute:
-        raise MethodError(f"must be one of {', '.join(repr(m) for m in BUILTIN)} or "
-                          f"'package.module:Class', got {spec!r}")
+    problem = spec_problem(spec)
+    if problem is not None:
+        raise MethodError(problem)
+    module_name, _, attribute = spec.partition(":")
     try:
         module = importlib.import_module(module_name)
     except Exception as error:
@@ -282,33 +309,30 @@ def method_class(spec: str) -> type[StepAdjustment]:
     return cls
 
 
-def effective_method(config) -> str:
+def effective_method(config: RegenerationConfig) -> str:
     """The method a ``[regeneration]`` table selects: ``method``, with the older
     ``timing = false`` meaning ``"position_only"``."""
-    method = getattr(config, "method", "kryczka2015")
-    if not getattr(config, "timing", True) and method == "kryczka2015":
+    if not config.timing and config.method == "kryczka2015":
         return "position_only"
-    return method
+    return config.method
 
 
 def build_method(setup: MethodSetup) -> StepAdjustment:
     """The configured method, built once (:class:`MethodError` if it cannot be)."""
     spec = effective_method(setup.config)
     method = method_class(spec)(setup)
-    if not getattr(method, "name", ""):
+    if not method.name:
         method.name = spec
     return method
 
 
-def method_problem(config) -> str | None:
-    """Why a ``[regeneration]`` table's ``method`` is unusable, None if it is usable (the
-    scenario loader's check: it imports a user's module)."""
-    method = getattr(config, "method", "kryczka2015")
-    if not getattr(config, "timing", True) and method not in ("kryczka2015", "position_only"):
+def method_problem(config: RegenerationConfig) -> str | None:
+    """Why a ``[regeneration]`` table's ``method`` is malformed, None if its form is right (the
+    scenario loader's check: a built-in name or ``"package.module:Class"``, and no conflict
+    with ``timing = false``). Nothing is imported: whether a user's class loads is found when
+    the run is built (:func:`method_class`)."""
+    method = config.method
+    if not config.timing and method not in ("kryczka2015", "position_only"):
         return (f"regeneration.timing = false means method 'position_only', which conflicts "
                 f"with method = {method!r}; drop timing = false")
-    try:
-        method_class(method)
-    except MethodError as error:
-        return str(error)
-    return None
+    return spec_problem(method)

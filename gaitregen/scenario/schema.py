@@ -47,7 +47,9 @@ _MAX_SEED = 2**63 - 1  # assumed: a signed 64-bit integer, so trace and JSON rea
 SOLE_WIDTH = 0.10
 """[m] lateral width of the COMAN sole, the URDF collision box 0.20 x 0.10 m, ±0.05 m about the
 ankle (models/coman_mjcf/README.md; models/coman_mjcf/coman.xml geoms l_sole, r_sole). Ankles
-closer than this put the soles on top of each other."""
+closer than this put the soles on top of each other. A bound of the schema, so a figure here:
+validating a scenario loads no robot model (``2 * Robot.description.sole_half_width``, which
+the regenerator uses, is checked equal to it by the tests)."""
 _WEIGHT_SHIFT_ALLOWANCE = 1.0  # [s] see max_step_index
 
 # Limits that refuse values making a run pointless or unbounded (each with its reason).
@@ -313,7 +315,24 @@ class RegenerationConfig:
         "(the paper's eqs. 1-14), 'position_only' (eq. 7 at the nominal times), 'dcm_timing' "
         "(Khadiv et al., Humanoids 2016 / T-RO 2020), 'ihmc_icp' (capture point, swing sped "
         "up), or 'package.module:Class', a subclass of gaitregen.methods.StepAdjustment",
-        constraint="a built-in name or an importable StepAdjustment",
+        constraint="a built-in name or 'package.module:Class' (imported when the run is built)",
+    )
+    paper_first: bool = param(
+        False, "",
+        "kryczka2015_sole only: the paper's constrained solve decides wherever it succeeds and "
+        "the swing can follow it, the relaxed problem only where it does not (the method's "
+        "earlier rule, kept to compare: late in a step it adopted shortened steps and landing "
+        "points moved 6-15 cm that fell, experiments/README.md); false: the relaxed problem "
+        "decides every plan (not in the paper)",
+    )
+    limit_landing_move: bool = param(
+        True, "",
+        "kryczka2015_sole only: the present swing's landing point moves at most as far as the "
+        "swing can go in the time left, and no times too short for it to land (the swing "
+        "foot's lateral acceleration kept within the CoP margin left to the COM feedback, "
+        "gaitregen.methods.kryczka2015_sole.swing_accel_max; not in the paper: without it late "
+        "pushes fell where regeneration off survives, experiments/README.md); false: the method "
+        "without it",
     )
     continuation: bool = param(
         True, "",
@@ -382,7 +401,7 @@ class RegenerationConfig:
                 )
         if not any(self.weights):
             yield "weights", "at least one weight must be > 0"
-        from gaitregen.methods import method_problem   # imports a user's module: lazily
+        from gaitregen.methods import method_problem   # the form only: nothing imported
 
         problem = method_problem(self)
         if problem is not None:
