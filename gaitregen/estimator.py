@@ -686,16 +686,16 @@ def estimator_class(spec: str) -> type[Estimator]:
     try:
         module = importlib.import_module(module_name)
     except Exception as error:
-        raise EstimatorError(f"estimator.method: cannot import {module_name!r} "
+        raise EstimatorError(f"cannot import {module_name!r} "
                              f"({type(error).__name__}: {error})") from error
     cls = getattr(module, attribute, None)
     if cls is None:
-        raise EstimatorError(f"estimator.method: module {module_name!r} has no {attribute!r}")
+        raise EstimatorError(f"module {module_name!r} has no {attribute!r}")
     if not (isinstance(cls, type) and issubclass(cls, Estimator)):
-        raise EstimatorError(f"estimator.method: {spec!r} is not a subclass of "
+        raise EstimatorError(f"{spec!r} is not a subclass of "
                              "gaitregen.estimator.Estimator")
     if cls.filter is Estimator.filter and cls.update_floats is Estimator.update_floats:
-        raise EstimatorError(f"estimator.method: {spec!r} implements neither filter() nor "
+        raise EstimatorError(f"{spec!r} implements neither filter() nor "
                              "update_floats()")
     return cls
 

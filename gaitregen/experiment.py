@@ -43,7 +43,6 @@ import gaitregen
 from gaitregen import backend, cbuild
 from gaitregen.compiled import make_ticker
 from gaitregen.contacts import FallDetector, StepDetector
-from gaitregen.estimator import estimator_class
 from gaitregen.model import ANKLE_HEIGHT, SIDES, Robot, apply_model_error, lumped_robot, model_hash
 from gaitregen.multibody import PinocchioMultiBody
 from gaitregen.pattern import (
@@ -155,7 +154,6 @@ class Experiment:
         initial, multibody, preview = build_planner(robot, scenario)
         self.multibody, self.preview = multibody, preview
         check_against_plan(scenario, initial.footsteps)  # bad input the plan shows: nothing written
-        estimator_class(scenario.estimator.method)   # a plug-in that does not load: nothing written
         out_dir.mkdir(parents=True, exist_ok=True)
         self.pattern = pattern = RunningPattern(initial)
         self.regenerator = (build_regenerator(scenario, initial, multibody, preview)

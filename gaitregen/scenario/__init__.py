@@ -29,7 +29,7 @@ from gaitregen.scenario.keyref import (
     update_readme,
 )
 from gaitregen.scenario.load import load_scenario
-from gaitregen.scenario.plan import check_against_plan, check_method
+from gaitregen.scenario.plan import check_against_plan, check_estimator, check_method
 from gaitregen.scenario.schema import (
     FOOT_CHOICES,
     MAX_DURATION,
@@ -86,6 +86,7 @@ __all__ = [
     "SensorsConfig",
     "SimConfig",
     "check_against_plan",
+    "check_estimator",
     "check_method",
     "keys_markdown",
     "load_scenario",

@@ -38,9 +38,10 @@ def check_against_plan(scenario: Scenario, footsteps: Sequence[Any]) -> None:
             that starts in the plan but ends after the run's ``duration``; a
             ``regeneration.method`` whose module does not import, has no such attribute, or
             whose attribute is not a :class:`gaitregen.methods.StepAdjustment` subclass
-            (:func:`check_method`).
+            (:func:`check_method`); the same for ``estimator.method`` (:func:`check_estimator`).
     """
     check_method(scenario)
+    check_estimator(scenario)
     by_index = {}
     for footstep in footsteps:
         by_index.setdefault(footstep.index, footstep)
@@ -81,3 +82,23 @@ def check_method(scenario: Scenario) -> None:
         method_class(spec)
     except MethodError as error:
         raise one_line_error(scenario.source_path, "regeneration.method", str(error)) from None
+
+
+def check_estimator(scenario: Scenario) -> None:
+    """Load a user's ``estimator.method`` (``"package.module:Class"``: its module imported,
+    :func:`gaitregen.estimator.estimator_class`); the built-in names need no loading.
+
+    Raises:
+        ScenarioError: one line naming ``estimator.method``, if the module does not import, has
+            no such attribute, or the attribute is no :class:`gaitregen.estimator.Estimator`
+            subclass implementing ``filter`` or ``update_floats``.
+    """
+    from gaitregen.estimator import BUILTIN, EstimatorError, estimator_class
+
+    spec = scenario.estimator.method
+    if spec in BUILTIN:
+        return
+    try:
+        estimator_class(spec)
+    except EstimatorError as error:
+        raise one_line_error(scenario.source_path, "estimator.method", str(error)) from None

@@ -204,17 +204,19 @@ def make_cells(axes: Sequence[Axis], variants: Sequence[Variant],
 
 def validate_cells(scenario_path: str, cells: Sequence[Cell], axes: Sequence[Axis],
                    variants: Sequence[Variant]) -> None:
-    """Load every cell's scenario and its step-adjustment method (a user's module imported,
-    gaitregen.scenario.check_method, as a run's build does before writing); the first bad one
-    raises a SweepError naming the flag."""
-    from gaitregen.scenario import check_method, load_scenario
+    """Load every cell's scenario, its step-adjustment method and its estimator (a user's module
+    imported, gaitregen.scenario.check_method and check_estimator, as a run's build does before
+    writing); the first bad one raises a SweepError naming the flag."""
+    from gaitregen.scenario import check_estimator, check_method, load_scenario
 
     flags = {a.key: "--grid" for a in axes}
     for v in variants:
         flags.update({k: f"--variant {v.name}" for k, _ in v.overrides})
     for cell in cells:
         try:
-            check_method(load_scenario(scenario_path, cell.overrides))
+            scenario = load_scenario(scenario_path, cell.overrides)
+            check_method(scenario)
+            check_estimator(scenario)
         except ScenarioError as error:
             if not error.key:   # the file itself (missing, unreadable, not TOML)
                 raise SweepError(str(error)) from None
