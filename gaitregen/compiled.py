@@ -46,17 +46,22 @@ import ctypes
 import itertools
 import logging
 import subprocess
-from pathlib import Path
 
 import mujoco
 import numpy as np
 
-from gaitregen import backend, cbuild
+from gaitregen import backend, loop_library
 from gaitregen.contacts import LIFTOFF_FORCE, TOUCHDOWN_FORCE
-from gaitregen.estimator import (MIN_SUPPORT_FORCE, TILT_SUPPORT_FORCE, ComEstimate,
-                                 ComEstimator, KalmanEstimator, is_builtin)
+from gaitregen.estimator import (
+    MIN_SUPPORT_FORCE,
+    TILT_SUPPORT_FORCE,
+    ComEstimate,
+    ComEstimator,
+    KalmanEstimator,
+    is_builtin,
+)
 from gaitregen.feedback import FeedbackOutput
-from gaitregen.loop_layout import DOUBLES, HEADER, INTS, MAX_JOINTS, OUT, ROW, STATS
+from gaitregen.loop_layout import DOUBLES, INTS, MAX_JOINTS, OUT, ROW, STATS
 from gaitregen.model import HIP_OFFSET_Y, SHANK_LENGTH, SIDES, THIGH_LENGTH
 from gaitregen.pattern import GaitPattern, PatternSample
 from gaitregen.sensors import row_width
@@ -64,7 +69,7 @@ from gaitregen.simulation import ClosedLoop, LoopConfig, SensorReadings, TickSta
 
 log = logging.getLogger("gaitregen")
 
-SOURCE = Path(__file__).with_name("_loop.c")
+SOURCE = loop_library.SOURCE   # the loop kernel's C source
 
 # _loop.c's events (bits of gr_advance's result)
 EVENT_COUNT, EVENT_PUSH, EVENT_HELD, EVENT_WARNING, EVENT_ESTIMATE, EVENT_CONTACT = (
@@ -73,42 +78,6 @@ EVENT_FATAL = 64   # MuJoCo raised a fatal error: advance raises mujoco.FatalErr
 
 _JOINT_TYPES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2,
                 "JointModelRevoluteUnaligned": 3}
-
-_library = None   # loaded once per process
-
-
-def _load_library():
-    global _library
-    if _library is None:
-        package = Path(mujoco.__file__).parent
-        libraries = sorted(package.glob("libmujoco.so*"))
-        if not libraries:
-            raise OSError(f"no libmujoco.so in {package}")
-        p, i, d = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
-        _library = cbuild.load_library(
-            "gaitregen_loop", SOURCE, "-O2", {
-                "gr_new": (p, []), "gr_free": (None, [p]),
-                "gr_out": (ctypes.POINTER(ctypes.c_double), [p]),
-                "gr_layout": (None, [p]),
-                "gr_setup": (i, [p] * 8), "gr_set_pattern": (i, [p, i, p, p, i, d, d, d, d]),
-                "gr_set_checks": (None, [p, i, i, i, i]), "gr_stats": (None, [p, p]),
-                "gr_advance": (i, [p, i, d, p]), "gr_error": (ctypes.c_char_p, []),
-                "gr_set_noise": (None, [p, p, ctypes.c_long, ctypes.c_long]),
-                "gr_first_order_filter": (None, [p, ctypes.c_long, ctypes.c_long, d, p, p]),
-                "gr_test_failing_control": (None, [i])},
-            flags=("-D_DEFAULT_SOURCE", f"-I{package / 'include'}", f"-I{HEADER.parent}"),
-            after=(f"-L{package}", f"-l:{libraries[-1].name}", f"-Wl,-rpath,{package}", "-lm"),
-            key_extra=(mujoco.__version__ + "\n" + HEADER.read_text() + "\n"
-                       + HEADER.with_name("_loop_legs.h").read_text()))
-        sizes = np.zeros(5, dtype=np.intc)
-        _library.gr_layout(sizes.ctypes.data)
-        expected = [INTS.count, DOUBLES.count, ROW.count, OUT.count, STATS.count]
-        if sizes.tolist() != expected:
-            _library = None
-            raise OSError(f"_loop.c was built with array sizes {sizes.tolist()}, "
-                          f"gaitregen/loop_layout.py has {expected}")
-    return _library
-
 
 def make_ticker(loop: ClosedLoop, guard):
     """CompiledTicks for ``loop`` if the C loop builds here and :mod:`gaitregen.backend` asks
@@ -175,7 +144,7 @@ class CompiledTicks:
     backend = "compiled"
 
     def __init__(self, loop: ClosedLoop, guard):
-        self._lib = lib = _load_library()
+        self._lib = lib = loop_library.load()
         self.loop = loop
         self._guard = guard
         self._handle = lib.gr_new()

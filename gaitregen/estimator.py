@@ -41,7 +41,7 @@ from __future__ import annotations
 import importlib
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, ClassVar, NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -646,8 +646,8 @@ class KalmanEstimator(Estimator):
         (cx, vx, *_), (cy, vy, *_) = self._state
         return (cx, cy, position[2]), (vx, vy, self._z_velocity)
 
-    UNUSED = {"a": 0.0, "b": 0.0, "h": 0.0, "q": 0.0, "r": 0.0, "p": 0.0, "z_gain": 0.0,
-              "ankle_height": 0.0}
+    UNUSED: ClassVar[dict] = {"a": 0.0, "b": 0.0, "h": 0.0, "q": 0.0, "r": 0.0, "p": 0.0,
+                              "z_gain": 0.0, "ankle_height": 0.0}
     """:meth:`parameters` for a loop without the filter (gaitregen.compiled)."""
 
     def parameters(self) -> dict:

@@ -100,9 +100,9 @@ def _compiled_filter():
     if not backend.compiled("loop"):
         return None
     if _filter_kernel is None:
-        from gaitregen import compiled  # it imports this module: imported at first use
+        from gaitregen import loop_library  # at first use: building it may take a moment
         try:
-            _filter_kernel = compiled._load_library().gr_first_order_filter
+            _filter_kernel = loop_library.load().gr_first_order_filter
         except (OSError, subprocess.SubprocessError) as error:
             log.debug("attitude filter in Python: %s", error)
             _filter_kernel = False

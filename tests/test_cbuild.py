@@ -9,7 +9,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from gaitregen import boxlsq, cbuild, compiled, multibody, preview
+from gaitregen import boxlsq, cbuild, loop_library, multibody, preview
 
 needs_compiler = pytest.mark.skipif(cbuild.compiler() is None, reason="no C compiler")
 
@@ -36,18 +36,17 @@ def test_the_loaders_ask_for_the_kernels_setup_builds(monkeypatch):
 
     def installed_library(directory, name, key):
         asked[name] = key
-        return None
 
     def no_build(*_, **__):
         raise OSError("not built in this test")
 
     monkeypatch.setattr(cbuild, "installed_library", installed_library)
     monkeypatch.setattr(cbuild, "build_library", no_build)
-    for module, attribute in ((compiled, "_library"), (multibody, "_kernel"),
+    for module, attribute in ((loop_library, "_library"), (multibody, "_kernel"),
                               (preview, "_kernel"), (boxlsq, "_kernel")):
         monkeypatch.setattr(module, attribute, None)
     with pytest.raises(OSError):
-        compiled._load_library()
+        loop_library.load()
     assert multibody._load_kernel() is None and preview._load_kernel() is None
     assert boxlsq._load_kernel() is None
     expected = {k.name: cbuild.installed_key(k.name, cbuild.PACKAGE / k.source, k.optimisation,

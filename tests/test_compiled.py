@@ -13,18 +13,18 @@ import re
 import mujoco
 import numpy as np
 import pytest
+from conftest import EXPERIMENTS, run_on_both_loops
 
-from gaitregen import cbuild, compiled, loop_layout
+from gaitregen import cbuild, compiled, loop_layout, loop_library
 from gaitregen.compiled import EVENT_CONTACT, EVENT_PUSH, CompiledTicks, PythonTicks, make_ticker
 from gaitregen.errors import GaitregenError
 from gaitregen.estimator import ComEstimator, EstimatorSetup, build_estimator
 from gaitregen.experiment import build_pattern, run_experiment
 from gaitregen.feedback import FeedbackGains
-from gaitregen.pattern import RunningPattern
 from gaitregen.model import Robot
+from gaitregen.pattern import RunningPattern
 from gaitregen.scenario import EstimatorConfig, RobotConfig, SimConfig, load_scenario
 from gaitregen.simulation import ClosedLoop, LoopTiming, SensorGuard
-from conftest import EXPERIMENTS, run_on_both_loops
 
 TOLERANCE = 1e-11   # [rad], [m], [m/s]: rounding only (the two round differently in places)
 
@@ -179,7 +179,7 @@ def test_the_python_loop_is_chosen_by_environment_or_without_a_compiler(robot, p
         make_ticker(loop, guard)
     monkeypatch.delenv("GAITREGEN_BACKEND")
     assert isinstance(make_ticker(loop, guard), CompiledTicks)
-    monkeypatch.setattr(compiled, "_library", None)
+    monkeypatch.setattr(loop_library, "_library", None)
     monkeypatch.setattr(cbuild, "compiler", lambda: None)
     monkeypatch.setattr(cbuild, "installed_library", lambda *_: None)   # nor at install
     monkeypatch.setenv("GAITREGEN_CACHE_DIR", str(tmp_path))   # nothing built there yet
@@ -230,7 +230,7 @@ def test_a_mujoco_fatal_error_ends_the_run_with_an_exception_and_a_finished_trac
 
     monkeypatch.setenv("GAITREGEN_LOOP", backend)
     scenario = load_scenario(f"{EXPERIMENTS}/com_feedback.toml", ["duration=2"])
-    library = compiled._load_library()
+    library = loop_library.load()
 
     def failing_after_half_a_second(advance):
         def run(self, count, next_push):
@@ -286,10 +286,10 @@ def test_a_library_built_with_other_array_sizes_is_refused(monkeypatch, robot, p
     """The load-time check: gr_layout's sizes against the tables' (here a table one longer)."""
     longer = loop_layout.Layout("GR_O", (*((f.name, f.size, f.doc) for f in
                                            loop_layout.OUT.fields.values()), ("extra", 1, "")))
-    monkeypatch.setattr(compiled, "_library", None)
-    monkeypatch.setattr(compiled, "OUT", longer)
+    monkeypatch.setattr(loop_library, "_library", None)
+    monkeypatch.setattr(loop_library, "OUT", longer)
     with pytest.raises(OSError, match="array sizes"):
-        compiled._load_library()
+        loop_library.load()
     scenario, first, _ = patterns
     loop = _loop(robot, scenario, first)
     assert isinstance(make_ticker(loop, SensorGuard(loop.m, loop.d)), PythonTicks)
@@ -297,7 +297,7 @@ def test_a_library_built_with_other_array_sizes_is_refused(monkeypatch, robot, p
 
 def test_no_positional_configuration_or_literal_offsets_in_the_c():
     """_loop.c reads the shared arrays through the generated offsets only."""
-    source = compiled.SOURCE.read_text()
+    source = loop_library.SOURCE.read_text()
     assert '#include "_loop_layout.h"' in source
     assert not re.search(r"\b(ints|doubles)\[k\+\+\]", source)
     assert not re.search(r"\bout\[\d", source) and not re.search(r"\brow\s*\+\s*\d", source)
