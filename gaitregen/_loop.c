@@ -79,7 +79,7 @@ typedef struct {
   int kf_started;
   double kf_a[5][5], kf_b[5], kf_h[2][5], kf_q[5][5], kf_r[2], kf_p[5][5], kf_z_gain;
   double kf_state[2][5], kf_odometry[3], kf_relative[2][3], kf_input[2], kf_z_velocity;
-  double kf_ankle_height, kf_rotations[2][9];
+  double kf_ankle_height, kf_flat[3], kf_rotations[2][9];
   double ankle_R[2][9];          /* the ankle frames' rotations (world axes), last kinematics */
   int cop_valid[2];              /* each foot's centre of pressure, its frame, this tick */
   double cop[2][2];
@@ -540,6 +540,7 @@ int gr_setup(Loop* L, const mjModel* m, mjData* d, const int* ints, const double
   }
   L->kf_z_gain = doubles[GR_D_KALMAN_Z_GAIN];
   L->kf_ankle_height = doubles[GR_D_KALMAN_ANKLE_HEIGHT];
+  for (int i = 0; i < 3; ++i) L->kf_flat[i] = doubles[GR_D_KALMAN_FLAT + i];
   L->kf_started = 0;
   L->delay_ticks = ints[GR_I_DELAY_TICKS];
   if (L->delay_ticks < 0 || (L->noise_on && L->noise_width != 10 + L->n_enc)) return -1;

@@ -70,7 +70,8 @@
 #define GR_D_KALMAN_P 1313   /* 25: its first covariance P, row-major (5 x 5) [SI] */
 #define GR_D_KALMAN_Z_GAIN 1338   /* 1: [-] per-tick gain of the vertical velocity's low-pass */
 #define GR_D_KALMAN_ANKLE_HEIGHT 1339   /* 1: [m] the ankle axis above the sole (the odometry's roll lever) */
-#define GR_D_COUNT 1340
+#define GR_D_KALMAN_FLAT 1340   /* 3: [m] the centre of pressure's flat-foot bounds: toe, heel (x), half width */
+#define GR_D_COUNT 1343
 
 #define GR_O_TIME 0   /* 1: [s] tick start */
 #define GR_O_REFERENCE 1   /* 17: pattern row (GR_ROW_*) */

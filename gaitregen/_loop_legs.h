@@ -165,6 +165,9 @@ static void kalman(Loop* L, const double* p, const double* com, const double* zm
   for (int side = 0; side < 2; ++side) {
     for (int j = 0; j < 3; ++j) steps[side][j] = relative[side][j] - L->kf_relative[side][j];
     if (!L->cop_valid[side]) continue;
+    double cx = L->cop[side][0], cy = L->cop[side][1];   /* inside its edges: flat, no roll */
+    if (L->kf_flat[1] < cx && cx < L->kf_flat[0] && -L->kf_flat[2] < cy && cy < L->kf_flat[2])
+      continue;
     double k0 = -L->cop[side][0], k1 = -L->cop[side][1], k2 = L->kf_ankle_height;
     const double* now = L->ankle_R[side];
     const double* before = L->kf_rotations[side];

@@ -426,13 +426,12 @@ def kalman_noise(setup: EstimatorSetup) -> KalmanNoise:
       stance foot that rolls moves it as much; sigma that figure, correlation time the gait's
       step time.
     * ``odometry``: the leg odometry's own drift, a random walk of ``ODOMETRY_DRIFT``.
-    * ``model`` (``estimator.kalman_model_noise``): the scenario's figure, with its source.
+    * ``model`` (``estimator.kalman_model_noise``): the acceleration the LIP leaves out (the
+      multi-body, a push) as white noise: the scenario's figure, with its source.
     """
-    from gaitregen.model import ANKLE_HEIGHT, SHANK_LENGTH, THIGH_LENGTH
-
-    s, c = setup.sensors, setup.config
-    h = setup.com_height - ANKLE_HEIGHT        # [m] COM above the ankle axis
-    knee, hip = h - SHANK_LENGTH, h - SHANK_LENGTH - THIGH_LENGTH
+    s, c, body = setup.sensors, setup.config, setup.robot.description
+    h = setup.com_height - body.ankle_height   # [m] COM above the ankle axis
+    knee, hip = h - body.shank, h - body.shank - body.thigh
     encoder = s.encoder_quantum ** 2 / 12.0 + s.encoder_noise ** 2        # [rad^2]
     kinematic = (h * s.imu_orientation_noise) ** 2 + encoder * (h * h + knee * knee + hip * hip)
     tau = s.attitude_correction_time if s.attitude_correction_time > 0.0 else 1.0   # [s]
@@ -441,6 +440,12 @@ def kalman_noise(setup: EstimatorSetup) -> KalmanNoise:
     return KalmanNoise(kinematic, c.kalman_model_noise, tilt, tilt_start,
                        c.kalman_reference_noise ** 2, setup.step_time, ODOMETRY_DRIFT ** 2)
 
+
+ROLL_EDGE = 0.01
+"""[m] a loaded foot is taken to roll about its edge when its centre of pressure is within this
+of the sole's edge, and to lie flat otherwise (assumed: a rigid sole pivots only about its
+edge; 1 cm is 30 times the centre of pressure's noise, 0.1 N m / 309 N, and 10 % of the sole's
+width), so the IMU's and the encoders' noise enters the odometry's roll term only then."""
 
 ODOMETRY_DRIFT = 1e-3
 """[m/sqrt(s)] the leg odometry's own drift (assumed: a stance foot that slides by ~1 mm a
@@ -468,9 +473,10 @@ class KalmanEstimator(Estimator):
     * leg odometry, ``y_odo = c + d + o``: the same kinematics summed from their increments,
       each foot's weighted by its share of the load: the COM relative to the ankle, plus the
       ankle relative to the foot's centre of pressure, taken as the point the foot rolls about
-      (``y_odo += sum_i w_i (d(c - a_i) + dR_i k_i)``, ``R_i`` the foot's orientation from the
-      IMU and the encoders, ``k_i`` the ankle seen from the centre of pressure in the foot's
-      frame, ``(-cop_x, -cop_y, ankle height)``). No jump at a change of support, and a stance
+      when that point is at the sole's edge (``ROLL_EDGE``; ``y_odo += sum_i w_i (d(c - a_i) +
+      dR_i k_i)``, ``R_i`` the foot's orientation from the IMU and the encoders, ``k_i`` the
+      ankle seen from the centre of pressure in the foot's frame, ``(-cop_x, -cop_y, ankle
+      height)``). No jump at a change of support, and a stance
       foot that rolls on its edge under a push carries the COM with it; a slow drift ``o``.
 
     So the odometry gives the motion, the reference-anchored COM where it is, over about a step.
@@ -531,8 +537,11 @@ class KalmanEstimator(Estimator):
         self._odometry = [0.0, 0.0, 0.0]      # [m] y_odo, x y z
         self._relative = None                 # [m] COM minus each ankle, last tick (2, 3)
         self._rotations = None                # the ankle frames' rotations, last tick (2, 9)
-        from gaitregen.model import ANKLE_HEIGHT
-        self._ankle_height = ANKLE_HEIGHT     # [m] the ankle axis above the sole
+        body = robot.description
+        self._ankle_height = body.ankle_height   # [m] the ankle axis above the sole
+        # [m] the centre of pressure's bounds inside which the foot lies flat (ROLL_EDGE)
+        self._flat = (body.sole_toe - ROLL_EDGE, -body.sole_heel + ROLL_EDGE,
+                      body.sole_half_width - ROLL_EDGE)
         self._input = [0.0, 0.0]              # [m] the ZMP the model holds (the last measured)
         self._z_velocity = 0.0                # [m/s]
 
@@ -548,10 +557,11 @@ class KalmanEstimator(Estimator):
         steps = [m0 - l0, m1 - l1, m2 - l2], [n0 - r0, n1 - r1, n2 - r2]
         cops = self.cops
         height = self._ankle_height
+        toe, heel, half = self._flat
         for side in (0, 1):
             cop = cops[side] if cops is not None else None
-            if cop is None:
-                continue
+            if cop is None or (heel < cop[0] < toe and -half < cop[1] < half):
+                continue   # not loaded, or loaded inside its edges: flat, no roll
             k0, k1, k2 = -cop[0], -cop[1], height
             now, before, step = rotations[side], self._rotations[side], steps[side]
             for j in range(3):
@@ -647,7 +657,7 @@ class KalmanEstimator(Estimator):
         return (cx, cy, position[2]), (vx, vy, self._z_velocity)
 
     UNUSED: ClassVar[dict] = {"a": 0.0, "b": 0.0, "h": 0.0, "q": 0.0, "r": 0.0, "p": 0.0,
-                              "z_gain": 0.0, "ankle_height": 0.0}
+                              "z_gain": 0.0, "ankle_height": 0.0, "flat": 0.0}
     """:meth:`parameters` for a loop without the filter (gaitregen.compiled)."""
 
     def parameters(self) -> dict:
@@ -657,7 +667,8 @@ class KalmanEstimator(Estimator):
         if self._started:
             raise ValueError("KalmanEstimator.parameters: the filter has already started")
         return {"a": self._a, "b": self._b, "h": self._h, "q": self._process, "r": self._r,
-                "p": self._p, "z_gain": self._z_gain, "ankle_height": self._ankle_height}
+                "p": self._p, "z_gain": self._z_gain, "ankle_height": self._ankle_height,
+                "flat": self._flat}
 
     @property
     def covariance(self) -> np.ndarray:

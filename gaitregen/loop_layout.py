@@ -148,6 +148,7 @@ DOUBLES = Layout("GR_D", (
     ("kalman_p", 25, "its first covariance P, row-major (5 x 5) [SI]"),
     ("kalman_z_gain", 1, "[-] per-tick gain of the vertical velocity's low-pass"),
     ("kalman_ankle_height", 1, "[m] the ankle axis above the sole (the odometry's roll lever)"),
+    ("kalman_flat", 3, "[m] the centre of pressure's flat-foot bounds: toe, heel (x), half width"),
 ))
 
 OUT = Layout("GR_O", (

@@ -177,6 +177,8 @@ class RobotDescription:
         shank: [m] knee to ankle (the ankle joints' body origin: 0.201 m).
         hip_offset: [m] lateral offset of each hip centre from the pelvis (Waist) origin, where
             the three hip axes intersect (HipSag origin 0.023 + HipLat origin 0.0496 = 0.0726 m).
+        ankle_height: [m] the ankle axis above the sole (the sole box's bottom face below the
+            foot's origin: 0.07 + 0.02 = 0.09 m, the URDF's l_sole frame).
         sensors: names of the sensors the MJCF declares, in its order.
     """
 
@@ -187,6 +189,7 @@ class RobotDescription:
     thigh: float
     shank: float
     hip_offset: float
+    ankle_height: float
     sensors: tuple[str, ...] = ()
 
     @property
@@ -213,7 +216,8 @@ class RobotDescription:
                 raise ModelError(f"geom {side[0]}_sole: not an axis-aligned box centred across "
                                  f"the {side} foot")
             # toe: the box's centre ahead of the ankle plus its half length; heel: the other way
-            soles.append((float(centre[0] + size[0]), float(size[0] - centre[0]), float(size[1])))
+            soles.append((float(centre[0] + size[0]), float(size[0] - centre[0]), float(size[1]),
+                          float(size[2] - centre[2])))
             hip, knee, ankle = (
                 sum(m.body_pos[_id(m, mujoco.mjtObj.mjOBJ_BODY, _PREFIX[side] + b)] for b in bodies)
                 for bodies in (_HIP_BODIES, _THIGH_BODIES, _SHANK_BODIES))
@@ -223,9 +227,9 @@ class RobotDescription:
             legs.append((abs(float(hip[1])), float(-knee[2]), float(-ankle[2])))
         if soles[0] != soles[1] or legs[0] != legs[1]:
             raise ModelError("the left and right legs or soles are not mirror images")
-        (toe, heel, half_width), (hip_offset, thigh, shank) = soles[0], legs[0]
+        (toe, heel, half_width, ankle_height), (hip_offset, thigh, shank) = soles[0], legs[0]
         return cls(mass=mass, sole_toe=toe, sole_heel=heel, sole_half_width=half_width,
-                   thigh=thigh, shank=shank, hip_offset=hip_offset,
+                   thigh=thigh, shank=shank, hip_offset=hip_offset, ankle_height=ankle_height,
                    sensors=tuple(m.sensor(i).name for i in range(m.nsensor)))
 
 

@@ -602,11 +602,12 @@ class EstimatorConfig:
         gt=0.0, le=0.1,
     )
     kalman_model_noise: float = param(
-        0.03, "m^2/s^3",
+        0.02, "m^2/s^3",
         "'kalman' only: intensity of the white acceleration the LIP leaves out (the multi-body's "
-        "angular momentum): measured by benchmarks/lip_residual.py on push_stepping without "
-        "noise, the lateral residual 0.46-0.52 m/s^2 rms with a 0.05-0.08 s correlation time, "
-        "white-equivalent 2 sigma^2 tau = 0.027, rounded up",
+        "angular momentum, the swing leg, a push): measured by benchmarks/lip_residual.py "
+        "(results/lip_residual.json) on the true COM and centre of pressure without sensor "
+        "noise, the largest of its lateral residuals, 0.30-0.36 m/s^2 rms with a 0.07-0.09 s "
+        "correlation time in push_stepping, white-equivalent 2 sigma^2 tau = 0.017, rounded up",
         gt=0.0, le=100.0,
     )
     model: str = param(
