@@ -314,43 +314,69 @@ NOISE_REPEATS = 5      # interleaved off/on pairs; the median of the per-pair ra
 NOISE_DURATION = 10.0  # [s] simulated per run
 
 
-def bench_noise_cost(name: str = "com_feedback", repeats: int = NOISE_REPEATS,
-                     duration: float = NOISE_DURATION) -> dict:
-    """The scenario's loop (``run_experiment`` from its first tick to its end) with
-    ``sensors.noise`` off and on, ``repeats`` pairs in turn; real-time factors of wall and of
-    process CPU time, and the median of the per-pair ratios of each (pairs, because this shared
-    machine drifts between runs; the CPU time's ratio is the one to trust under load)."""
-    scenarios = {on: load_scenario(EXPERIMENTS / f"{name}.toml",
-                                   [f"duration={duration}", f"sensors.noise={str(on).lower()}"])
-                 for on in (False, True)}
-    for on in (False, True):   # warm-up, not timed: first-use imports (scipy.signal) and caches
+def _paired_cost(name: str, repeats: int, duration: float, variants: dict[str, list[str]]):
+    """The scenario's loop (``run_experiment`` from its first tick to its end) under two sets of
+    overrides, ``repeats`` pairs in turn (this shared machine drifts between runs): the
+    real-time factors of wall and of process CPU time per variant, in ``variants``' order, and
+    the per-pair ratios second / first of each."""
+    scenarios = {k: load_scenario(EXPERIMENTS / f"{name}.toml", [f"duration={duration}", *o])
+                 for k, o in variants.items()}
+    for scenario in scenarios.values():   # warm-up, not timed: first-use imports and caches
         with tempfile.TemporaryDirectory() as out:
-            run_experiment(dataclasses.replace(scenarios[on], duration=0.1), Path(out))
-    wall = {False: [], True: []}
-    cpu = {False: [], True: []}
+            run_experiment(dataclasses.replace(scenario, duration=0.1), Path(out))
+    wall = {k: [] for k in variants}
+    cpu = {k: [] for k in variants}
     for _ in range(repeats):
-        for on in (False, True):
+        for key, scenario in scenarios.items():
             with tempfile.TemporaryDirectory() as out:
                 ticking = []
 
                 def progress(*_, ticking=ticking):
                     if not ticking:
                         ticking.append((time.perf_counter(), time.process_time()))
-                summary = run_experiment(scenarios[on], Path(out), progress=progress)
-                wall[on].append(summary["sim_time"] / (time.perf_counter() - ticking[0][0]))
-                cpu[on].append(summary["sim_time"] / (time.process_time() - ticking[0][1]))
+                summary = run_experiment(scenario, Path(out), progress=progress)
+                wall[key].append(summary["sim_time"] / (time.perf_counter() - ticking[0][0]))
+                cpu[key].append(summary["sim_time"] / (time.process_time() - ticking[0][1]))
+    first, second = variants
 
     def ratios(rtf):
-        return [b / a for a, b in zip(rtf[False], rtf[True])]
+        return [b / a for a, b in zip(rtf[first], rtf[second])]
+    return wall, cpu, ratios(wall), ratios(cpu)
+
+
+def bench_noise_cost(name: str = "com_feedback", repeats: int = NOISE_REPEATS,
+                     duration: float = NOISE_DURATION) -> dict:
+    """The scenario's loop with ``sensors.noise`` off and on (:func:`_paired_cost`); the median
+    of the per-pair ratios of each (the CPU time's ratio is the one to trust under load)."""
+    wall, cpu, walls, cpus = _paired_cost(name, repeats, duration, {
+        False: ["sensors.noise=false"], True: ["sensors.noise=true"]})
     return {"scenario": name, "sim_time": duration, "repeats": repeats,
             "realtime_factor_off": float(np.median(wall[False])),
             "realtime_factor_on": float(np.median(wall[True])),
-            "cost": 1.0 - float(np.median(ratios(wall))),
-            "ratios": [round(r, 4) for r in ratios(wall)],
+            "cost": 1.0 - float(np.median(walls)), "ratios": [round(r, 4) for r in walls],
             "cpu_realtime_factor_off": float(np.median(cpu[False])),
             "cpu_realtime_factor_on": float(np.median(cpu[True])),
-            "cpu_cost": 1.0 - float(np.median(ratios(cpu))),
-            "cpu_ratios": [round(r, 4) for r in ratios(cpu)]}
+            "cpu_cost": 1.0 - float(np.median(cpus)), "cpu_ratios": [round(r, 4) for r in cpus]}
+
+
+ESTIMATOR_REPEATS = 5   # interleaved kryczka2015/kalman pairs
+
+
+def bench_estimator_cost(name: str = "com_feedback", repeats: int = ESTIMATOR_REPEATS,
+                         duration: float = NOISE_DURATION) -> dict:
+    """The scenario's loop, sensor noise on, with ``estimator.method = "kryczka2015"`` and
+    ``"kalman"`` (both in the compiled tick; :func:`_paired_cost`): what the Kalman filter
+    costs the closed loop's real-time factor, medians of the pairs' ratios."""
+    wall, cpu, walls, cpus = _paired_cost(name, repeats, duration, {
+        "kryczka2015": ["sensors.noise=true", 'estimator.method="kryczka2015"'],
+        "kalman": ["sensors.noise=true", 'estimator.method="kalman"']})
+    return {"scenario": name, "sim_time": duration, "repeats": repeats,
+            "realtime_factor_kryczka2015": float(np.median(wall["kryczka2015"])),
+            "realtime_factor_kalman": float(np.median(wall["kalman"])),
+            "cost": 1.0 - float(np.median(walls)), "ratios": [round(r, 4) for r in walls],
+            "cpu_realtime_factor_kryczka2015": float(np.median(cpu["kryczka2015"])),
+            "cpu_realtime_factor_kalman": float(np.median(cpu["kalman"])),
+            "cpu_cost": 1.0 - float(np.median(cpus)), "cpu_ratios": [round(r, 4) for r in cpus]}
 
 
 STARTUP_REPEATS = 5   # fresh subprocesses after one warm-up; medians reported
@@ -440,6 +466,10 @@ def run_bench(parts=("solver", "regeneration", "closed_loop"), progress=None) ->
         if progress:
             progress("closed loop with sensor noise off and on")
         result["noise"] = bench_noise_cost()
+    if "estimator" in parts:
+        if progress:
+            progress("closed loop with the paper's estimator and the Kalman filter")
+        result["estimator"] = bench_estimator_cost()
     if "startup" in parts:
         if progress:
             progress("start-up of fresh runs")
@@ -492,6 +522,15 @@ def format_table(result: dict) -> str:
                      f"{n['realtime_factor_on']:.1f}x real time, cost {100 * n['cost']:.1f} %; "
                      f"CPU time {n['cpu_realtime_factor_off']:.1f}x -> "
                      f"{n['cpu_realtime_factor_on']:.1f}x, cost {100 * n['cpu_cost']:.1f} % "
+                     f"(medians of the pairs' ratios)")
+    e = result.get("estimator")
+    if e:
+        lines.append(f"estimator {e['scenario']} ({e['sim_time']:.0f} s simulated, noise on, "
+                     f"{e['repeats']} pairs, from the first tick): kryczka2015 "
+                     f"{e['realtime_factor_kryczka2015']:.1f}x -> kalman "
+                     f"{e['realtime_factor_kalman']:.1f}x real time, cost {100 * e['cost']:.1f} %; "
+                     f"CPU time {e['cpu_realtime_factor_kryczka2015']:.1f}x -> "
+                     f"{e['cpu_realtime_factor_kalman']:.1f}x, cost {100 * e['cpu_cost']:.1f} % "
                      f"(medians of the pairs' ratios)")
     if result.get("sweep"):
         lines.append(format_sweep(result["sweep"]))

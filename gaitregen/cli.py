@@ -118,7 +118,7 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
     bench.add_argument("--only", action="append",
                        choices=("solver", "regeneration", "closed_loop", "actuators", "noise",
-                                "sweep", "startup"),
+                                "estimator", "sweep", "startup"),
                        help="run only this part (repeatable; default all)")
     bench.set_defaults(handler=_bench)
 
@@ -151,8 +151,8 @@ def _bench(args: argparse.Namespace) -> int:
 
     bench = importlib.import_module("gaitregen.bench")
     parts = (tuple(args.only) if args.only
-             else ("solver", "regeneration", "closed_loop", "actuators", "noise", "sweep",
-                   "startup"))
+             else ("solver", "regeneration", "closed_loop", "actuators", "noise", "estimator",
+                   "sweep", "startup"))
     say = None if args.json else (lambda text: print(f"gaitregen bench: {text} ...",
                                                      file=sys.stderr))
 

@@ -33,3 +33,13 @@ def test_relative_cost_gap_definition():
     assert relative_cost_gap(1.0, 2.0) == pytest.approx(-0.5)
     # near-zero optimum: measured against the floor, not against ~0
     assert relative_cost_gap(2e-15, 1e-15) == pytest.approx(1e-15 / COST_FLOOR)
+
+
+def test_the_estimator_cost_bench_pairs_the_two_estimators():
+    from gaitregen import bench
+
+    result = bench.bench_estimator_cost(repeats=1, duration=0.3)
+    assert result["repeats"] == 1 and len(result["ratios"]) == len(result["cpu_ratios"]) == 1
+    assert result["realtime_factor_kryczka2015"] > 0.0 and result["realtime_factor_kalman"] > 0.0
+    assert abs(result["cost"] - (1.0 - result["ratios"][0])) < 1e-3   # ratios kept to 4 digits
+    assert "estimator com_feedback" in bench.format_table({"estimator": result})
