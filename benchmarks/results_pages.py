@@ -12,6 +12,8 @@ The data live under ``results/`` with the commit and settings that made them:
   comparison table;
 * ``results/realism-*/results.parquet``: survival rates with the sensor noise on, seeds 0-9, and
   one model-error axis at a time (``benchmarks/realism_sweep.sh``), with ``results/robustness.png``;
+* ``results/estimators.json``: the two built-in estimators on the paper's experiments, noise on
+  and off, the push's margin and the true COM in place of an estimate (``benchmarks/estimators.py``);
 * the step-adjustment methods' own declarations (``gaitregen.methods``): the protocol table.
 
 Each section between ``<!-- results:NAME -->`` and ``<!-- /results:NAME -->`` of the page
@@ -296,6 +298,107 @@ def realism_markdown() -> str:
             f"(`results/realism-*`, `results/servo-realism-*`).\n\n" + "\n\n".join(parts) + "\n")
 
 
+ESTIMATORS = ("kryczka2015", "kalman")
+ESTIMATOR_EXPERIMENTS = (("com_feedback", "controller.feedback"),
+                         ("push_stepping", "controller.regeneration"),
+                         ("push_walking", "controller.regeneration"))
+
+
+def _estimator_runs(path: Path = RESULTS / "estimators.json") -> tuple[dict, list[dict]]:
+    data = json.loads(path.read_text())
+    return data, data["runs"]
+
+
+def _switch_on(run: dict, switch: str) -> bool:
+    return f"{switch}=true" in run["overrides"]
+
+
+def _rate(runs: list[dict]) -> str:
+    return f"{sum(not r['fell'] for r in runs)}/{len(runs)}" if runs else "–"
+
+
+def _median(values) -> float:
+    values = sorted(v for v in values if v is not None)
+    n = len(values)
+    return (values[n // 2] if n % 2 else 0.5 * (values[n // 2 - 1] + values[n // 2])) if n else 0.0
+
+
+def estimators_markdown() -> str:
+    """docs/estimators.md's tables, from results/estimators.json (benchmarks/estimators.py)."""
+    data, runs = _estimator_runs()
+    noise = [r for r in runs if r["part"] == "noise"]
+    seeds = sorted({r["seed"] for r in noise})
+    oracle = [r for r in runs if r["part"] == "oracle"]
+    oracle_seeds = sorted({r["seed"] for r in oracle})
+    lines = [f"Made on {_provenance(data)} by `benchmarks/estimators.py` "
+             f"(`results/estimators.json`).", "",
+             f"**Survival with the sensor noise on**, seeds {seeds[0]}–{seeds[-1]} (the true COM "
+             f"in place of an estimate: seeds {oracle_seeds[0]}–{oracle_seeds[-1]}, "
+             "`benchmarks/oracle_estimator.py`):", "",
+             "| experiment | method | `kryczka2015` | `kalman` | true COM |", "|---|---|---|---|---|"]
+    for name, switch in ESTIMATOR_EXPERIMENTS:
+        methods = ("kryczka2015", "kryczka2015_sole") if name != "com_feedback" else ("off",)
+        for method in methods:
+            cells = [_rate([r for r in noise if r["experiment"] == name and r["method"] == method
+                            and r["estimator"] == e]) for e in ESTIMATORS]
+            cells.append(_rate([r for r in oracle if r["experiment"] == name
+                                and r["method"] == method]))
+            label = EXPERIMENT_LABELS[name]
+            shown = "–" if method == "off" else f"`{method}`"
+            lines.append(f"| {label} | {shown} | " + " | ".join(cells) + " |")
+    drift = [r for r in runs if r["part"] == "oracle_drift_off"]
+    if drift:
+        lines += ["", f"The true COM with the IMU's drift off as well (gyro bias, its walk and "
+                      f"rate noise 0), `push_stepping`, `kryczka2015`: **{_rate(drift)}**."]
+    lines += ["", "**The estimate's error against the true COM** (`summary.json`'s "
+                  "`estimate_error`, until a fall; medians over the runs of each part's rms and "
+                  "max):", "",
+              "| sensor noise | estimator | velocity rms [m/s] | velocity max [m/s] | "
+              "position rms [mm] | position max [mm] | runs |", "|---|---|---|---|---|---|---|"]
+    clean = [r for r in runs if r["part"] == "clean"]
+    for label, part in (("on, seeds " + f"{seeds[0]}–{seeds[-1]}", noise), ("off, seed 0", clean)):
+        for e in ESTIMATORS:
+            mine = [r["estimate_error"] for r in part if r["estimator"] == e
+                    and r["estimate_error"]["samples"]]
+            lines.append(
+                f"| {label} | `{e}` | {_median(x['velocity_rms'] for x in mine):.4f} | "
+                f"{_median(x['velocity_max'] for x in mine):.3f} | "
+                f"{1e3 * _median(x['position_rms'] for x in mine):.1f} | "
+                f"{1e3 * _median(x['position_max'] for x in mine):.1f} | {len(mine)} |")
+    lines += ["", "**Sensor noise off**, seed 0:", "",
+              "| experiment | switch | paper | `kryczka2015` | `kalman` |", "|---|---|---|---|---|"]
+    for name, switch in ESTIMATOR_EXPERIMENTS:
+        rows = [(True, "on", None), (False, "off", None)]
+        if name != "com_feedback":
+            rows.insert(1, (True, "on, `kryczka2015_sole`", "kryczka2015_sole"))
+        for on, label, method in rows:
+            cells = []
+            for e in ESTIMATORS:
+                match = [r for r in clean if r["experiment"] == name and r["estimator"] == e
+                         and _switch_on(r, switch) == on
+                         and (method is None or r["method"] == method)
+                         and (method is not None or r["method"] != "kryczka2015_sole")]
+                cells.append("survives" if match and not match[0]["fell"]
+                             else f"falls at {match[0]['fall_time']:.1f} s" if match else "–")
+            lines.append(f"| {EXPERIMENT_LABELS[name]} | {label} | {PAPER[(name, on)]} | "
+                         + " | ".join(cells) + " |")
+    margin = [r for r in runs if r["part"] == "margin"]
+    if margin:
+        forces = sorted({r["force"] for r in margin})
+        lines += ["", f"**The push's margin**, sensor noise off, `push_stepping` with every push's "
+                      f"force from {forces[0]:g} to {forces[-1]:g} N (the scenario's: 80 N): "
+                      "the forces survived", "",
+                  "| method | `kryczka2015` | `kalman` |", "|---|---|---|"]
+        for method in ("kryczka2015", "kryczka2015_sole"):
+            cells = []
+            for e in ESTIMATORS:
+                kept = [f"{r['force']:g}" for r in sorted(margin, key=lambda r: r["force"])
+                        if r["method"] == method and r["estimator"] == e and not r["fell"]]
+                cells.append(", ".join(kept) + " N" if kept else "none")
+            lines.append(f"| `{method}` | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 SECTIONS = {   # name: (the page holding it, what makes it)
     "drives": (README, drives_markdown),
     "envelope": (README, envelope_markdown),
@@ -304,6 +407,7 @@ SECTIONS = {   # name: (the page holding it, what makes it)
     "protocol": (METHODS / "README.md", protocol_markdown),
     "dcm_timing": (METHODS / "dcm_timing.md", lambda: method_markdown("dcm_timing")),
     "ihmc_icp": (METHODS / "ihmc_icp.md", lambda: method_markdown("ihmc_icp")),
+    "estimators": (ROOT / "docs" / "estimators.md", estimators_markdown),
 }
 PAGES = sorted({page for page, _ in SECTIONS.values()})
 

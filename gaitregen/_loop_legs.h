@@ -243,8 +243,8 @@ static void kalman(Loop* L, const double* p, const double* com, const double* zm
     for (int j = i; j < N; ++j) P[i][j] = P[i][j] - (gain[i][0] * pht[j][0] + gain[i][1] * pht[j][1]);
   for (int i = 0; i < N; ++i)
     for (int j = 0; j < i; ++j) P[i][j] = P[j][i];
-  pos[0] = L->kf_state[0][0];
-  pos[1] = L->kf_state[1][0];
+  pos[0] = p[0];   /* the reference-anchored kinematic COM (KalmanEstimator's docstring) */
+  pos[1] = p[1];
   pos[2] = p[2];
   vel[0] = L->kf_state[0][1];
   vel[1] = L->kf_state[1][1];

@@ -62,7 +62,7 @@ from gaitregen.estimator import (
 )
 from gaitregen.feedback import FeedbackOutput
 from gaitregen.loop_layout import DOUBLES, INTS, MAX_JOINTS, OUT, ROW, STATS
-from gaitregen.model import HIP_OFFSET_Y, SHANK_LENGTH, SIDES, THIGH_LENGTH
+from gaitregen.model import SIDES
 from gaitregen.pattern import GaitPattern, PatternSample
 from gaitregen.sensors import row_width
 from gaitregen.simulation import ClosedLoop, LoopConfig, SensorReadings, TickState
@@ -238,8 +238,9 @@ class CompiledTicks:
                    "ki": gains.zmp_ki, "shift_limit": gains.pelvis_shift_limit,
                    "swing_blend_time": config.swing_blend_time,
                    "min_support_force": MIN_SUPPORT_FORCE, "liftoff_force": LIFTOFF_FORCE,
-                   "touchdown_force": TOUCHDOWN_FORCE, "hip_offset": HIP_OFFSET_Y,
-                   "thigh_length": THIGH_LENGTH, "shank_length": SHANK_LENGTH,
+                   "touchdown_force": TOUCHDOWN_FORCE,
+                   "hip_offset": robot.description.hip_offset,
+                   "thigh_length": robot.description.thigh, "shank_length": robot.description.shank,
                    "imu_to_pelvis_q": config.imu_to_pelvis_quaternion,
                    "imu_to_pelvis_r": config.imu_to_pelvis_rotation,
                    "encoder_quantum": (config.sensor_noise.quantum

@@ -487,8 +487,12 @@ class KalmanEstimator(Estimator):
     noise ``q_a``, as white acceleration. Stephens (Humanoids 2011, "State estimation for
     force-controlled humanoid balance using simple models in the presence of modeling error")
     and Xinjilefu and Atkeson (Humanoids 2012) fuse the kinematic COM and the measured CoP on
-    the LIP the same way. Output: ``c`` and ``v``. Both axes share one covariance (their models
-    and noises are the same), so one gain a tick. Covariances: :func:`kalman_noise`. Vertical:
+    the LIP the same way. Output: the velocity ``v``, and as the position the reference-anchored
+    kinematic COM itself (the paper's): ``c`` follows the odometry over about a step, which
+    places it worse in the pattern's world, the frame of the references the feedback and the
+    regenerator compare it with (benchmarks/estimators.py measured two to three times the
+    position error). Both axes share one covariance (their models and noises are the same), so
+    one gain a tick. Covariances: :func:`kalman_noise`. Vertical:
     the kinematic height, its velocity :data:`Z_VELOCITY_TIME`'s low-pass of the odometry's.
 
     The filter is written as plain loops over its matrices (no numpy: the tick's floats), the
@@ -653,8 +657,8 @@ class KalmanEstimator(Estimator):
         for i in range(n):
             for j in range(i):
                 p[i][j] = p[j][i]
-        (cx, vx, *_), (cy, vy, *_) = self._state
-        return (cx, cy, position[2]), (vx, vy, self._z_velocity)
+        (_, vx, *_), (_, vy, *_) = self._state
+        return (position[0], position[1], position[2]), (vx, vy, self._z_velocity)
 
     UNUSED: ClassVar[dict] = {"a": 0.0, "b": 0.0, "h": 0.0, "q": 0.0, "r": 0.0, "p": 0.0,
                               "z_gain": 0.0, "ankle_height": 0.0, "flat": 0.0}

@@ -208,8 +208,8 @@ def test_the_cli_reports_an_estimator_that_does_not_load_exit_2_nothing_written(
 
 def test_the_summary_gives_each_estimators_error_against_the_true_com(tmp_path):
     """Both built-ins on the same noisy run: the error is recorded (rms <= max), the Kalman
-    filter's velocity error well below the paper's average's, its position error of the same
-    order (both anchor at the reference ankles)."""
+    filter's velocity error well below the paper's average's, its position (the paper's
+    kinematic COM, both anchor at the reference ankles) as good."""
     from gaitregen.experiment import run_experiment
 
     errors = {}
@@ -224,7 +224,7 @@ def test_the_summary_gives_each_estimators_error_against_the_true_com(tmp_path):
         assert 0.0 < e["position_rms"] <= e["position_max"] < 0.02
         assert 0.0 < e["velocity_rms"] <= e["velocity_max"]
     assert errors["kalman"]["velocity_rms"] < 0.6 * errors["kryczka2015"]["velocity_rms"], errors
-    assert errors["kalman"]["position_rms"] < 3 * errors["kryczka2015"]["position_rms"], errors
+    assert errors["kalman"]["position_rms"] < 2 * errors["kryczka2015"]["position_rms"], errors
 
 
 def test_the_paper_estimator_is_the_default_and_keeps_its_window(robot):
