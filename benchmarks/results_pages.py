@@ -323,6 +323,27 @@ def _median(values) -> float:
     return (values[n // 2] if n % 2 else 0.5 * (values[n // 2 - 1] + values[n // 2])) if n else 0.0
 
 
+def _survived_pairs(runs: list[dict]) -> list[dict]:
+    """The runs of both estimators with the same settings otherwise, where neither fell:
+    ``{estimator: run}`` each."""
+    by = {}
+    for r in runs:
+        settings = (r["experiment"], r["method"], r["seed"],
+                    tuple(o for o in r["overrides"] if not o.startswith("estimator.")))
+        by.setdefault(settings, {})[r["estimator"]] = r
+    return [pair for pair in by.values() if all(e in pair and not pair[e]["fell"]
+                                                and pair[e]["estimate_error"]["samples"]
+                                                for e in ESTIMATORS)]
+
+
+def estimator_error_ratio(noise: bool = True) -> float:
+    """The median of the paired runs' velocity rms, kalman over kryczka2015 (claims' check)."""
+    _, runs = _estimator_runs()
+    pairs = _survived_pairs([r for r in runs if r["part"] == ("noise" if noise else "clean")])
+    return (_median(p["kalman"]["estimate_error"]["velocity_rms"] for p in pairs)
+            / _median(p["kryczka2015"]["estimate_error"]["velocity_rms"] for p in pairs))
+
+
 def estimators_markdown() -> str:
     """docs/estimators.md's tables, from results/estimators.json (benchmarks/estimators.py)."""
     data, runs = _estimator_runs()
@@ -330,11 +351,11 @@ def estimators_markdown() -> str:
     seeds = sorted({r["seed"] for r in noise})
     oracle = [r for r in runs if r["part"] == "oracle"]
     oracle_seeds = sorted({r["seed"] for r in oracle})
-    lines = [f"Made on {_provenance(data)} by `benchmarks/estimators.py` "
-             f"(`results/estimators.json`).", "",
-             f"**Survival with the sensor noise on**, seeds {seeds[0]}–{seeds[-1]} (the true COM "
-             f"in place of an estimate: seeds {oracle_seeds[0]}–{oracle_seeds[-1]}, "
-             "`benchmarks/oracle_estimator.py`):", "",
+    lines = [(f"Made on {_provenance(data)} by `benchmarks/estimators.py` "
+              f"(`results/estimators.json`)."), "",
+             (f"**Survival with the sensor noise on**, seeds {seeds[0]}–{seeds[-1]} (the true COM "
+              f"in place of an estimate: seeds {oracle_seeds[0]}–{oracle_seeds[-1]}, "
+              "`benchmarks/oracle_estimator.py`):"), "",
              "| experiment | method | `kryczka2015` | `kalman` | true COM |", "|---|---|---|---|---|"]
     for name, switch in ESTIMATOR_EXPERIMENTS:
         methods = ("kryczka2015", "kryczka2015_sole") if name != "com_feedback" else ("off",)
@@ -348,18 +369,19 @@ def estimators_markdown() -> str:
             lines.append(f"| {label} | {shown} | " + " | ".join(cells) + " |")
     drift = [r for r in runs if r["part"] == "oracle_drift_off"]
     if drift:
-        lines += ["", f"The true COM with the IMU's drift off as well (gyro bias, its walk and "
-                      f"rate noise 0), `push_stepping`, `kryczka2015`: **{_rate(drift)}**."]
-    lines += ["", "**The estimate's error against the true COM** (`summary.json`'s "
-                  "`estimate_error`, until a fall; medians over the runs of each part's rms and "
-                  "max):", "",
-              "| sensor noise | estimator | velocity rms [m/s] | velocity max [m/s] | "
-              "position rms [mm] | position max [mm] | runs |", "|---|---|---|---|---|---|---|"]
+        lines += ["", (f"The true COM with the IMU's drift off as well (gyro bias, its walk and "
+                       f"rate noise 0), `push_stepping`, `kryczka2015`: **{_rate(drift)}**.")]
+    lines += ["", ("**The estimate's error against the true COM** (`summary.json`'s "
+                   "`estimate_error`), on the runs both estimators survive (the same experiment, "
+                   "method and seed: the same pushes on nearly the same trajectory); medians over "
+                   "those runs of each run's rms and max:"), "",
+              ("| sensor noise | estimator | velocity rms [m/s] | velocity max [m/s] | "
+               "position rms [mm] | position max [mm] | runs |"), "|---|---|---|---|---|---|---|"]
     clean = [r for r in runs if r["part"] == "clean"]
     for label, part in (("on, seeds " + f"{seeds[0]}–{seeds[-1]}", noise), ("off, seed 0", clean)):
+        pairs = _survived_pairs(part)
         for e in ESTIMATORS:
-            mine = [r["estimate_error"] for r in part if r["estimator"] == e
-                    and r["estimate_error"]["samples"]]
+            mine = [pair[e]["estimate_error"] for pair in pairs]
             lines.append(
                 f"| {label} | `{e}` | {_median(x['velocity_rms'] for x in mine):.4f} | "
                 f"{_median(x['velocity_max'] for x in mine):.3f} | "
@@ -385,9 +407,9 @@ def estimators_markdown() -> str:
     margin = [r for r in runs if r["part"] == "margin"]
     if margin:
         forces = sorted({r["force"] for r in margin})
-        lines += ["", f"**The push's margin**, sensor noise off, `push_stepping` with every push's "
-                      f"force from {forces[0]:g} to {forces[-1]:g} N (the scenario's: 80 N): "
-                      "the forces survived", "",
+        lines += ["", (f"**The push's margin**, sensor noise off, `push_stepping` with every "
+                       f"push's force from {forces[0]:g} to {forces[-1]:g} N (the scenario's: "
+                       "80 N): the forces survived"), "",
                   "| method | `kryczka2015` | `kalman` |", "|---|---|---|"]
         for method in ("kryczka2015", "kryczka2015_sole"):
             cells = []

@@ -32,8 +32,13 @@ import mujoco
 import numpy as np
 
 from gaitregen import setupcache
-from gaitregen.estimator import (MIN_SUPPORT_FORCE, ComEstimate, Estimator, EstimatorSetup,
-                                 build_estimator)
+from gaitregen.estimator import (
+    MIN_SUPPORT_FORCE,
+    ComEstimate,
+    Estimator,
+    EstimatorSetup,
+    build_estimator,
+)
 from gaitregen.feedback import ComFeedback, FeedbackGains, FeedbackOutput
 from gaitregen.ik import leg_ik_flat_foot, legs_ik_flat_feet
 from gaitregen.model import SIDES, Robot

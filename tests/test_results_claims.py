@@ -169,3 +169,79 @@ def test_what_the_noise_costs_each_drive():
     figures += [(f"realism-{s}-swing", "swing_off") for s in ("push_stepping", "push_walking")]
     figures += [(f"realism-{s}-tenth", "") for s in ("push_stepping", "push_walking")]
     assert [_survived(*f) for f in figures] == [3, 5, 5, 8, 3, 6, 8, 7, 6, 6, 8, 10]
+
+
+@pytest.fixture(scope="module")
+def estimators():
+    data = json.loads((ROOT / "results" / "estimators.json").read_text())
+    return data["runs"]
+
+
+def _rate(runs, **match) -> tuple[int, int]:
+    mine = [r for r in runs if all(r[k] == v for k, v in match.items())]
+    return sum(not r["fell"] for r in mine), len(mine)
+
+
+def test_the_kalman_velocity_error_is_about_six_tenths_of_the_papers(estimators):
+    _says("docs/estimators.md", "on the runs both estimators survive, its error is about 0.6 of "
+          "the paper's average's, with the noise on and off.")
+    pages = _module("results_pages")
+    for noise in (True, False):
+        assert 0.5 <= pages.estimator_error_ratio(noise) <= 0.7
+
+
+def test_the_true_com_survives_more_and_all_without_the_imus_drift(estimators):
+    _says("docs/estimators.md", "With the simulator's true COM in place of any estimate, "
+          "`push_stepping` survives 5 of 10 seeds with `kryczka2015` and 7 of 10 with "
+          "`kryczka2015_sole`, `push_walking` 9 and 10 of 10, each above what either estimator "
+          "gives in the table;")
+    _says("docs/estimators.md", "With the IMU's drift off as well, `push_stepping` survives 10 of "
+          "10 with the true COM")
+    _says("experiments/README.md", "`push_stepping` survives 5 of 10 seeds, with the IMU's drift "
+          "off as well 10 of 10")
+    said = {("push_stepping", "kryczka2015"): (5, 10), ("push_stepping", "kryczka2015_sole"): (7, 10),
+            ("push_walking", "kryczka2015"): (9, 10), ("push_walking", "kryczka2015_sole"): (10, 10)}
+    for (name, method), rate in said.items():
+        assert _rate(estimators, part="oracle", experiment=name, method=method) == rate
+        for estimator in ("kryczka2015", "kalman"):
+            survived, total = _rate(estimators, part="noise", experiment=name, method=method,
+                                    estimator=estimator)
+            assert survived / total < rate[0] / rate[1], (name, method, estimator)
+    assert _rate(estimators, part="oracle_drift_off") == (10, 10)
+
+
+def test_the_kalman_filter_keeps_the_papers_rates(estimators):
+    _says("docs/estimators.md", "keeps its rates within four seeds of 20 of the paper's "
+          "estimator's.")
+    _says("experiments/README.md", "has about 0.6 of the paper's velocity error, its rates within "
+          "four seeds of 20 of the paper's estimator's")
+    for name in ("com_feedback", "push_stepping", "push_walking"):
+        for method in (("off",) if name == "com_feedback" else ("kryczka2015", "kryczka2015_sole")):
+            paper = _rate(estimators, part="noise", experiment=name, method=method,
+                          estimator="kryczka2015")
+            kalman = _rate(estimators, part="noise", experiment=name, method=method,
+                           estimator="kalman")
+            assert abs(paper[0] - kalman[0]) <= 4, (name, method, paper, kalman)
+
+
+def test_the_push_margin_without_noise(estimators):
+    _says("docs/estimators.md", "with the paper's estimator `kryczka2015` survives up to 80 N, "
+          "with the Kalman filter up to 78 N; `kryczka2015_sole` survives 82 N with either.")
+    _says("docs/estimators.md", "the paper's method falls at 80 N in IV-B and in IV-C, where "
+          "the always-feasible method survives both.")
+    margin = [r for r in estimators if r["part"] == "margin"]
+
+    def largest(method, estimator):
+        kept = [r["force"] for r in margin if r["method"] == method
+                and r["estimator"] == estimator and not r["fell"]]
+        return max(kept)
+    assert largest("kryczka2015", "kryczka2015") == 80.0
+    assert largest("kryczka2015", "kalman") == 78.0
+    assert largest("kryczka2015_sole", "kryczka2015") >= 82.0
+    assert largest("kryczka2015_sole", "kalman") >= 82.0
+    clean = [r for r in estimators if r["part"] == "clean" and r["estimator"] == "kalman"
+             and "controller.regeneration=true" in r["overrides"]]
+    for name in ("push_stepping", "push_walking"):
+        (paper,) = [r for r in clean if r["experiment"] == name and r["method"] == "kryczka2015"]
+        (sole,) = [r for r in clean if r["experiment"] == name and r["method"] == "kryczka2015_sole"]
+        assert paper["fell"] and not sole["fell"]

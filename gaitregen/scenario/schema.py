@@ -401,7 +401,7 @@ class RegenerationConfig:
                 )
         if not any(self.weights):
             yield "weights", "at least one weight must be > 0"
-        from gaitregen.methods import method_problem   # the form only: nothing imported
+        from gaitregen.methods import method_problem  # the form only: nothing imported
 
         problem = method_problem(self)
         if problem is not None:
@@ -630,7 +630,7 @@ class EstimatorConfig:
     )
 
     def _problems(self) -> Iterator[tuple[str, str]]:
-        from gaitregen.estimator import spec_problem   # the name's form only: nothing imported
+        from gaitregen.estimator import spec_problem  # the name's form only: nothing imported
 
         problem = spec_problem(self.method)
         if problem is not None:
