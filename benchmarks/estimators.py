@@ -4,7 +4,9 @@ Parts (``part`` of each run in the results):
 
 * ``noise``: sensor noise on (``sensors.noise``, its defaults), seeds 0-19: IV-A with the COM
   feedback, IV-B and IV-C with the regeneration, for ``kryczka2015`` and ``kryczka2015_sole``;
-  no ``regeneration.state_velocity = "period_mean"``, no tilt correction (the defaults).
+  no ``regeneration.state_velocity = "period_mean"``; every estimator with its own tilt
+  correction (``estimator.tilt_correction = "auto"``: none for the paper's, the kinematic one
+  for the Kalman filter), and the Kalman filter once more without it (``no_tilt``).
 * ``clean``: sensor noise off, seed 0: each experiment with its switch on and off, and the push
   experiments with ``kryczka2015_sole``.
 * ``margin``: sensor noise off, ``push_stepping`` with every push's force from 70 to 90 N in
@@ -21,7 +23,7 @@ docs/estimators.md from it.
 
     python benchmarks/estimators.py [--out results/estimators.json] [--seeds N] [--jobs N]
 
-310 runs of 20-30 s simulated, 50 of them on the Python loop: ~25 min on 2 cores.
+410 runs of 20-30 s simulated, 50 of them on the Python loop: ~15 min on 2 cores.
 """
 
 from __future__ import annotations
@@ -41,6 +43,7 @@ MARGIN_FORCES = range(70, 91, 2)   # [N] the margin part's push forces
 ORACLE = "oracle_estimator:Oracle"
 ORACLE_SEEDS = 10
 DRIFT_OFF = ["sensors.gyro_bias=0", "sensors.gyro_bias_walk=0", "sensors.gyro_noise_density=0"]
+NO_TILT = ['estimator.tilt_correction="none"']
 
 
 def _run(job: tuple[str, str, list[str]]) -> dict:
@@ -78,6 +81,9 @@ def jobs(seeds: int) -> list[tuple[str, str, list[str]]]:
             for method in methods:
                 out += [("noise", name, _overrides(estimator, switch, True, method, True, seed))
                         for seed in range(seeds)]
+                if estimator == "kalman":
+                    out += [("no_tilt", name, _overrides(estimator, switch, True, method, True,
+                                                         seed, NO_TILT)) for seed in range(seeds)]
                 out.append(("clean", name, _overrides(estimator, switch, True, method, False, 0)))
             out.append(("clean", name, _overrides(estimator, switch, False, None, False, 0)))
         for method in METHODS:

@@ -324,16 +324,16 @@ def _median(values) -> float:
 
 
 def _survived_pairs(runs: list[dict]) -> list[dict]:
-    """The runs of both estimators with the same settings otherwise, where neither fell:
+    """The runs of every estimator given with the same settings otherwise, where none fell:
     ``{estimator: run}`` each."""
-    by = {}
+    by, names = {}, {r["estimator"] for r in runs}
     for r in runs:
         settings = (r["experiment"], r["method"], r["seed"],
                     tuple(o for o in r["overrides"] if not o.startswith("estimator.")))
         by.setdefault(settings, {})[r["estimator"]] = r
     return [pair for pair in by.values() if all(e in pair and not pair[e]["fell"]
                                                 and pair[e]["estimate_error"]["samples"]
-                                                for e in ESTIMATORS)]
+                                                for e in names)]
 
 
 def estimator_error_ratio(noise: bool = True) -> float:
@@ -348,6 +348,7 @@ def estimators_markdown() -> str:
     """docs/estimators.md's tables, from results/estimators.json (benchmarks/estimators.py)."""
     data, runs = _estimator_runs()
     noise = [r for r in runs if r["part"] == "noise"]
+    no_tilt = [r for r in runs if r["part"] == "no_tilt"]
     seeds = sorted({r["seed"] for r in noise})
     oracle = [r for r in runs if r["part"] == "oracle"]
     oracle_seeds = sorted({r["seed"] for r in oracle})
@@ -356,12 +357,15 @@ def estimators_markdown() -> str:
              (f"**Survival with the sensor noise on**, seeds {seeds[0]}–{seeds[-1]} (the true COM "
               f"in place of an estimate: seeds {oracle_seeds[0]}–{oracle_seeds[-1]}, "
               "`benchmarks/oracle_estimator.py`):"), "",
-             "| experiment | method | `kryczka2015` | `kalman` | true COM |", "|---|---|---|---|---|"]
+             ("| experiment | method | `kryczka2015` | `kalman` | `kalman`, tilt correction "
+              "`none` | true COM |"), "|---|---|---|---|---|---|"]
     for name, switch in ESTIMATOR_EXPERIMENTS:
         methods = ("kryczka2015", "kryczka2015_sole") if name != "com_feedback" else ("off",)
         for method in methods:
             cells = [_rate([r for r in noise if r["experiment"] == name and r["method"] == method
                             and r["estimator"] == e]) for e in ESTIMATORS]
+            cells.append(_rate([r for r in no_tilt if r["experiment"] == name
+                                and r["method"] == method]))
             cells.append(_rate([r for r in oracle if r["experiment"] == name
                                 and r["method"] == method]))
             label = EXPERIMENT_LABELS[name]
@@ -379,11 +383,13 @@ def estimators_markdown() -> str:
                "position rms [mm] | position max [mm] | runs |"), "|---|---|---|---|---|---|---|"]
     clean = [r for r in runs if r["part"] == "clean"]
     for label, part in (("on, seeds " + f"{seeds[0]}–{seeds[-1]}", noise), ("off, seed 0", clean)):
-        pairs = _survived_pairs(part)
-        for e in ESTIMATORS:
+        pairs = _survived_pairs(part + ([dict(r, estimator="kalman, tilt correction `none`")
+                                         for r in no_tilt] if part is noise else []))
+        for e in ESTIMATORS + (("kalman, tilt correction `none`",) if part is noise else ()):
             mine = [pair[e]["estimate_error"] for pair in pairs]
+            shown = f"`{e}`" if e in ESTIMATORS else "`kalman`, tilt correction `none`"
             lines.append(
-                f"| {label} | `{e}` | {_median(x['velocity_rms'] for x in mine):.4f} | "
+                f"| {label} | {shown} | {_median(x['velocity_rms'] for x in mine):.4f} | "
                 f"{_median(x['velocity_max'] for x in mine):.3f} | "
                 f"{1e3 * _median(x['position_rms'] for x in mine):.1f} | "
                 f"{1e3 * _median(x['position_max'] for x in mine):.1f} | {len(mine)} |")

@@ -155,11 +155,21 @@ class Estimator:
         # tilt correction the corrected one (the swing-foot placement's, gaitregen.simulation)
         self.imu_quat_used = None
 
+    DEFAULT_TILT_CORRECTION = "none"
+    """What ``estimator.tilt_correction = "auto"`` means for this estimator."""
+
+    @classmethod
+    def tilt_correction_of(cls, config: EstimatorConfig) -> str:
+        """The ``[estimator]`` table's tilt correction for this estimator: ``"auto"`` resolved
+        to :attr:`DEFAULT_TILT_CORRECTION`."""
+        setting = config.tilt_correction
+        return cls.DEFAULT_TILT_CORRECTION if setting == "auto" else setting
+
     @classmethod
     def from_setup(cls, setup: EstimatorSetup) -> Estimator:
         """The estimator of a run (plug-ins may override it to read their own options)."""
         return cls(setup.robot, setup.control_period,
-                   tilt_correction=setup.config.tilt_correction)
+                   tilt_correction=cls.tilt_correction_of(setup.config))
 
     @property
     def weights(self) -> tuple[float, float]:
@@ -345,7 +355,7 @@ class ComEstimator(Estimator):
     @classmethod
     def from_setup(cls, setup: EstimatorSetup) -> ComEstimator:
         return cls(setup.robot, setup.control_period, setup.config.velocity_window,
-                   tilt_correction=setup.config.tilt_correction)
+                   tilt_correction=cls.tilt_correction_of(setup.config))
 
     @property
     def velocity_window(self) -> int:
@@ -481,6 +491,12 @@ class KalmanEstimator(Estimator):
 
     So the odometry gives the motion, the reference-anchored COM where it is, over about a step.
 
+    The IMU's attitude drift moves every kinematic COM by ``h`` times the tilt (2-4 mm at the
+    sensor model's 5-10 mrad), which the LIP observes only weakly through ``d``; with
+    ``estimator.tilt_correction = "auto"`` (the default) the filter also measures the tilt from
+    the feet, the kinematic tilt correction (module docstring): the feet flat on the level
+    floor in double support say where "up" is (docs/estimators.md measures both settings).
+
     The LIP ties ``c`` to the measured ZMP, which is what separates it from ``d``: a kinematic
     COM offset by a tilt ``d`` would have to accelerate by ``w^2 d`` more than the ZMP says. The
     acceleration the LIP leaves out (the multi-body's angular momentum, a push) is the model
@@ -501,6 +517,7 @@ class KalmanEstimator(Estimator):
     """
 
     name = "kalman"
+    DEFAULT_TILT_CORRECTION = "kinematic"   # the feet's flatness: its measurement of the tilt
 
     def __init__(self, robot: Robot, control_period: float, com_height: float,
                  noise: KalmanNoise, *, tilt_correction: str = "none",
@@ -552,7 +569,7 @@ class KalmanEstimator(Estimator):
     @classmethod
     def from_setup(cls, setup: EstimatorSetup) -> KalmanEstimator:
         return cls(setup.robot, setup.control_period, setup.com_height, kalman_noise(setup),
-                   tilt_correction=setup.config.tilt_correction)
+                   tilt_correction=cls.tilt_correction_of(setup.config))
 
     def _increment(self, relative, rotations) -> tuple[float, float, float]:
         """The odometry's increment this tick (class docstring) [m], x y z."""

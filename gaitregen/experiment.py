@@ -464,7 +464,7 @@ def realism_settings(scenario: Scenario) -> dict:
     settings = {}
     if scenario.estimator.model != "exact":
         settings["estimator_model"] = scenario.estimator.model
-    if scenario.estimator.tilt_correction != "none":   # gaitregen.estimator, opt-in
+    if scenario.estimator.tilt_correction not in ("auto", "none"):   # set explicitly
         settings["estimator_tilt_correction"] = scenario.estimator.tilt_correction
     if scenario.sensors.noise:
         settings["sensors"] = asdict(scenario.sensors)

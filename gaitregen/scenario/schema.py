@@ -571,7 +571,7 @@ class RobotConfig:
 
 
 ESTIMATOR_MODELS = ("exact", "lumped")
-TILT_CORRECTIONS = ("none", "kinematic")   # gaitregen.estimator.TILT_CORRECTIONS
+TILT_CORRECTIONS = ("auto", "none", "kinematic")   # "auto" + gaitregen.estimator.TILT_CORRECTIONS
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -618,7 +618,9 @@ class EstimatorConfig:
         choices=ESTIMATOR_MODELS,
     )
     tilt_correction: str = param(
-        "none", "",
+        "auto", "",
+        "'auto': the estimator's own, 'none' for 'kryczka2015' (the paper's) and a plug-in, "
+        "'kinematic' for 'kalman' (its measurement of the IMU's tilt: docs/estimators.md); "
         "'none': the pelvis roll and pitch are the IMU's (paper III-A); 'kinematic': in double "
         "support (both vertical forces above contacts.TOUCHDOWN_FORCE, 33 N) the soles are taken "
         "as flat on the level floor and the leg kinematics pull the IMU's roll and pitch toward "
