@@ -182,66 +182,65 @@ def _rate(runs, **match) -> tuple[int, int]:
     return sum(not r["fell"] for r in mine), len(mine)
 
 
-def test_the_kalman_velocity_error_is_about_six_tenths_of_the_papers(estimators):
-    _says("docs/estimators.md", "on the runs both estimators survive, its error is about 0.6 of "
-          "the paper's average's, with the noise on and off.")
+def test_the_kalman_velocity_error_is_about_two_thirds_of_the_papers(estimators):
+    _says("docs/estimators.md", "on the runs both estimators survive, its error is about 0.66 "
+          "of the paper's average's, with the noise on and off.")
     pages = _module("results_pages")
     for noise in (True, False):
-        assert 0.5 <= pages.estimator_error_ratio(noise) <= 0.7
+        assert 0.6 <= pages.estimator_error_ratio(noise) <= 0.72
 
 
-def test_the_true_com_survives_more_and_all_without_the_imus_drift(estimators):
-    _says("docs/estimators.md", "With the simulator's true COM in place of any estimate, "
-          "`push_stepping` survives 5 of 10 seeds with `kryczka2015` and 7 of 10 with "
-          "`kryczka2015_sole`, `push_walking` 9 and 10 of 10, each above what either estimator "
-          "gives in the table;")
-    _says("docs/estimators.md", "With the IMU's drift off as well, `push_stepping` survives 10 of "
-          "10 with the true COM")
-    _says("experiments/README.md", "`push_stepping` survives 5 of 10 seeds, with the IMU's drift "
-          "off as well 10 of 10")
-    said = {("push_stepping", "kryczka2015"): (5, 10), ("push_stepping", "kryczka2015_sole"): (7, 10),
-            ("push_walking", "kryczka2015"): (9, 10), ("push_walking", "kryczka2015_sole"): (10, 10)}
-    for (name, method), rate in said.items():
-        assert _rate(estimators, part="oracle", experiment=name, method=method) == rate
-        for estimator in ("kryczka2015", "kalman"):
-            survived, total = _rate(estimators, part="noise", experiment=name, method=method,
-                                    estimator=estimator)
-            assert survived / total < rate[0] / rate[1], (name, method, estimator)
-    assert _rate(estimators, part="oracle_drift_off") == (10, 10)
+def test_the_kalman_filter_keeps_the_robot_up_in_more_seeds(estimators):
+    _says("docs/estimators.md", "`push_stepping` 15 and 13 of 20 against 5 and 9, "
+          "`push_walking` 18 and 15 against 9 and 13; `com_feedback` 20 of 20.")
+    _says("experiments/README.md", "raises the rates to 15 and 13 of 20 in `push_stepping` and "
+          "18 and 15 in `push_walking`")
+    said = {("push_stepping", "kryczka2015"): (15, 5), ("push_stepping", "kryczka2015_sole"): (13, 9),
+            ("push_walking", "kryczka2015"): (18, 9), ("push_walking", "kryczka2015_sole"): (15, 13),
+            ("com_feedback", "off"): (20, None)}
+    for (name, method), (kalman, paper) in said.items():
+        assert _rate(estimators, part="noise", experiment=name, method=method,
+                     estimator="kalman") == (kalman, 20)
+        if paper is not None:
+            assert _rate(estimators, part="noise", experiment=name, method=method,
+                         estimator="kryczka2015") == (paper, 20)
 
 
-def test_the_kalman_filter_keeps_the_papers_rates(estimators):
-    _says("docs/estimators.md", "keeps its rates within four seeds of 20 of the paper's "
-          "estimator's.")
-    _says("experiments/README.md", "has about 0.6 of the paper's velocity error, its rates within "
-          "four seeds of 20 of the paper's estimator's")
+def test_without_the_tilt_measurement_the_filters_rates_are_the_papers(estimators):
+    _says("docs/estimators.md", "without that measurement the filter's rates are the paper's "
+          "estimator's, within four seeds of 20.")
     for name in ("com_feedback", "push_stepping", "push_walking"):
         for method in (("off",) if name == "com_feedback" else ("kryczka2015", "kryczka2015_sole")):
             paper = _rate(estimators, part="noise", experiment=name, method=method,
                           estimator="kryczka2015")
-            kalman = _rate(estimators, part="noise", experiment=name, method=method,
-                           estimator="kalman")
-            assert abs(paper[0] - kalman[0]) <= 4, (name, method, paper, kalman)
+            plain = _rate(estimators, part="no_tilt", experiment=name, method=method)
+            assert abs(paper[0] - plain[0]) <= 4, (name, method, paper, plain)
 
 
-def test_the_push_margin_without_noise(estimators):
-    _says("docs/estimators.md", "with the paper's estimator `kryczka2015` survives up to 80 N, "
-          "with the Kalman filter up to 78 N; `kryczka2015_sole` survives 82 N with either.")
-    _says("docs/estimators.md", "the paper's method falls at 80 N in IV-B and in IV-C, where "
-          "the always-feasible method survives both.")
+def test_the_true_com_with_the_imus_drift_and_without(estimators):
+    _says("docs/estimators.md", "with the simulator's true COM in place of any estimate but the "
+          "IMU's orientation as measured, `push_stepping` survives only 5 of 10 seeds with "
+          "`kryczka2015`, and 10 of 10 with the IMU's drift off as well.")
+    _says("experiments/README.md", "in place of any estimate `push_stepping` survives 5 of 10 "
+          "seeds, with the IMU's drift off as well 10 of 10")
+    assert _rate(estimators, part="oracle", experiment="push_stepping",
+                 method="kryczka2015") == (5, 10)
+    assert _rate(estimators, part="oracle_drift_off") == (10, 10)
+
+
+def test_without_noise_both_estimators_give_the_papers_outcomes(estimators):
+    _says("docs/estimators.md", "Without noise both estimators give the paper's outcomes with the "
+          "regeneration on, in every experiment and with either method; the 80 N pushes of "
+          "`push_stepping` sit at the edge of what it survives (80 N with `kryczka2015`, 82 N "
+          "with `kryczka2015_sole`, the same with either estimator).")
+    clean = [r for r in estimators if r["part"] == "clean"]
+    on = [r for r in clean if "controller.regeneration=true" in r["overrides"]
+          or "controller.feedback=true" in r["overrides"] and r["experiment"] == "com_feedback"]
+    assert len(on) == 10 and not any(r["fell"] for r in on)
     margin = [r for r in estimators if r["part"] == "margin"]
-
-    def largest(method, estimator):
-        kept = [r["force"] for r in margin if r["method"] == method
-                and r["estimator"] == estimator and not r["fell"]]
-        return max(kept)
-    assert largest("kryczka2015", "kryczka2015") == 80.0
-    assert largest("kryczka2015", "kalman") == 78.0
-    assert largest("kryczka2015_sole", "kryczka2015") >= 82.0
-    assert largest("kryczka2015_sole", "kalman") >= 82.0
-    clean = [r for r in estimators if r["part"] == "clean" and r["estimator"] == "kalman"
-             and "controller.regeneration=true" in r["overrides"]]
-    for name in ("push_stepping", "push_walking"):
-        (paper,) = [r for r in clean if r["experiment"] == name and r["method"] == "kryczka2015"]
-        (sole,) = [r for r in clean if r["experiment"] == name and r["method"] == "kryczka2015_sole"]
-        assert paper["fell"] and not sole["fell"]
+    for method, edge in (("kryczka2015", 80.0), ("kryczka2015_sole", 82.0)):
+        for estimator in ("kryczka2015", "kalman"):
+            kept = sorted(r["force"] for r in margin if r["method"] == method
+                          and r["estimator"] == estimator and not r["fell"])
+            assert kept[-1] == edge and kept == [f for f in sorted(
+                {r["force"] for r in margin}) if f <= edge], (method, estimator, kept)
