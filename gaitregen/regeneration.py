@@ -534,7 +534,7 @@ class Regenerator:
         ``state_velocity = "period_mean"`` the mean (x, y) of the estimates :meth:`due` was given
         over the last ``min_period`` (the estimate at ``t`` when it was given none at ``t``).
 
-        Why (experiments/README.md "Why the noisy seeds fall"): with ``sensors.noise`` the
+        Why (experiments/README.md "Survival rates with the noise on, and one model error at a time"): with ``sensors.noise`` the
         30-sample velocity carries 12.5 mm/s (1 sigma) of white noise: the COM position's
         0.26 mm per tick (the IMU's orientation resolution ~10 mm/s of it, the encoders' ~7)
         differenced over 30 ms. That is 2.9 mm of lateral DCM, as large as the margin by

@@ -368,8 +368,8 @@ class RegenerationConfig:
         "tick (its 30-sample moving average, paper III-A); 'period_mean', the mean of the "
         "estimator's velocity at the reference periods of the last regeneration.min_period "
         "(ours: the sensors' white noise, 12.5 mm/s in the 30-sample velocity with sensors.noise, "
-        "averaged down ~2.3x at ~15 ms more lag; experiments/README.md 'Why the noisy seeds "
-        "fall')",
+        "averaged down ~2.3x at ~15 ms more lag; experiments/README.md 'Survival rates with "
+        "the noise on, and one model error at a time')",
         choices=("estimate", "period_mean"),
     )
 
@@ -598,7 +598,7 @@ class EstimatorConfig:
         "'kalman' only: 1-sigma distance from its reference at which a foot lands, which the "
         "kinematic COM anchored at the reference ankles takes over at each change of support: "
         "how fast, per step, the filter lets the leg odometry and that COM part (assumed: a few "
-        "mm, what the swing-foot placement leaves, experiments/README.md 'Swing-foot placement')",
+        "mm, what the swing-foot placement leaves, experiments/README.md 'Why the feedback keeps it up, and the swing-foot placement')",
         gt=0.0, le=0.1,
     )
     kalman_model_noise: float = param(
@@ -627,7 +627,7 @@ class EstimatorConfig:
         "theirs, first order with 0.3 s of double-support time (~3 s of walking at a 1 s step: "
         "between a step and the IMU's 10 s gravity correction; assumed, gaitregen.estimator "
         "TILT_CORRECTION_TIME), held in single support; yaw stays the IMU's. Not the paper's; "
-        "in both loops (experiments/README.md 'Kinematic tilt correction')",
+        "in both loops (experiments/README.md 'Sensors, model error and delay')",
         choices=TILT_CORRECTIONS,
     )
 
