@@ -281,3 +281,70 @@ def test_ray_backend_gives_the_same_rows(local_sweep, tmp_path):
     ray_rows, local_rows = _rows(out), _rows(local_sweep)
     assert strip(ray_rows) == strip(local_rows)
     assert all(math.isfinite(r["wall_time"]) and r["wall_time"] > 0 for r in ray_rows)
+
+
+def test_a_ray_started_here_binds_to_the_loopback_address():
+    pytest.importorskip("ray")
+    import ray
+
+    from gaitregen.sweep import workers
+
+    seen = []
+    assert list(workers.run_ray([], 1, None, False,
+                                lambda: seen.extend(n["NodeManagerAddress"] for n in ray.nodes())
+                                )) == []
+    assert seen == ["127.0.0.1"]
+    assert not ray.is_initialized()
+    assert os.environ.get("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER") is None   # restored
+
+
+@pytest.mark.slow
+def test_a_node_lost_mid_sweep_costs_nothing_but_time(tmp_path, capsys):
+    """A head and worker nodes (ray.cluster_utils.Cluster, on the loopback address): the one
+    worker node there is at first killed while it runs a cell, two others added: every cell is
+    in the results once, the sweep exits 0, and none of Ray's log lines reach the console."""
+    pytest.importorskip("ray")
+    import threading
+
+    import ray
+    from ray.cluster_utils import Cluster
+
+    from gaitregen.sweep.workers import loopback_ray
+
+    with loopback_ray():   # the whole test: the driver, too, finds its raylet on 127.0.0.1
+        local = {"node_ip_address": "127.0.0.1"}
+        cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 0, **local},
+                          enable_token_auth=False)
+        doomed = cluster.add_node(num_cpus=1, **local)
+        try:
+            assert {n.node_ip_address for n in cluster.list_all_nodes()} == {"127.0.0.1"}
+            out = tmp_path / "sweep"
+            forces = ",".join(str(f) for f in range(40, 160, 10))   # 12 cells
+            result = {}
+
+            def sweep_it():
+                result["code"] = main(["sweep", SCENARIO, *SETS, "--set", "duration=15",
+                                       "--grid", f"push.0.force={forces}", "--backend", "ray",
+                                       "--address", cluster.address, "--out", str(out)])
+            runner = threading.Thread(target=sweep_it)
+            runner.start()
+            deadline = time.monotonic() + 120.0
+            # the doomed node (the only one with a CPU yet) is running a cell: its CPU is taken
+            # (Ray leaves a resource none of which is free out of available_resources)
+            while not (ray.is_initialized() and ray.available_resources().get("CPU", 0.0) == 0.0
+                       and ray.cluster_resources().get("CPU", 0.0) == 1.0):
+                assert time.monotonic() < deadline and runner.is_alive()
+                time.sleep(0.05)
+            cluster.add_node(num_cpus=1, **local)
+            cluster.add_node(num_cpus=1, **local)
+            cluster.remove_node(doomed, allow_graceful=False)
+            runner.join(timeout=600)
+            assert not runner.is_alive()
+            assert result["code"] == 0
+            rows = _rows(out)
+            assert len(rows) == 12 and len({r["cell"] for r in rows}) == 12
+            printed = capsys.readouterr()
+            assert "(raylet)" not in printed.out + printed.err
+        finally:
+            ray.shutdown()
+            cluster.shutdown()

@@ -200,33 +200,86 @@ def _one_blas_thread():
                 os.environ.pop(name, None)
 
 
+SYSTEM_RETRIES = 3
+"""Times Ray runs a cell again after a system failure (its worker process or its node died;
+Ray's ``max_retries``); a cell's own exception is not retried (``retry_exceptions`` off)."""
+
+
+@contextlib.contextmanager
+def loopback_ray():
+    """A Ray started in this block binds to the loopback address (node IP 127.0.0.1), not the
+    machine's network address: Ray's own switch for single-machine use, the
+    ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER`` variable (read by the processes Ray starts) and its
+    constant in ``ray._private.ray_constants`` (read by this one). Both restored after."""
+    from ray._private import ray_constants
+
+    name, saved_env = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", os.environ.get(
+        "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER")
+    saved = ray_constants.ENABLE_RAY_CLUSTER
+    os.environ[name] = "0"
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = saved
+        if saved_env is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = saved_env
+
+
+@contextlib.contextmanager
+def _quiet_ray_console(ray, debug: bool):
+    """Without ``--debug``, Ray prints nothing to this process's console: not its workers' output
+    (``log_to_driver``) and not the error messages its raylets publish (a node that died, a task
+    it retries), which its driver prints through ``ray._private.worker``'s switch for worker
+    logs (the one Ray's debugger turns off while it holds the console)."""
+    from ray._private import worker
+
+    saved = worker._worker_logs_enabled
+    worker._worker_logs_enabled = debug
+    try:
+        yield
+    finally:
+        worker._worker_logs_enabled = saved
+
+
 def run_ray(tasks: list[tuple[str, dict]], jobs: int, address: str | None, debug: bool,
              on_ready: Callable[[], None]) -> Iterator[tuple[str, str, Any]]:
+    """The cells as Ray tasks: on the cluster at ``address``, or on a Ray started here on the
+    loopback address with ``jobs`` CPUs. A cell lost to a system failure (a dead worker or
+    node) runs again elsewhere, up to :data:`SYSTEM_RETRIES` times."""
     ray = import_ray()
     started_here = not ray.is_initialized()
-    if started_here:
-        if address:
-            ray.init(address=address, logging_level=logging.WARNING, log_to_driver=debug)
-        else:
-            ray.init(num_cpus=jobs, include_dashboard=False, logging_level=logging.WARNING,
-                     log_to_driver=debug)
-    try:
-        remote = ray.remote(num_cpus=1, max_retries=0)(_ray_cell)
-        pending = {remote.remote(task, debug): cell_id for cell_id, task in tasks}
-        on_ready()
-        while pending:
-            finished, _ = ray.wait(list(pending), num_returns=1)
-            for ref in finished:
-                cell_id = pending.pop(ref)
-                try:
-                    row = ray.get(ref)
-                except Exception as error:   # noqa: BLE001 - a task's error, reported
-                    yield "error", cell_id, f"{type(error).__name__}: {str(error).splitlines()[0]}"
-                else:
-                    yield "done", cell_id, row
-    finally:
+    level = logging.WARNING if debug else logging.ERROR
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(_quiet_ray_console(ray, debug))
         if started_here:
-            ray.shutdown()
+            if address:
+                ray.init(address=address, logging_level=level, log_to_driver=debug)
+            else:
+                with loopback_ray():
+                    ray.init(num_cpus=jobs, include_dashboard=False, logging_level=level,
+                             log_to_driver=debug, _node_ip_address="127.0.0.1")
+        try:
+            remote = ray.remote(num_cpus=1, max_retries=SYSTEM_RETRIES,
+                                retry_exceptions=False)(_ray_cell)
+            pending = {remote.remote(task, debug): cell_id for cell_id, task in tasks}
+            on_ready()
+            while pending:
+                finished, _ = ray.wait(list(pending), num_returns=1)
+                for ref in finished:
+                    cell_id = pending.pop(ref)
+                    try:
+                        row = ray.get(ref)
+                    except Exception as error:   # noqa: BLE001 - a task's error, reported
+                        yield ("error", cell_id,
+                               f"{type(error).__name__}: {str(error).splitlines()[0]}")
+                    else:
+                        yield "done", cell_id, row
+        finally:
+            if started_here:
+                ray.shutdown()
 
 
 def _ray_cell(task: dict, debug: bool) -> dict:
