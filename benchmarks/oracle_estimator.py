@@ -56,28 +56,3 @@ class Oracle(Estimator):
             true[1] += share * (reference[1] - ankle[1])
         return tuple(true), tuple(velocity)
 
-
-class _OracleVelocity(Oracle):
-    """Diagnosis: the paper's kinematic COM as the position, the true velocity."""
-
-    def filter(self, position, zmp):
-        _, velocity = super().filter(position, zmp)
-        return tuple(position), velocity
-
-
-class _OraclePosition(Oracle):
-    """Diagnosis: the true position, the paper's moving-average velocity."""
-
-    def __init__(self, *a, **k):
-        super().__init__(*a, **k)
-        from gaitregen.estimator import ComEstimator
-        self._paper = ComEstimator.filter
-        self._window = [(0.0, 0.0, 0.0)] * 30
-        self._window_sum = (0.0, 0.0, 0.0)
-        self._window_index = self._window_fill = 0
-        self._previous_position = None
-
-    def filter(self, position, zmp):
-        true, _ = super().filter(position, zmp)
-        _, velocity = self._paper(self, position, zmp)
-        return true, velocity

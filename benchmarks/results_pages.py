@@ -30,6 +30,7 @@ from __future__ import annotations
 import functools
 import json
 import re
+import statistics
 import sys
 from pathlib import Path
 
@@ -317,12 +318,6 @@ def _rate(runs: list[dict]) -> str:
     return f"{sum(not r['fell'] for r in runs)}/{len(runs)}" if runs else "–"
 
 
-def _median(values) -> float:
-    values = sorted(v for v in values if v is not None)
-    n = len(values)
-    return (values[n // 2] if n % 2 else 0.5 * (values[n // 2 - 1] + values[n // 2])) if n else 0.0
-
-
 def _survived_pairs(runs: list[dict]) -> list[dict]:
     """The runs of every estimator given with the same settings otherwise, where none fell:
     ``{estimator: run}`` each."""
@@ -340,8 +335,8 @@ def estimator_error_ratio(noise: bool = True) -> float:
     """The median of the paired runs' velocity rms, kalman over kryczka2015 (claims' check)."""
     _, runs = _estimator_runs()
     pairs = _survived_pairs([r for r in runs if r["part"] == ("noise" if noise else "clean")])
-    return (_median(p["kalman"]["estimate_error"]["velocity_rms"] for p in pairs)
-            / _median(p["kryczka2015"]["estimate_error"]["velocity_rms"] for p in pairs))
+    return (statistics.median(p["kalman"]["estimate_error"]["velocity_rms"] for p in pairs)
+            / statistics.median(p["kryczka2015"]["estimate_error"]["velocity_rms"] for p in pairs))
 
 
 def estimators_markdown() -> str:
@@ -389,10 +384,10 @@ def estimators_markdown() -> str:
             mine = [pair[e]["estimate_error"] for pair in pairs]
             shown = f"`{e}`" if e in ESTIMATORS else "`kalman`, tilt correction `none`"
             lines.append(
-                f"| {label} | {shown} | {_median(x['velocity_rms'] for x in mine):.4f} | "
-                f"{_median(x['velocity_max'] for x in mine):.3f} | "
-                f"{1e3 * _median(x['position_rms'] for x in mine):.1f} | "
-                f"{1e3 * _median(x['position_max'] for x in mine):.1f} | {len(mine)} |")
+                f"| {label} | {shown} | {statistics.median(x['velocity_rms'] for x in mine):.4f} | "
+                f"{statistics.median(x['velocity_max'] for x in mine):.3f} | "
+                f"{1e3 * statistics.median(x['position_rms'] for x in mine):.1f} | "
+                f"{1e3 * statistics.median(x['position_max'] for x in mine):.1f} | {len(mine)} |")
     lines += ["", "**Sensor noise off**, seed 0:", "",
               "| experiment | switch | paper | `kryczka2015` | `kalman` |", "|---|---|---|---|---|"]
     for name, switch in ESTIMATOR_EXPERIMENTS:

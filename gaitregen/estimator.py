@@ -38,7 +38,6 @@ built-ins only: a plug-in runs on the Python loop (gaitregen.compiled.make_ticke
 
 from __future__ import annotations
 
-import importlib
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, ClassVar, NamedTuple
@@ -46,8 +45,10 @@ from typing import TYPE_CHECKING, ClassVar, NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from gaitregen import plugins
 from gaitregen.contacts import TOUCHDOWN_FORCE
 from gaitregen.errors import GaitregenError
+from gaitregen.lip import GRAVITY
 from gaitregen.model import SIDES, Robot
 
 if TYPE_CHECKING:
@@ -69,7 +70,6 @@ TILT_SUPPORT_FORCE = TOUCHDOWN_FORCE
 # (sensors.attitude_correction_time), whose slowly drifting error it is meant to remove.
 TILT_CORRECTION_TIME = 0.3
 
-GRAVITY = 9.81   # [m/s^2] the LIP's (gaitregen.regeneration's)
 
 BUILTIN = ("kryczka2015", "kalman")
 """The names ``estimator.method`` accepts besides ``"package.module:Class"``."""
@@ -143,8 +143,6 @@ class Estimator:
         self._weights = (0.5, 0.5)
         self.ankles_from_pelvis: list[list[float]] | None = None   # [m] (left, right), last update
         self.com_from_pelvis: list[float] | None = None            # [m] the COM, last update
-        # the ankle frames' rotations, world axes, row-major (9 floats each), last update
-        self.ankle_rotations: list[list[float]] | None = None
         self.cops = None   # the feet's centres of pressure (update_floats), last update
         self.tilt_correction = tilt_correction
         # per-tick gain of the first-order pull: exactly exp(-dt / tau) left after one tick
@@ -170,6 +168,14 @@ class Estimator:
         """The estimator of a run (plug-ins may override it to read their own options)."""
         return cls(setup.robot, setup.control_period,
                    tilt_correction=cls.tilt_correction_of(setup.config))
+
+    @property
+    def ankle_rotations(self) -> list[list[float]]:
+        """The ankle frames' rotations of the last update's kinematics, world axes, row-major
+        (9 floats each), (left, right): read from its frames when asked (the Kalman filter's
+        odometry does; the paper's estimator never pays for them)."""
+        data = self.data
+        return [data.oMf[frame].rotation.ravel().tolist() for frame in self._ankle_frames]
 
     @property
     def weights(self) -> tuple[float, float]:
@@ -202,10 +208,8 @@ class Estimator:
         model, data = self.model, self.data
         com = pin.centerOfMass(model, data, q, False).tolist()   # runs the forward kinematics
         left, right = self._ankle_frames
-        left, right = pin.updateFramePlacement(model, data, left), \
-            pin.updateFramePlacement(model, data, right)
-        self.ankle_rotations = [left.rotation.ravel().tolist(), right.rotation.ravel().tolist()]
-        return com, [left.translation.tolist(), right.translation.tolist()]
+        return com, [pin.updateFramePlacement(model, data, left).translation.tolist(),
+                     pin.updateFramePlacement(model, data, right).translation.tolist()]
 
     def kinematics(self, imu_quat_wxyz: np.ndarray, link_positions: np.ndarray):
         """COM and both ankles [m] relative to the pelvis origin, axes aligned with the world's
@@ -692,18 +696,6 @@ class KalmanEstimator(Estimator):
                 "p": self._p, "z_gain": self._z_gain, "ankle_height": self._ankle_height,
                 "flat": self._flat}
 
-    @property
-    def covariance(self) -> np.ndarray:
-        """The state's covariance (5, 5) [SI] of (c, v, d, b, o), one axis's (both share it)."""
-        return np.array(self._p)
-
-    @property
-    def offsets(self) -> tuple[tuple[float, float], ...]:
-        """The kinematic COM's offset ``d``, the reference-anchored COM's error ``b`` and the
-        odometry's drift ``o`` [m], (x, y) each."""
-        (_, _, dx, bx, ox), (_, _, dy, by, oy) = self._state
-        return (dx, dy), (bx, by), (ox, oy)
-
 
 def estimator_class(spec: str) -> type[Estimator]:
     """The class ``estimator.method`` names; :class:`EstimatorError` (one line) if none. Imports
@@ -712,21 +704,7 @@ def estimator_class(spec: str) -> type[Estimator]:
         return ComEstimator
     if spec == "kalman":
         return KalmanEstimator
-    problem = spec_problem(spec)
-    if problem is not None:
-        raise EstimatorError(problem)
-    module_name, _, attribute = spec.partition(":")
-    try:
-        module = importlib.import_module(module_name)
-    except Exception as error:
-        raise EstimatorError(f"cannot import {module_name!r} "
-                             f"({type(error).__name__}: {error})") from error
-    cls = getattr(module, attribute, None)
-    if cls is None:
-        raise EstimatorError(f"module {module_name!r} has no {attribute!r}")
-    if not (isinstance(cls, type) and issubclass(cls, Estimator)):
-        raise EstimatorError(f"{spec!r} is not a subclass of "
-                             "gaitregen.estimator.Estimator")
+    cls = plugins.import_class(spec, BUILTIN, Estimator, EstimatorError)
     if cls.filter is Estimator.filter and cls.update_floats is Estimator.update_floats:
         raise EstimatorError(f"{spec!r} implements neither filter() nor "
                              "update_floats()")
@@ -734,15 +712,9 @@ def estimator_class(spec: str) -> type[Estimator]:
 
 
 def spec_problem(spec: str) -> str | None:
-    """Why ``spec`` cannot name an estimator, by its form only (no import), or None."""
-    if spec in BUILTIN:
-        return None
-    module_name, colon, attribute = spec.partition(":")
-    if not colon or not module_name or not attribute or not all(
-            part.isidentifier() for part in module_name.split(".")) or not attribute.isidentifier():
-        return (f"must be one of {', '.join(repr(m) for m in BUILTIN)} or "
-                f"'package.module:Class', got {spec!r}")
-    return None
+    """Why ``spec`` cannot name an estimator, by its form only (no import), or None
+    (:func:`gaitregen.plugins.form_problem`)."""
+    return plugins.form_problem(spec, BUILTIN)
 
 
 def build_estimator(setup: EstimatorSetup) -> Estimator:

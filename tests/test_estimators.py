@@ -62,7 +62,7 @@ def _drive(estimator: Estimator, run) -> np.ndarray:
     """The estimator's filter on the run's measured COM (ankles fixed at the pelvis's feet, one
     foot loaded, level): its velocity estimates (n, 2)."""
     estimator.ankles_from_pelvis = [[0.0, 0.07, -0.43], [0.0, -0.07, -0.43]]
-    estimator.ankle_rotations = [[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0]] * 2
+    assert estimator.ankle_rotations == [[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0]] * 2   # none computed
     estimator.cops = [(0.0, 0.0), None]
     estimator._weights = (1.0, 0.0)
     velocities = []

@@ -28,12 +28,13 @@ imported there).
 from __future__ import annotations
 
 import abc
-import importlib
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from gaitregen import plugins
 
 if TYPE_CHECKING:
     from gaitregen.model import RobotDescription
@@ -259,17 +260,9 @@ class MethodError(ValueError):
 
 
 def spec_problem(spec: str) -> str | None:
-    """Why ``spec`` is neither a built-in method name nor of the form ``"package.module:Class"``
-    (dotted Python identifiers, a colon, an identifier), None if it is one of them. Nothing is
-    imported."""
-    if spec in BUILTIN:
-        return None
-    module_name, colon, attribute = spec.partition(":")
-    if (colon and attribute.isidentifier()
-            and all(part.isidentifier() for part in module_name.split("."))):
-        return None
-    return (f"must be one of {', '.join(repr(m) for m in BUILTIN)} or "
-            f"'package.module:Class', got {spec!r}")
+    """Why ``spec`` is neither a built-in method name nor of the form ``"package.module:Class"``,
+    None if it is one of them (:func:`gaitregen.plugins.form_problem`). Nothing is imported."""
+    return plugins.form_problem(spec, BUILTIN)
 
 
 def method_class(spec: str) -> type[StepAdjustment]:
@@ -290,20 +283,7 @@ def method_class(spec: str) -> type[StepAdjustment]:
     if spec == "ihmc_icp":
         from gaitregen.methods.ihmc_icp import IhmcIcp
         return IhmcIcp
-    problem = spec_problem(spec)
-    if problem is not None:
-        raise MethodError(problem)
-    module_name, _, attribute = spec.partition(":")
-    try:
-        module = importlib.import_module(module_name)
-    except Exception as error:
-        raise MethodError(f"cannot import {module_name!r} ({type(error).__name__}: "
-                          f"{error})") from error
-    cls = getattr(module, attribute, None)
-    if cls is None:
-        raise MethodError(f"module {module_name!r} has no {attribute!r}")
-    if not (isinstance(cls, type) and issubclass(cls, StepAdjustment)):
-        raise MethodError(f"{spec!r} is not a subclass of gaitregen.methods.StepAdjustment")
+    cls = plugins.import_class(spec, BUILTIN, StepAdjustment, MethodError)
     if getattr(cls, "__abstractmethods__", None):
         raise MethodError(f"{spec!r} does not implement plan()")
     return cls

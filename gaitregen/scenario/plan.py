@@ -75,13 +75,8 @@ def check_method(scenario: Scenario) -> None:
     """
     from gaitregen.methods import BUILTIN, MethodError, effective_method, method_class
 
-    spec = effective_method(scenario.regeneration)
-    if spec in BUILTIN:
-        return
-    try:
-        method_class(spec)
-    except MethodError as error:
-        raise one_line_error(scenario.source_path, "regeneration.method", str(error)) from None
+    _load(scenario, "regeneration.method", effective_method(scenario.regeneration), BUILTIN,
+          method_class, MethodError)
 
 
 def check_estimator(scenario: Scenario) -> None:
@@ -95,10 +90,15 @@ def check_estimator(scenario: Scenario) -> None:
     """
     from gaitregen.estimator import BUILTIN, EstimatorError, estimator_class
 
-    spec = scenario.estimator.method
-    if spec in BUILTIN:
+    _load(scenario, "estimator.method", scenario.estimator.method, BUILTIN, estimator_class,
+          EstimatorError)
+
+
+def _load(scenario: Scenario, key: str, spec: str, builtin, load, error: type[Exception]) -> None:
+    """``load(spec)`` for a plug-in name; its ``error`` as a one-line ScenarioError on ``key``."""
+    if spec in builtin:
         return
     try:
-        estimator_class(spec)
-    except EstimatorError as error:
-        raise one_line_error(scenario.source_path, "estimator.method", str(error)) from None
+        load(spec)
+    except error as failure:
+        raise one_line_error(scenario.source_path, key, str(failure)) from None
