@@ -132,6 +132,9 @@ class PythonTicks:
     def maxima(self) -> tuple[float, float]:
         return 0.0, 0.0
 
+    # the COM-error maxima of the last tick are the caller's to take (CompiledTicks: C's)
+    last_tick_tracked = False
+
     @property
     def ik_unreachable_ticks(self) -> int:
         return self.loop.ik_unreachable_ticks
@@ -327,6 +330,12 @@ class CompiledTicks:
         if self.events & EVENT_FATAL:
             raise mujoco.FatalError(self._lib.gr_error().decode(errors="replace"))
         return self._ran.value
+
+    @property
+    def last_tick_tracked(self) -> bool:
+        """Whether the last tick's COM errors are in :attr:`maxima` (every tick's, but one that
+        moved a MuJoCo warning counter: the Python loop judges that tick first)."""
+        return not self.events & EVENT_WARNING
 
     @property
     def held(self) -> tuple[str, ...]:

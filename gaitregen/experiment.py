@@ -113,9 +113,12 @@ def build_regenerator(scenario: Scenario, pattern, multibody, preview) -> Regene
                        unconstrained=paper)
 
 
-def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_hook=None,
+def run_experiment(scenario: Scenario, out_dir: Path | None, progress=None, reference_hook=None,
                    state_hook=None) -> dict:
     """Run one scenario; writes out_dir/trace.mcap and out_dir/summary.json, returns the summary.
+
+    ``out_dir`` None: a summary-only run (a sweep's cell): nothing is written, no trace is
+    encoded, and the summary returned is the one the traced run writes.
 
     progress(sim_time, total) is called about every 0.5 s of simulated time,
     reference_hook(time, pattern, regenerator, estimate) and state_hook(tick_state, loop) every
@@ -127,7 +130,8 @@ def run_experiment(scenario: Scenario, out_dir: Path, progress=None, reference_h
     Raises ScenarioError, before anything is written (out_dir is created after the check), for a
     push by step that the gait plan cannot hold (gaitregen.scenario.check_against_plan).
     """
-    run = Experiment(scenario, Path(out_dir), progress, reference_hook, state_hook)
+    run = Experiment(scenario, None if out_dir is None else Path(out_dir), progress,
+                     reference_hook, state_hook)
     try:
         run.simulate()
     finally:
@@ -140,8 +144,8 @@ class Experiment:
     detectors, push schedule, open trace), advanced by :meth:`simulate`, summed up and closed by
     :meth:`finish` (see :func:`run_experiment`, which is how it is used)."""
 
-    def __init__(self, scenario: Scenario, out_dir: Path, progress=None, reference_hook=None,
-                 state_hook=None):
+    def __init__(self, scenario: Scenario, out_dir: Path | None, progress=None,
+                 reference_hook=None, state_hook=None):
         self.scenario = scenario
         self.out_dir = out_dir
         self.progress, self.reference_hook, self.state_hook = progress, reference_hook, state_hook
@@ -154,7 +158,8 @@ class Experiment:
         initial, multibody, preview = build_planner(robot, scenario)
         self.multibody, self.preview = multibody, preview
         check_against_plan(scenario, initial.footsteps)  # bad input the plan shows: nothing written
-        out_dir.mkdir(parents=True, exist_ok=True)
+        if out_dir is not None:
+            out_dir.mkdir(parents=True, exist_ok=True)
         self.pattern = pattern = RunningPattern(initial)
         self.regenerator = (build_regenerator(scenario, initial, multibody, preview)
                             if scenario.controller.regeneration else None)
@@ -192,8 +197,12 @@ class Experiment:
         self.warning_counts = self.warnings.tolist()
         self.nan_since = None                  # [s] start of the present non-finite estimator run
         self.sim_end = d.time                  # [s] simulated so far
-        self.trace = TraceWriter(out_dir / "trace.mcap", _metadata(scenario, robot))
-        self.recorder = _StateRecorder(self.trace, robot, bodies, sensors=scenario.sensors.noise)
+        if out_dir is not None:
+            self.trace = TraceWriter(out_dir / "trace.mcap", _metadata(scenario, robot))
+            self.recorder = _StateRecorder(self.trace, robot, bodies,
+                                           sensors=scenario.sensors.noise)
+        else:   # summary-only: what the summary needs is computed all the same
+            self.trace = self.recorder = _NO_TRACE
         self.logged = {}                       # fault kind -> times logged at WARNING
         self.ticks = make_ticker(loop, sensors)   # compiled.py: C ticks, or the Python loop's
         self.next_tick = 0                     # the index of the next tick to run
@@ -262,17 +271,19 @@ class Experiment:
         return True
 
     def _check_estimate(self, state, held, com_in_sim) -> None:
-        """The COM errors' maxima (until a fall), and the estimator_nan faults: held sensors or
-        a non-finite estimate, and the first tick after them. The true COM error takes the true
+        """The COM errors' maxima (until a fall; the compiled ticks take those of the ticks
+        they track, ``last_tick_tracked``), and the estimator_nan faults: held sensors or a
+        non-finite estimate, and the first tick after them. The true COM error takes the true
         COM (``com_in_sim``, MuJoCo's world) minus the reference (the pattern's world): it
         includes the feet's drift from their references, which the estimate's error does not."""
-        summary, ref, est = self.summary, state.reference, state.estimate
-        err = float(np.hypot(*state.com_error))   # estimate - reference, from the tick
-        true_err = float(np.hypot(*(com_in_sim[:2] - ref.com_in_world[:2])))
-        if summary["fell"] is False:
+        summary = self.summary
+        com_error, velocity = state.com_error, state.estimate.velocity_in_world
+        err = math.hypot(com_error[0], com_error[1])   # estimate - reference, from the tick
+        if summary["fell"] is False and not self.ticks.last_tick_tracked:
+            ref = state.reference.com_in_world
+            true_err = math.hypot(com_in_sim[0] - ref[0], com_in_sim[1] - ref[1])
             summary["max_com_error"] = max(summary["max_com_error"], err)
             summary["max_true_com_error"] = max(summary["max_true_com_error"], true_err)
-        velocity = est.velocity_in_world
         if held or not math.isfinite(err + velocity[0] + velocity[1]):
             summary["estimator_nan_ticks"] += 1
             if self.nan_since is None:
@@ -343,6 +354,9 @@ class Experiment:
                 self._record_push(state.time, push_message(event, force, body),
                                   external_push_entry(state.time, force, body)
                                   if event == "start" else None)
+        # MuJoCo fills subtree_linvel only on demand (no sensor here needs it): for /com/true
+        # and the estimate's error
+        mujoco.mj_subtreeVel(self.loop.m, d)
         self.recorder.write(state, d, com_in_sim, ankles_in_sim, forces)
         if not summary["fell"]:
             self._estimate_error(state, d, com_in_sim)
@@ -357,8 +371,8 @@ class Experiment:
         """The estimate's horizontal error against the true COM, at a reference tick before a
         fall (summed into ``summary.json``'s ``estimate_error`` by :meth:`finish`).
 
-        Velocity: against MuJoCo's COM velocity (``subtree_linvel``, which the recorder has just
-        computed). Position: against the true COM moved into the estimator's frame, the pattern's
+        Velocity: against MuJoCo's COM velocity (``subtree_linvel``, computed for this
+        reference tick by :meth:`_reference_period`). Position: against the true COM moved into the estimator's frame, the pattern's
         world, by the measured ZMP: the COM relative to the centre of pressure on the floor is
         the same in both worlds (``com_in_sim + zmp_measured_in_world - zmp_in_sim``; the
         sensors' torque noise shifts both ZMPs alike), so neither the feet's drift from their
@@ -368,11 +382,13 @@ class Experiment:
         ~0.1 mm and ~1 mm/s at these speeds and accelerations, below what is measured here."""
         if state.zmp_measured_in_world is None:
             return
-        true = com_in_sim[:2] + (state.zmp_measured_in_world - state.zmp_in_sim)
-        estimate = state.estimate
-        position = float(np.hypot(*(estimate.position_in_world[:2] - true)))
-        velocity = float(np.hypot(*(estimate.velocity_in_world[:2]
-                                    - d.subtree_linvel[self.pelvis_id][:2])))
+        # floats, not 2-vectors (called 100 times a simulated second)
+        (mx, my), (sx, sy) = state.zmp_measured_in_world.tolist(), state.zmp_in_sim.tolist()
+        (cx, cy), (ex, ey) = com_in_sim[:2].tolist(), state.estimate.position_in_world[:2].tolist()
+        (vx, vy), (tx, ty) = (state.estimate.velocity_in_world[:2].tolist(),
+                              d.subtree_linvel[self.pelvis_id][:2].tolist())
+        position = math.hypot(ex - (cx + (mx - sx)), ey - (cy + (my - sy)))
+        velocity = math.hypot(vx - tx, vy - ty)
         if not math.isfinite(position + velocity):
             return   # the estimator_nan fault counts those ticks
         e = self.estimate_error
@@ -427,9 +443,23 @@ class Experiment:
         summary["lift_off_chatter"] = self.steps.chatter
         self.summary = summary = _json_safe(summary)
         self.trace.close()
-        (self.out_dir / "summary.json").write_text(
-            json.dumps(summary, indent=2, allow_nan=False) + "\n")
+        if self.out_dir is not None:
+            (self.out_dir / "summary.json").write_text(
+                json.dumps(summary, indent=2, allow_nan=False) + "\n")
         return summary
+
+
+class _NoTrace:
+    """The trace and state recorder of a summary-only run: every record dropped."""
+
+    def write(self, *_) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+_NO_TRACE = _NoTrace()
 
 
 def _metadata(scenario: Scenario, robot: Robot) -> dict:
@@ -550,15 +580,14 @@ class _StateRecorder:
 
     def write(self, state, d, com_in_sim, ankles_in_sim, forces) -> None:
         """One reference tick: ``state`` (the pattern's world), the true COM and ankles
-        (MuJoCo's world, [m]) and the vertical foot forces [N] by side."""
+        (MuJoCo's world, [m]) and the vertical foot forces [N] by side; ``d.subtree_linvel``
+        computed for this tick."""
         robot, slot, v = self._robot, self._slot, self._frame.values
         ref, est = state.reference, state.estimate
         v[slot["/com/reference", "position"]] = ref.com_in_world
         v[slot["/com/reference", "velocity"]] = ref.com_velocity_in_world
         v[slot["/com/estimate", "position"]] = est.position_in_world
         v[slot["/com/estimate", "velocity"]] = est.velocity_in_world
-        # MuJoCo fills subtree_linvel only on demand (no sensor here needs it); it was all zeros
-        mujoco.mj_subtreeVel(robot.mj_model, d)
         v[slot["/com/true", "position"]] = com_in_sim
         v[slot["/com/true", "velocity"]] = d.subtree_linvel[robot.pelvis_body_id]
         v[slot["/zmp/reference", "position"]] = ref.zmp_reference_in_world

@@ -240,7 +240,8 @@ class GaitPattern:
             cart-table ZMP of the COM when planned without one), for checking.
         multibody_com_in_world: COM (N, 3) [m] of the final motion on the multi-body model (equal
             to ``com_in_world`` without one); it differs from ``com_in_world`` by the second-stage
-            corrections.
+            corrections. Either may be given as one :class:`DeferredMultibody` for both (a
+            regenerated pattern: the loop reads neither): computed on first access.
         steady_lip_com_in_world: closed-form LIP COM (N, 2) [m] with the steady limit cycle
             (:mod:`gaitregen.lip`) during the steady steps, NaN elsewhere.
         parameters: what the pattern was made from, or None.
@@ -266,6 +267,14 @@ class GaitPattern:
     _interval: tuple = field(init=False, repr=False, compare=False)   # sample()'s cache
 
     def __post_init__(self):
+        deferred = self.multibody_com_in_world
+        if isinstance(deferred, DeferredMultibody):
+            if self.multibody_zmp_in_world is not deferred:
+                raise GaitregenError("GaitPattern: a DeferredMultibody stands for both "
+                                     "multibody_com_in_world and multibody_zmp_in_world")
+            object.__setattr__(self, "_deferred", deferred)
+            object.__delattr__(self, "multibody_com_in_world")   # __getattr__ computes them
+            object.__delattr__(self, "multibody_zmp_in_world")
         time = _frozen_copy(self.time, float)
         count = time.shape[0]
         if time.ndim != 1 or count < 2:
@@ -275,8 +284,9 @@ class GaitPattern:
         if not dt > 0.0 or not np.max(np.abs(np.diff(time) - dt)) <= 1e-9:
             raise GaitregenError("GaitPattern.time must be uniformly spaced and increasing")
         object.__setattr__(self, "time", time)
-        widths = dict(_SAMPLED, multibody_zmp_in_world=2, multibody_com_in_world=3,
-                      steady_lip_com_in_world=2)
+        widths = dict(_SAMPLED, steady_lip_com_in_world=2)
+        if not isinstance(deferred, DeferredMultibody):
+            widths.update(multibody_zmp_in_world=2, multibody_com_in_world=3)
         for name, width in widths.items():
             array = _frozen_copy(getattr(self, name), float)
             if array.shape != (count, width):
@@ -296,6 +306,23 @@ class GaitPattern:
         object.__setattr__(self, "_samples_per_second", float(1.0 / dt))
         object.__setattr__(self, "_last_index", count - 1)
         object.__setattr__(self, "_interval", (-1,))
+
+    def __getattr__(self, name: str):
+        # only for attributes not set: the deferred multi-body fields (__post_init__)
+        deferred = self.__dict__.get("_deferred")
+        if deferred is None or name not in ("multibody_com_in_world", "multibody_zmp_in_world"):
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        com, zmp = deferred.compute()
+        count = self._last_index + 1
+        for field_name, value, width in (("multibody_com_in_world", com, 3),
+                                         ("multibody_zmp_in_world", zmp, 2)):
+            array = _frozen_copy(value, float)
+            if array.shape != (count, width):
+                raise GaitregenError(f"GaitPattern.{field_name} must have shape ({count}, "
+                                     f"{width}), got {array.shape}")
+            object.__setattr__(self, field_name, array)
+        del self.__dict__["_deferred"]
+        return getattr(self, name)
 
     @property
     def dt(self) -> float:
@@ -694,9 +721,29 @@ def _match_multibody_com(model: MultiBodyModel, com_target_xy: np.ndarray, pelvi
     return pelvis, sensitivity
 
 
+class DeferredMultibody:
+    """The multi-body COM and ZMP of a pattern's final motion, computed when first asked
+    (:class:`GaitPattern`): ``compute()`` -> (COM (N, 3), ZMP (N, 2)) [m]."""
+
+    def __init__(self, model: MultiBodyModel, dt: float, pelvis: np.ndarray, l_ankle: np.ndarray,
+                 r_ankle: np.ndarray):
+        self._inputs = (model, dt, pelvis, l_ankle, r_ankle)
+
+    def compute(self) -> tuple[np.ndarray, np.ndarray]:
+        model, dt, pelvis, l_ankle, r_ankle = self._inputs
+        both = getattr(model, "com_and_zmp_in_world", None)
+        if both is not None:
+            com, zmp = both(dt, pelvis, l_ankle, r_ankle)
+        else:
+            com = model.com_in_world(pelvis, l_ankle, r_ankle)
+            zmp = model.zmp_in_world(dt, pelvis, l_ankle, r_ankle)
+        return np.asarray(com, dtype=float), np.asarray(zmp, dtype=float)
+
+
 def _correct_multibody_zmp(model: MultiBodyModel, preview: PreviewController,
                            zmp_reference: np.ndarray, pelvis: np.ndarray, l_ankle: np.ndarray,
-                           r_ankle: np.ndarray, sensitivity: np.ndarray, passes: int):
+                           r_ankle: np.ndarray, sensitivity: np.ndarray, passes: int,
+                           defer_final: bool = False):
     """Stage 3 (Kajita's second preview stage), ``passes`` times.
 
     The ZMP error ``zmp_reference - zmp_multibody`` is fed to the preview controller (from rest);
@@ -704,7 +751,10 @@ def _correct_multibody_zmp(model: MultiBodyModel, preview: PreviewController,
     is added to the pelvis.
 
     Returns:
-        ``(pelvis (N, 3), multibody COM (N, 3), multibody ZMP (N, 2))`` of the final motion.
+        ``(pelvis (N, 3), multibody COM (N, 3), multibody ZMP (N, 2))`` of the final motion;
+        with ``defer_final`` (and ``passes`` >= 1) ``(pelvis, DeferredMultibody)``: the final
+        motion's COM and ZMP are not needed to make it (a regeneration's pattern: one
+        multi-body pass of three saved), the same floats when asked.
     """
     pelvis = pelvis.copy()
     dt = preview.dt
@@ -719,6 +769,9 @@ def _correct_multibody_zmp(model: MultiBodyModel, preview: PreviewController,
     for index in range(passes):
         correction = preview.track(zmp_reference - np.asarray(zmp, dtype=float)).position
         pelvis[:, :2] += correction / sensitivity
+        if defer_final and index == passes - 1:
+            pelvis.setflags(write=False)
+            return pelvis, DeferredMultibody(model, dt, pelvis, l_ankle, r_ankle)
         com, zmp = evaluate(index == passes - 1)
     if com is None:
         com = model.com_in_world(pelvis, l_ankle, r_ankle)

@@ -817,9 +817,11 @@ class Regenerator:
         pelvis[:, 2] = p.pelvis_height
         pelvis, sensitivity = _match_multibody_com(self.multibody, cart.position, pelvis,
                                                    ankles[0], ankles[1])
-        pelvis, mb_com, mb_zmp = _correct_multibody_zmp(
+        # the final motion's multi-body COM and ZMP only when asked (nothing in the loop does)
+        pelvis, *multibody = _correct_multibody_zmp(
             self.multibody, self.preview, zmp_reference, pelvis, ankles[0], ankles[1],
-            sensitivity, self.multibody_passes)
+            sensitivity, self.multibody_passes, defer_final=True)
+        mb_com, mb_zmp = multibody if len(multibody) == 2 else (multibody[0], multibody[0])
         return GaitPattern(
             time=time, com_in_world=com, com_velocity_in_world=com_vel,
             zmp_reference_in_world=zmp_reference, pelvis_in_world=pelvis,

@@ -1,5 +1,6 @@
 """Determinism with regeneration and a push: the same scenario and seed give a
-byte-identical trace and summary.json, wall-clock values aside.
+byte-identical trace and summary.json, wall-clock values aside, and a summary-only run (no
+trace, nothing written) the same summary.
 
 push_stepping cut to 7 s with its push in step 3 (so it is not the last step, where the plan is
 frozen): regenerations that fail and ones that succeed and switch the pattern, ~1.5 s per run.
@@ -9,6 +10,7 @@ The run without regeneration is tests/test_experiments.py::test_same_scenario_sa
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 
 import pytest
@@ -62,3 +64,22 @@ def test_same_pushed_scenario_with_regeneration_same_trace_and_summary(tmp_path)
     assert len(regenerations) == len(statuses)
     assert all(m[key] is None for _, m in regenerations for key in WALL_CLOCK_FIELDS)
     assert all(r[key] is not None for r in summary["regenerations"] for key in WALL_CLOCK_FIELDS)
+
+    # a summary-only run (a sweep's cell) writes nothing and returns the traced run's summary
+    before = sorted(tmp_path.rglob("*"))
+    only = run_experiment(scenario, None)
+    assert sorted(tmp_path.rglob("*")) == before
+    assert _masked(json.dumps(only, indent=2, allow_nan=False) + "\n") == _masked(text_a)
+
+
+@pytest.mark.slow
+def test_summary_only_run_with_the_noise_on_and_a_fall_same_summary(tmp_path):
+    # the noise's draws, the /sensors topic the traced run writes, and a fall (no regeneration,
+    # the second stepping push): none of it may depend on whether a trace is written
+    scenario = load_scenario(EXPERIMENTS / "push_stepping.toml",
+                             ["sensors.noise=true", "controller.regeneration=false"])
+    traced = run_experiment(scenario, tmp_path / "traced")
+    only = run_experiment(scenario, None)
+    assert traced["fell"] and traced["estimate_error"]["samples"] > 0
+    assert _masked(json.dumps(only, indent=2)) == _masked(json.dumps(traced, indent=2))
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["summary.json", "trace.mcap", "traced"]

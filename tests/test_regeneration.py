@@ -64,6 +64,24 @@ def test_new_pattern_starts_where_the_feet_are(planner, regenerator):
     assert new_s.support == old_s.support
 
 
+def test_a_new_patterns_multibody_motion_is_computed_when_asked_the_same_floats(
+        planner, regenerator):
+    # the final multi-body pass is deferred (the loop reads neither field): on first access it
+    # gives what computing it at once gives, the pattern's own pelvis and ankles in
+    _, pattern, multibody, preview = planner
+    position, velocity = _pattern_state(pattern, 5.0)
+    velocity[1] += 0.05
+    new = regenerator.regenerate(5.0, pattern, position, velocity).pattern
+    assert "_deferred" in new.__dict__ and "multibody_zmp_in_world" not in new.__dict__
+    com, zmp = multibody.com_and_zmp_in_world(preview.dt, new.pelvis_in_world,
+                                              new.l_ankle_in_world, new.r_ankle_in_world)
+    assert np.array_equal(new.multibody_zmp_in_world, zmp)
+    assert np.array_equal(new.multibody_com_in_world, com)
+    assert "_deferred" not in new.__dict__ and not new.multibody_com_in_world.flags.writeable
+    with pytest.raises(AttributeError, match="no attribute 'unknown'"):
+        new.unknown
+
+
 def test_push_toward_the_stance_foot_lengthens_the_step_and_keeps_the_feet_apart(
         planner, regenerator):
     scenario, pattern, _, _ = planner

@@ -56,7 +56,8 @@ def run_cell(task: dict) -> dict:
 
     ``task``: ``path`` (the scenario file as given), ``text`` (its text: where the path does not
     hold that text, e.g. on a Ray cluster's other node, it is written to a temporary file),
-    ``overrides``, ``keep`` (directory for the trace and summary, or None: a temporary one).
+    ``overrides``, ``keep`` (directory for the trace and summary, or None: a summary-only run,
+    which writes nothing and encodes no trace; its summary is the traced run's).
     """
     from gaitregen.experiment import run_experiment
     from gaitregen.regeneration import FAULT_KINDS
@@ -73,8 +74,7 @@ def run_cell(task: dict) -> dict:
             path = Path(tmp) / path.name
             path.write_text(task["text"], encoding="utf-8")
         scenario = load_scenario(path, task["overrides"])
-        out = Path(task["keep"]) if task.get("keep") else Path(tmp) / "run"
-        summary = run_experiment(scenario, out)
+        summary = run_experiment(scenario, Path(task["keep"]) if task.get("keep") else None)
     impulse = sum(p.get("impulse") or 0.0 for p in summary["pushes"])
     regenerations = summary["regenerations"]
     return {
