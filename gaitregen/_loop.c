@@ -15,6 +15,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include <mujoco/mujoco.h>
 
@@ -90,6 +91,8 @@ typedef struct {
   int swing_feedback, support_previous, swing_side, landed;
   double swing_blend_time, swing_since, landed_at;
   long ik_unreachable_ticks;
+  double physics_time;   /* [s] wall time inside mj_step (gaitregen bench's unit) */
+  long physics_steps;
   /* the pattern: pat[0] plain, pat[k] blended in over pat[k-1]; capacity grows as needed */
   int chain, capacity;
   Pattern* pat;
@@ -386,7 +389,12 @@ static void tick(Loop* L) {
   out[GR_O_PELVIS_COMMAND_IN_WORLD + 1] = py;
   out[GR_O_PELVIS_COMMAND_IN_WORLD + 2] = pz;
 
+  struct timespec before, after;   /* the physics' own wall time: the bench's ratios */
+  clock_gettime(CLOCK_MONOTONIC, &before);
   for (int i = 0; i < L->substeps; ++i) mj_step(L->m, d);
+  clock_gettime(CLOCK_MONOTONIC, &after);
+  L->physics_time += (double)(after.tv_sec - before.tv_sec) + 1e-9 * (double)(after.tv_nsec - before.tv_nsec);
+  L->physics_steps += L->substeps;
   L->tick_index += 1;
 }
 
@@ -602,6 +610,8 @@ void gr_stats(const Loop* L, double* stats) {
   stats[GR_S_MAX_TRUE_ERR] = L->max_true_err;
   stats[GR_S_IK_UNREACHABLE_TICKS] = (double)L->ik_unreachable_ticks;
   stats[GR_S_N_HELD] = L->n_held;
+  stats[GR_S_PHYSICS_TIME] = L->physics_time;
+  stats[GR_S_PHYSICS_STEPS] = (double)L->physics_steps;
   stats[GR_S_TILT_OFFSET] = L->tilt_offset[0];
   stats[GR_S_TILT_OFFSET + 1] = L->tilt_offset[1];
 }

@@ -100,6 +100,8 @@
 #define GR_S_IK_UNREACHABLE_TICKS 2   /* 1: ticks with an unreachable leg */
 #define GR_S_N_HELD 3   /* 1: sensors held in the last tick */
 #define GR_S_TILT_OFFSET 4   /* 2: [rad] the estimator's tilt-correction offset (x, y), world frame */
-#define GR_S_COUNT 6
+#define GR_S_PHYSICS_TIME 6   /* 1: [s] wall time spent in mj_step by the ticks (machine-dependent) */
+#define GR_S_PHYSICS_STEPS 7   /* 1: mj_step calls by the ticks */
+#define GR_S_COUNT 8
 
 #endif

@@ -165,9 +165,11 @@ def benchmark_solvers(optimizer: StepOptimizer, states: Sequence[RegenerationSta
 
 # ---- states and regenerations from pushed runs ----------------------------------------------
 
-def sample_run_states(min_states: int = MIN_STATES):
-    """(states, snapshots): optimisation inputs from pushed runs, and what a regeneration needs."""
+def sample_run_states(min_states: int = MIN_STATES, method: str | None = None):
+    """(states, snapshots): optimisation inputs from pushed runs, and what a regeneration needs.
+    ``method``: ``regeneration.method`` of the runs (the scenarios' own when None)."""
     states, snapshots = [], []
+    extra = [] if method is None else [f'regeneration.method="{method}"']
 
     def hook(t, pattern, regenerator, estimate):
         if regenerator is None:
@@ -179,7 +181,7 @@ def sample_run_states(min_states: int = MIN_STATES):
             snapshots.append((regenerator, t, pattern, pos, vel))
 
     for name in STATE_SCENARIOS:
-        scenario = load_scenario(EXPERIMENTS / name, ["controller.regeneration=true"])
+        scenario = load_scenario(EXPERIMENTS / name, ["controller.regeneration=true", *extra])
         with tempfile.TemporaryDirectory() as out:
             run_experiment(scenario, Path(out), reference_hook=hook)
     rounds = 0
@@ -187,69 +189,153 @@ def sample_run_states(min_states: int = MIN_STATES):
         rounds += 1
         scenario = load_scenario(EXPERIMENTS / STATE_SCENARIOS[0], [
             "controller.regeneration=true", f"push.0.phase={0.1 + 0.2 * rounds:.2f}",
-            f"push.1.phase={0.1 + 0.2 * rounds:.2f}"])
+            f"push.1.phase={0.1 + 0.2 * rounds:.2f}", *extra])
         with tempfile.TemporaryDirectory() as out:
             run_experiment(scenario, Path(out), reference_hook=hook)
     return states, snapshots
 
 
-def bench_regeneration(snapshots, count: int = REGENERATION_SAMPLES) -> dict:
+PROBE_EVERY = 20   # regenerations timed between two bare-physics probes
+
+
+def bench_regeneration(snapshots, count: int = REGENERATION_SAMPLES, probe=None) -> dict:
+    """Whole regenerations from ``count`` of the ``snapshots`` (spread over them), and the
+    method's plan inside each (``method.plan``: what a method costs apart from the pattern
+    build): medians and 99th percentiles [ms]. With ``probe`` (() -> [ms] of one bare physics
+    step now, :func:`physics_probe`), called before every :data:`PROBE_EVERY` regenerations, the
+    same in physics steps, each timing divided by its block's probe (the machine's speed drifts
+    on a shared machine; the ratio holds)."""
     picks = np.linspace(0, len(snapshots) - 1, min(count, len(snapshots))).astype(int)
-    times, built = [], []
-    for i in picks:
+    times, built, plans, units, plan_units, probes = [], [], [], [], [], []
+    for n, i in enumerate(picks):
+        if probe is not None and n % PROBE_EVERY == 0:
+            probes.append(probe())
         regenerator, t, pattern, pos, vel = snapshots[i]
         regenerator.last_time = -math.inf
-        started = time.perf_counter()
-        outcome = regenerator.regenerate(t, pattern, pos, vel)
-        times.append((time.perf_counter() - started) * 1e3)
+        method = regenerator.method
+        plan = type(method).plan
+
+        def timed(state, context, plan=plan, method=method):
+            started = time.perf_counter()
+            try:
+                return plan(method, state, context)
+            finally:
+                plans.append((time.perf_counter() - started) * 1e3)
+        method.plan = timed   # this instance only, for this call
+        try:
+            started = time.perf_counter()
+            outcome = regenerator.regenerate(t, pattern, pos, vel)
+            times.append((time.perf_counter() - started) * 1e3)
+        finally:
+            del method.plan
         built.append(outcome is not None and outcome.pattern is not None)
+        if probes:
+            units.append(probes[-1])
+            plan_units += [probes[-1]] * (len(plans) - len(plan_units))
     times, built = np.array(times), np.array(built, dtype=bool)
     # all regenerations (a failed solve builds no pattern and is quick), and those that built one
-    return {"samples": len(picks), "succeeded": int(built.sum()),
-            "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
-            "built_median_ms": float(np.median(times[built])) if built.any() else None}
+    result = {"method": snapshots[0][0].method.name if snapshots else None,
+              "samples": len(picks), "succeeded": int(built.sum()),
+              "median_ms": float(np.median(times)), "p99_ms": float(np.percentile(times, 99)),
+              "built_median_ms": float(np.median(times[built])) if built.any() else None,
+              "plan_median_ms": float(np.median(plans)) if plans else None,
+              "plan_p99_ms": float(np.percentile(plans, 99)) if plans else None}
+    if probes:
+        steps = times / np.array(units)
+        plan_steps = np.array(plans) / np.array(plan_units)
+        result.update(
+            physics_step_ms=float(np.median(probes)), physics_probes=len(probes),
+            median_steps=float(np.median(steps)), p99_steps=float(np.percentile(steps, 99)),
+            built_median_steps=float(np.median(steps[built])) if built.any() else None,
+            plan_median_steps=float(np.median(plan_steps)) if plans else None,
+            plan_p99_steps=float(np.percentile(plan_steps, 99)) if plans else None)
+    return result
+
+
+PROBE_DURATION = 4.0   # [s] simulated by each probe run of physics_probe (its first steps)
+PHYSICS_PROBES = 5     # probes of physics_step_ms; the median is reported
+
+
+def timed_run(scenario, out_dir: Path | None, progress=None) -> dict:
+    """The scenario's whole run (``run_experiment``'s work; ``out_dir`` None: summary-only)
+    timed: ``wall`` [s], ``setup`` [s] (to the first tick, with ``progress``), ``physics``
+    [s] the wall time its ticks spent in ``mj_step`` (the compiled loop's timer: the bare
+    physics of this very run, contacts and all) over ``steps`` of them, and ``summary``."""
+    from gaitregen.experiment import Experiment
+
+    ticking = []
+
+    def first_tick(*_):
+        if not ticking:
+            ticking.append(time.perf_counter())
+    started = time.perf_counter()
+    run = Experiment(scenario, out_dir, progress=first_tick if progress is None else progress)
+    try:
+        run.simulate()
+    finally:
+        summary = run.finish()
+    wall = time.perf_counter() - started
+    physics, steps = run.ticks.physics_time
+    return {"summary": summary, "wall": wall, "setup": (ticking[0] - started) if ticking
+            else math.nan, "physics": physics, "steps": steps}
+
+
+def physics_probe(name: str = "push_stepping"):
+    """() -> [ms] the mean wall time of one physics step (``mj_step``) inside a summary-only
+    run of the scenario cut to :data:`PROBE_DURATION`, on this machine now: the unit of the
+    bench's ratios (the robot stepping, its contacts as in the runs timed)."""
+    scenario = load_scenario(EXPERIMENTS / f"{name}.toml", [f"duration={PROBE_DURATION}", "push=[]"])
+
+    def probe() -> float:
+        run = timed_run(scenario, None)
+        return run["physics"] / run["steps"] * 1e3
+    return probe
+
+
+def physics_step_ms(name: str = "push_stepping") -> float:
+    """[ms] median of :data:`PHYSICS_PROBES` :func:`physics_probe` s."""
+    probe = physics_probe(name)
+    return float(np.median([probe() for _ in range(PHYSICS_PROBES)]))
 
 
 def bench_closed_loop(name: str = "push_stepping", repeats: int = CLOSED_LOOP_REPEATS) -> dict:
-    """The scenario's whole run (``run_experiment``: set-up, loop, trace) and the bare physics
-    for the same simulated time, ``repeats`` times in turn; medians of the walls and of the
-    per-repeat ratios (this shared machine drifts by tens of percent between runs)."""
+    """The scenario's whole run (``run_experiment``: set-up, loop, trace) and the same run
+    summary-only (no trace: a sweep's cell), ``repeats`` times in turn, each against the bare
+    physics of that very run (:func:`timed_run`'s ``physics``: its ticks' time in ``mj_step``);
+    medians of the walls and of the per-run ratios (this shared machine drifts by tens of
+    percent between runs). ``bare_physics_realtime_factor``: ``mj_step`` of the robot standing
+    with constant controls (it falls) for the same simulated time, for comparison."""
     scenario = load_scenario(EXPERIMENTS / f"{name}.toml")
     robot = Robot.load(config=scenario.robot)
-    m = robot.mj_model
-    runs = []
+    traced, summary_only, bare = [], [], []
     for _ in range(repeats):
         with tempfile.TemporaryDirectory() as out:
-            ticking = []   # the first progress call comes after the first tick: set-up is done
+            traced.append(timed_run(scenario, Path(out)))
+        summary_only.append(timed_run(scenario, None))
+        bare.append(_physics_wall(robot, traced[-1]["summary"]["sim_time"], scenario.sim.timestep))
+    summary = traced[-1]["summary"]
+    sim_time = summary["sim_time"]
 
-            def progress(*_, ticking=ticking):
-                ticking.append(time.perf_counter())
-            run_start = time.perf_counter()
-            summary = run_experiment(scenario, Path(out), progress=progress)
-            loop_wall = time.perf_counter() - run_start
-        sim_time = summary["sim_time"]
-        m.opt.timestep = scenario.sim.timestep
-        d = mujoco.MjData(m)
-        d.qpos[:] = robot.standing_qpos()
-        robot.set_joint_positions(d, d.qpos[robot.link_qpos_adr])
-        steps = round(sim_time / m.opt.timestep)
-        started = time.perf_counter()
-        for _ in range(steps):
-            mujoco.mj_step(m, d)
-        physics_wall = time.perf_counter() - started
-        runs.append((loop_wall, physics_wall, ticking[0] - run_start))
-    loop_wall = float(np.median([run[0] for run in runs]))
-    physics_wall = float(np.median([run[1] for run in runs]))
-    return {"scenario": name, "sim_time": sim_time, "wall_time": loop_wall,
-            "realtime_factor": sim_time / loop_wall,
-            "physics_only_realtime_factor": sim_time / physics_wall,
-            "overhead_ratio": float(np.median([run[0] / run[1] for run in runs])),
-            "setup_time": float(np.median([run[2] for run in runs])),
-            "ticks_only_overhead_ratio": float(np.median([(run[0] - run[2]) / run[1]
-                                                          for run in runs])),
+    def median(runs, key):
+        return float(np.median([run[key] for run in runs]))
+
+    def ratio(runs, of="wall"):
+        return float(np.median([run[of] / run["physics"] for run in runs]))
+    return {"scenario": name, "sim_time": sim_time, "wall_time": median(traced, "wall"),
+            "realtime_factor": sim_time / median(traced, "wall"),
+            "physics_realtime_factor": sim_time / median(traced, "physics"),
+            "overhead_ratio": ratio(traced),
+            "summary_only_overhead_ratio": ratio(summary_only),
+            "summary_only_realtime_factor": sim_time / median(summary_only, "wall"),
+            "setup_time": median(traced, "setup"),
+            "ticks_only_overhead_ratio": float(np.median(
+                [(run["wall"] - run["setup"]) / run["physics"] for run in traced])),
+            "physics_step_ms": median(traced, "physics") / traced[-1]["steps"] * 1e3,
+            "bare_physics_realtime_factor": sim_time / float(np.median(bare)),
             "repeats": repeats, "loop": summary.get("loop"), "fell": summary["fell"],
-            "wall_times": [round(run[0], 4) for run in runs],
-            "physics_wall_times": [round(run[1], 4) for run in runs]}
+            "wall_times": [round(run["wall"], 4) for run in traced],
+            "summary_only_wall_times": [round(run["wall"], 4) for run in summary_only],
+            "physics_wall_times": [round(run["physics"], 4) for run in traced]}
 
 
 # --- actuators: the motor model's cost against the servo model's ---------------------------
@@ -437,6 +523,10 @@ def bench_startup(name: str = "com_feedback", repeats: int = STARTUP_REPEATS) ->
 
 def run_bench(parts=("solver", "regeneration", "closed_loop"), progress=None) -> dict:
     result = {}
+    if progress:
+        progress("bare physics step")
+    result["physics"] = {"step_ms": physics_step_ms(), "scenario": "push_stepping",
+                         "probe_duration": PROBE_DURATION, "probes": PHYSICS_PROBES}
     if "solver" in parts or "regeneration" in parts:
         if progress:
             progress("sampling states from pushed runs")
@@ -446,10 +536,17 @@ def run_bench(parts=("solver", "regeneration", "closed_loop"), progress=None) ->
                 progress(f"solving {len(states)} states with both solvers")
             optimizer = snapshots[0][0].optimizer
             result["solver"] = benchmark_solvers(optimizer, states)
+            result["solver"]["fast"]["median_steps"] = (result["solver"]["fast"]["median_ms"]
+                                                        / result["physics"]["step_ms"])
         if "regeneration" in parts:
             if progress:
                 progress("timing whole regenerations")
-            result["regeneration"] = bench_regeneration(snapshots)
+            probe = physics_probe()   # the machine's speed next to each block of timings
+            result["regeneration"] = bench_regeneration(snapshots, probe=probe)
+            if progress:
+                progress("timing whole regenerations of kryczka2015_sole")
+            _, sole = sample_run_states(min_states=0, method="kryczka2015_sole")
+            result["regeneration_sole"] = bench_regeneration(sole, probe=probe)
     if "closed_loop" in parts:
         if progress:
             progress("closed loop vs bare physics")
@@ -477,6 +574,21 @@ def run_bench(parts=("solver", "regeneration", "closed_loop"), progress=None) ->
     return result
 
 
+def _format_regeneration(r: dict) -> str:
+    def both(key, digits=2):
+        ms = r.get(f"{key}_ms")
+        if ms is None:
+            return "-"
+        steps = r.get(f"{key}_steps")
+        return f"{ms:.{digits}f} ms" + (f" ({steps:.0f} physics steps)" if steps else "")
+    return (f"regeneration {r.get('method') or ''} ({r['samples']} samples): median "
+            f"{both('median')}, p99 {both('p99')}"
+            + (f"; the {r['succeeded']} that built a pattern: median {both('built_median')}"
+               if r.get("built_median_ms") else "")
+            + (f"; the method's plan: median {both('plan_median', 3)}, p99 {both('plan_p99', 3)}"
+               if r.get("plan_median_ms") is not None else ""))
+
+
 def format_table(result: dict) -> str:
     lines = []
     s = result.get("solver")
@@ -491,19 +603,24 @@ def format_table(result: dict) -> str:
             (f"  speedup (median) {s['speedup_median']:.1f}x, max relative cost gap "
              f"{s['max_rel_cost_gap']:.2e}"),
         ]
-    r = result.get("regeneration")
-    if r:
-        lines.append(f"regeneration ({r['samples']} samples): median {r['median_ms']:.2f} ms, "
-                     f"p99 {r['p99_ms']:.2f} ms"
-                     + (f"; the {r['succeeded']} that built a pattern: median "
-                        f"{r['built_median_ms']:.2f} ms" if r.get("built_median_ms") else ""))
+    p = result.get("physics")
+    if p:
+        lines.append(f"physics step (mj_step inside {p['scenario']}'s loop, median of "
+                     f"{p['probes']} runs of {p['probe_duration']:g} s): {1e3 * p['step_ms']:.1f} "
+                     f"us: the unit of the 'physics steps' and ratios below")
+    for key in ("regeneration", "regeneration_sole"):
+        r = result.get(key)
+        if r:
+            lines.append(_format_regeneration(r))
     c = result.get("closed_loop")
     if c:
         lines.append(f"closed loop {c['scenario']} ({c['sim_time']:.1f} s simulated, {c['loop']} "
                      f"ticks, median of {c['repeats']}): "
-                     f"{c['realtime_factor']:.1f}x real time; physics alone "
-                     f"{c['physics_only_realtime_factor']:.1f}x; overhead ratio "
+                     f"{c['realtime_factor']:.1f}x real time; its physics alone "
+                     f"{c['physics_realtime_factor']:.1f}x; overhead ratio "
                      f"{c['overhead_ratio']:.2f}"
+                     + (f", summary-only {c['summary_only_overhead_ratio']:.2f}"
+                        if "summary_only_overhead_ratio" in c else "")
                      + (f" (set-up {c['setup_time']:.2f} s; after it {c['ticks_only_overhead_ratio']:.2f})"
                         if "setup_time" in c else ""))
     a = result.get("actuators")
@@ -554,8 +671,9 @@ SWEEP_SETS = ("duration=14",              # [s] a 14 s scenario
 
 def bench_sweep(forces=SWEEP_FORCES) -> dict:
     """The same cells (push_stepping, 14 s, one push at each of ``forces``) three ways: one
-    after another with ``run_experiment`` in this (warm) process; ``gaitregen sweep`` with 1
-    worker; with 2. ``overhead`` = sweep wall per cell (1 worker, after the workers are up) /
+    after another with ``run_experiment`` in this (warm) process, summary-only as a sweep's
+    cells are; ``gaitregen sweep`` with 1 worker; with 2. ``cell_physics_ratio``: a cell's wall
+    in its worker over the bare physics of its 14 s. ``overhead`` = sweep wall per cell (1 worker, after the workers are up) /
     the warm run's wall per cell - 1 (target: <= 0.10); ``scaling`` = 1-worker wall / 2-worker
     wall (target: >= 1.7 on 2 cores). Worker start-up (spawn, import, model) is reported apart:
     it is paid once per sweep, not per cell."""
@@ -564,14 +682,12 @@ def bench_sweep(forces=SWEEP_FORCES) -> dict:
     name = EXPERIMENTS / "push_stepping.toml"
     grid = f"push.0.force={','.join(str(f) for f in forces)}"
     warm, warm_cpu = [], []
-    with tempfile.TemporaryDirectory() as out:
-        run_experiment(load_scenario(name, list(SWEEP_SETS)), Path(out) / "warm-up")
-        for i, force in enumerate(forces):
-            started, cpu_started = time.perf_counter(), time.process_time()
-            run_experiment(load_scenario(name, [*SWEEP_SETS, f"push.0.force={force}"]),
-                           Path(out) / str(i))
-            warm.append(time.perf_counter() - started)
-            warm_cpu.append(time.process_time() - cpu_started)
+    run_experiment(load_scenario(name, list(SWEEP_SETS)), None)   # warm-up
+    for force in forces:   # summary-only, as a sweep's cells
+        started, cpu_started = time.perf_counter(), time.process_time()
+        run_experiment(load_scenario(name, [*SWEEP_SETS, f"push.0.force={force}"]), None)
+        warm.append(time.perf_counter() - started)
+        warm_cpu.append(time.process_time() - cpu_started)
     sweeps, in_worker = {}, {}   # in_worker: the cells' own wall (load + run) in the worker
     for jobs in (1, 2):
         with tempfile.TemporaryDirectory() as out:
@@ -584,11 +700,19 @@ def bench_sweep(forces=SWEEP_FORCES) -> dict:
             in_worker[jobs] = float(np.mean(table.column("wall_time").to_pylist()))
     per_cell = sweeps[1].run_time / len(forces)
     warm_per_cell = float(np.mean(warm))
+    scenario = load_scenario(name, list(SWEEP_SETS))
+    physics = float(np.median([_physics_wall(Robot.load(config=scenario.robot), scenario.duration,
+                                             scenario.sim.timestep) for _ in range(3)]))
     return {"scenario": "push_stepping", "sim_time": 14.0, "cells": len(forces),
             "warm_run_wall_per_cell": round(warm_per_cell, 4),
             "sweep_wall_per_cell_1_job": round(per_cell, 4),
             "overhead": round(per_cell / warm_per_cell - 1.0, 4),
             "cell_wall_in_worker_1_job": round(in_worker[1], 4),
+            # a cell in its worker (load and run, summary-only) against the bare physics of the
+            # same simulated time (all these cells survive the 14 s)
+            "physics_wall_per_cell": round(physics, 4),
+            "cell_physics_ratio": round(in_worker[1] / physics, 4),
+            "sweep_cell_physics_ratio": round(per_cell / physics, 4),
             # CPU time per cell, worker vs warm process: the same comparison, less load-bound
             "cpu_overhead": round(float(np.mean(sweeps[1].cpu_times) / np.mean(warm_cpu)) - 1.0,
                                   4),
@@ -603,7 +727,9 @@ def bench_sweep(forces=SWEEP_FORCES) -> dict:
 
 def format_sweep(s: dict) -> str:
     return (f"sweep ({s['cells']} cells of {s['scenario']}, {s['sim_time']:g} s simulated): "
-            f"{s['sweep_wall_per_cell_1_job']:.3f} s per cell in 1 worker vs "
+            + (f"a cell in its worker {s['cell_physics_ratio']:.2f}x the bare physics "
+               f"({s['physics_wall_per_cell']:.3f} s); " if "cell_physics_ratio" in s else "")
+            + f"{s['sweep_wall_per_cell_1_job']:.3f} s per cell in 1 worker vs "
             f"{s['warm_run_wall_per_cell']:.3f} s warm in-process, overhead "
             f"{100 * s['overhead']:+.1f} % (of which outside the cell's own load and run "
             f"{100 * s['dispatch_overhead']:+.1f} %; CPU time per cell {100 * s['cpu_overhead']:+.1f} %)"

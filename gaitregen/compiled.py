@@ -45,6 +45,7 @@ from __future__ import annotations
 import ctypes
 import itertools
 import logging
+import math
 import subprocess
 
 import mujoco
@@ -134,6 +135,8 @@ class PythonTicks:
 
     # the COM-error maxima of the last tick are the caller's to take (CompiledTicks: C's)
     last_tick_tracked = False
+    # the physics' own wall time is timed by the compiled ticks only
+    physics_time = (math.nan, 0)
 
     @property
     def ik_unreachable_ticks(self) -> int:
@@ -382,6 +385,13 @@ class CompiledTicks:
     @property
     def ik_unreachable_ticks(self) -> int:
         return int(self._read_stats()[STATS.at("ik_unreachable_ticks")])
+
+    @property
+    def physics_time(self) -> tuple[float, int]:
+        """([s] wall time the ticks spent in ``mj_step``, the number of those steps): the bare
+        physics of this very run, the unit of ``gaitregen bench``'s ratios."""
+        stats = self._read_stats()
+        return float(stats[STATS.at("physics_time")]), int(stats[STATS.at("physics_steps")])
 
     @property
     def tilt_offset(self) -> tuple[float, float]:

@@ -181,6 +181,8 @@ STATS = Layout("GR_S", (
     ("ik_unreachable_ticks", 1, "ticks with an unreachable leg"),
     ("n_held", 1, "sensors held in the last tick"),
     ("tilt_offset", 2, "[rad] the estimator's tilt-correction offset (x, y), world frame"),
+    ("physics_time", 1, "[s] wall time spent in mj_step by the ticks (machine-dependent)"),
+    ("physics_steps", 1, "mj_step calls by the ticks"),
 ))
 
 LAYOUTS = (ROW, INTS, DOUBLES, OUT, STATS)

@@ -268,13 +268,31 @@ def test_bench_table_shows_every_part():
                    "fast": {"name": "sqp", "median_ms": 0.03, "p99_ms": 0.4},
                    "speedup_median": 85.0, "max_rel_cost_gap": 1e-12, "fast_failures": 3,
                    "reference_failures": 3},
-        "regeneration": {"samples": 200, "median_ms": 25.0, "p99_ms": 28.0, "succeeded": 150,
-                         "built_median_ms": 26.0},
+        "physics": {"step_ms": 0.04, "scenario": "push_stepping", "probe_duration": 4.0,
+                    "probes": 5},
+        "regeneration": {"method": "kryczka2015", "samples": 200, "median_ms": 25.0,
+                         "p99_ms": 28.0, "succeeded": 150, "built_median_ms": 26.0,
+                         "plan_median_ms": 0.5, "plan_p99_ms": 1.0, "median_steps": 625.0,
+                         "p99_steps": 700.0, "built_median_steps": 650.0,
+                         "plan_median_steps": 12.5, "plan_p99_steps": 25.0},
+        "regeneration_sole": {"method": "kryczka2015_sole", "samples": 100, "median_ms": 3.0,
+                              "p99_ms": 4.0, "succeeded": 100, "built_median_ms": 3.0,
+                              "plan_median_ms": 1.25, "plan_p99_ms": 2.0},
         "closed_loop": {"scenario": "push_stepping", "sim_time": 14.9, "realtime_factor": 6.7,
-                        "physics_only_realtime_factor": 43.0, "overhead_ratio": 6.5,
-                        "loop": "compiled", "repeats": 3}})
+                        "physics_realtime_factor": 43.0, "overhead_ratio": 6.5,
+                        "summary_only_overhead_ratio": 1.25, "loop": "compiled", "repeats": 3},
+        "sweep": {"cells": 6, "scenario": "push_stepping", "sim_time": 14.0,
+                  "cell_physics_ratio": 1.3, "physics_wall_per_cell": 0.5,
+                  "sweep_wall_per_cell_1_job": 0.7, "warm_run_wall_per_cell": 0.69,
+                  "overhead": 0.01, "dispatch_overhead": 0.001, "cpu_overhead": 0.01,
+                  "scaling_2_jobs": 1.9, "cpus": 2, "worker_startup_1_job": 0.5}})
     for needle in ("2000 states", "median 2.500 ms", "median 0.0300 ms", "85.0x",
-                   "regeneration (200 samples): median 25.00 ms",
-                   "the 150 that built a pattern: median 26.00 ms", "6.7x real time",
-                   "overhead ratio 6.50", "compiled ticks, median of 3"):
+                   "40.0 us: the unit", "regeneration kryczka2015 (200 samples): median "
+                   "25.00 ms (625 physics steps)",
+                   "the 150 that built a pattern: median 26.00 ms (650 physics steps)",
+                   "the method's plan: median 0.500 ms (12 physics steps)",
+                   "regeneration kryczka2015_sole (100 samples): median 3.00 ms",
+                   "plan: median 1.250 ms, p99 2.000 ms", "6.7x real time",
+                   "overhead ratio 6.50, summary-only 1.25", "compiled ticks, median of 3",
+                   "a cell in its worker 1.30x the bare physics"):
         assert needle in text, needle

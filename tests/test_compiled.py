@@ -139,6 +139,9 @@ def test_advance_stops_at_a_push_and_at_a_foot_contact_change(robot, patterns):
     assert ticks.events & EVENT_CONTACT
     assert min(ticks.state.foot_force) < compiled.LIFTOFF_FORCE
     assert lift_off - 0.2 < loop.d.time < lift_off + 0.2, (ran, loop.d.time, lift_off)
+    # the physics' own wall time (gaitregen bench's unit): every mj_step of these ticks counted
+    seconds, steps = ticks.physics_time
+    assert steps == (25 + ran) * loop.timing.substeps and 0.0 < seconds < 60.0
 
 
 @pytest.mark.slow

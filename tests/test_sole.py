@@ -474,3 +474,65 @@ def test_sole_waits_for_a_late_touchdown(tmp_path, policy):
         assert summary["fell"] is False, (summary["fall_time"], summary["fall_reason"])
     else:
         assert first < touchdown - 0.01, (first, touchdown)
+
+
+# ---- the grid of times: the refined rows evaluated alone give the one-batch plans -------------
+
+def _one_batch_plan(method, state, context, grid_times, fine_times):
+    """The relaxed plan's choice with the coarse and refined rows evaluated as one batch."""
+    times = np.vstack([grid_times, fine_times])
+    cost, extra = method._evaluate(times, state, context)
+    cost = method._admissible(cost, times, context)
+    i = int(np.argmin(cost))
+    return tuple(times[i]), float(cost[i]), tuple(float(e[i]) for e in extra)
+
+
+@pytest.mark.slow
+def test_sole_plans_on_recorded_states_are_the_one_batch_plans():
+    # states of the pushed runs of push_stepping and push_walking (the sagittal part on there)
+    # at reference ticks where a regeneration could start, re-planned by the method: the same
+    # times, cost and embedded variables, to the bit, as evaluating the coarse and the refined
+    # grid together (the rows are independent)
+    from gaitregen.bench import sample_run_states
+    from gaitregen.methods import kryczka2015_sole as sole
+
+    asked = []
+    original = sole.Kryczka2015Sole.relaxed_plan
+
+    def recording(self, state, context, around=None):
+        plan = original(self, state, context, around)
+        asked.append((self, state, context, around, plan))
+        return plan
+    _, snapshots = sample_run_states(min_states=0, method="kryczka2015_sole")
+    sole.Kryczka2015Sole.relaxed_plan = recording
+    try:
+        for i in np.linspace(0, len(snapshots) - 5, 60).astype(int):
+            for j in (i, i + 4):   # the second, 40 ms on, mostly continues the first's plan
+                regenerator, t, pattern, position, velocity = snapshots[j]
+                regenerator.last_time = -math.inf
+                regenerator.regenerate(t, pattern, position, velocity)
+    finally:
+        sole.Kryczka2015Sole.relaxed_plan = original
+    assert len(asked) >= 60, len(asked)
+    assert any(around is not None for _, _, _, around, _ in asked)
+    grids = []
+    real_product = sole._product
+
+    def keeping(axes):
+        rows = real_product(axes)
+        grids.append(rows)
+        return rows
+    sole._product = keeping
+    try:
+        for method, state, context, around, plan in asked:
+            grids.clear()
+            again = method.relaxed_plan(state, context, around=around)
+            assert again.T == plan.T and again.cost == plan.cost
+            times, cost, extra = _one_batch_plan(method, state, context, *grids)
+            assert times == plan.T and cost == plan.cost
+            p_y, f1, f2, p_x, step_length, _ = extra
+            offset = context.lip_offset
+            assert plan.footsteps_y == (f1 + offset[0], f2 + offset[1])
+            assert plan.cop_offset == (p_x, p_y) and plan.step_length == step_length
+    finally:
+        sole._product = real_product
