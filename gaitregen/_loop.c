@@ -36,6 +36,7 @@ enum {
   EVENT_ESTIMATE = 16,    /* the last tick's estimate was non-finite, or finite again */
   EVENT_CONTACT = 32,     /* a foot's force crossed the step detector's threshold */
   EVENT_FATAL = 64,       /* MuJoCo raised a fatal error (gr_error has its message) */
+  EVENT_REFERENCE = 128,  /* a reference tick the Python loop must see (gr_set_wake) */
 };
 
 typedef struct {
@@ -100,6 +101,11 @@ typedef struct {
   double liftoff_force, touchdown_force;
   int in_contact[2], track_max, nan_active;
   double max_err, max_true_err;
+  /* the reference ticks' checks (gr_set_run_checks, gr_set_wake; experiment.py) */
+  int ref_every, torso_body, floor_geom, sole_geom[2], skip_reference;
+  double fall_pelvis_min, fall_min_cos_tilt, wake_threshold, wake_omega;
+  double estimate_error[4];      /* sum of squares and maximum: position [m], velocity [m/s] */
+  long estimate_samples;
   /* realism (simulation.py ClosedLoop: sensor noise rows, command delay, tick index) */
   int noise_on, noise_width;
   const double* noise_rows;      /* gr_set_noise: rows of ticks noise_first .. + noise_count - 1 */
@@ -596,6 +602,83 @@ int gr_set_pattern(Loop* L, int level, const double* columns, const signed char*
 
 /* what the Python loop changes between calls: contact states of the step detector, whether the
  * maxima are tracked (not after a fall), whether a non-finite estimate run is open */
+/* The run's reference-tick checks (experiment.py): ticks per reference period, the fall
+ * detector's bodies, geoms and limits (contacts.py FallDetector). */
+void gr_set_run_checks(Loop* L, int ref_every, int torso_body, int floor_geom, int left_sole,
+                       int right_sole, double pelvis_min_height, double min_cos_tilt) {
+  L->ref_every = ref_every > 0 ? ref_every : 1;   /* 0 (never set): no reference checks */
+  L->torso_body = torso_body;
+  L->floor_geom = floor_geom;
+  L->sole_geom[0] = left_sole;
+  L->sole_geom[1] = right_sole;
+  L->fall_pelvis_min = pelvis_min_height;
+  L->fall_min_cos_tilt = min_cos_tilt;
+}
+
+/* skip_reference 1: gr_advance runs through the reference ticks that need no Python (no fall
+ * candidate, COM-error measure below threshold: regeneration.py Regenerator.due's measures are
+ * at most max(|e|, |(e_x + ev_x / omega, e_y)|)); 0: the caller stops at each itself.
+ * threshold [m] (inf: no regeneration), omega [1/s] the LIP's sqrt(g / z). */
+void gr_set_wake(Loop* L, int skip_reference, double threshold, double omega) {
+  L->skip_reference = skip_reference;
+  L->wake_threshold = threshold;
+  L->wake_omega = omega;
+}
+
+/* Mirrors contacts.py FallDetector.check: 1 if fallen (pelvis low, torso tilted, a non-sole
+ * geom on the floor) */
+static int fall_candidate(const Loop* L) {
+  const mjData* d = L->d;
+  if (d->xpos[3 * L->pelvis_body + 2] < L->fall_pelvis_min) return 1;
+  if (d->xmat[9 * L->torso_body + 8] < L->fall_min_cos_tilt) return 1;
+  for (int i = 0; i < d->ncon; ++i) {
+    int g1 = d->contact[i].geom[0], g2 = d->contact[i].geom[1];
+    if (g1 == L->floor_geom || g2 == L->floor_geom) {
+      int other = g1 == L->floor_geom ? g2 : g1;
+      if (other != L->sole_geom[0] && other != L->sole_geom[1]) return 1;
+    }
+  }
+  return 0;
+}
+
+/* Mirrors experiment.py Experiment._estimate_error: the estimate against the true COM at a
+ * reference tick before a fall (velocity: MuJoCo's COM velocity; position: the true COM moved
+ * into the pattern's world by the measured ZMP); ticks with no foot loaded left out */
+static void estimate_error(Loop* L) {
+  const double* out = L->out;
+  if (!out[GR_O_ZMP_VALID]) return;
+  mjData* d = L->d;
+  mj_subtreeVel(L->m, d);
+  const double* com = d->subtree_com + 3 * L->pelvis_body;
+  const double* v = d->subtree_linvel + 3 * L->pelvis_body;
+  const double* zm = out + GR_O_ZMP_MEASURED_IN_WORLD;
+  const double* zs = out + GR_O_ZMP_IN_SIM;
+  double position = hypot(out[GR_O_POSITION] - (com[0] + (zm[0] - zs[0])),
+                          out[GR_O_POSITION + 1] - (com[1] + (zm[1] - zs[1])));
+  double velocity = hypot(out[GR_O_VELOCITY] - v[0], out[GR_O_VELOCITY + 1] - v[1]);
+  if (!isfinite(position + velocity)) return;   /* the estimator_nan fault counts those */
+  L->estimate_error[0] += position * position;
+  if (position > L->estimate_error[1]) L->estimate_error[1] = position;
+  L->estimate_error[2] += velocity * velocity;
+  if (velocity > L->estimate_error[3]) L->estimate_error[3] = velocity;
+  L->estimate_samples += 1;
+}
+
+/* Whether the Python loop must see this reference tick (gr_set_wake) */
+static int reference_wake(const Loop* L) {
+  if (!L->track_max) return 0;   /* after a fall: nothing to check */
+  if (fall_candidate(L)) return 1;
+  if (isfinite(L->wake_threshold)) {
+    const double* out = L->out;
+    double ex = out[GR_O_COM_ERROR], ey = out[GR_O_COM_ERROR + 1];
+    double evx = out[GR_O_VELOCITY] - out[GR_O_REFERENCE + GR_ROW_COM_VELOCITY_IN_WORLD];
+    double dcm = ex + evx / L->wake_omega;
+    double measure = fmax(hypot(ex, ey), hypot(dcm, ey));
+    if (!(measure <= L->wake_threshold * (1.0 - 1e-6))) return 1;   /* NaN wakes too */
+  }
+  return 0;
+}
+
 void gr_set_checks(Loop* L, int left_in_contact, int right_in_contact, int track_max,
                    int nan_active) {
   L->in_contact[0] = left_in_contact;
@@ -611,6 +694,8 @@ void gr_stats(const Loop* L, double* stats) {
   stats[GR_S_IK_UNREACHABLE_TICKS] = (double)L->ik_unreachable_ticks;
   stats[GR_S_N_HELD] = L->n_held;
   stats[GR_S_PHYSICS_TIME] = L->physics_time;
+  for (int i = 0; i < 4; ++i) stats[GR_S_ESTIMATE_ERROR + i] = L->estimate_error[i];
+  stats[GR_S_ESTIMATE_SAMPLES] = (double)L->estimate_samples;
   stats[GR_S_PHYSICS_STEPS] = (double)L->physics_steps;
   stats[GR_S_TILT_OFFSET] = L->tilt_offset[0];
   stats[GR_S_TILT_OFFSET + 1] = L->tilt_offset[1];
@@ -693,6 +778,11 @@ int gr_advance(Loop* L, int count, double next_push, int* ran) {
     for (int s = 0; s < 2; ++s) {
       double f = out[GR_O_FOOT_FORCE + s];
       if (L->in_contact[s] ? f < L->liftoff_force : f > L->touchdown_force) events |= EVENT_CONTACT;
+    }
+    if (L->ref_every > 0 && (L->tick_index - 1) % L->ref_every == 0) {   /* experiment.py's
+                                                                             reference tick */
+      if (L->track_max) estimate_error(L);
+      if (L->skip_reference && reference_wake(L)) events |= EVENT_REFERENCE;
     }
     if (events) break;
   }

@@ -673,7 +673,7 @@ def bench_sweep(forces=SWEEP_FORCES) -> dict:
     """The same cells (push_stepping, 14 s, one push at each of ``forces``) three ways: one
     after another with ``run_experiment`` in this (warm) process, summary-only as a sweep's
     cells are; ``gaitregen sweep`` with 1 worker; with 2. ``cell_physics_ratio``: a cell's wall
-    in its worker over the bare physics of its 14 s. ``overhead`` = sweep wall per cell (1 worker, after the workers are up) /
+    in its worker over its physics (the time its ticks spent in ``mj_step``). ``overhead`` = sweep wall per cell (1 worker, after the workers are up) /
     the warm run's wall per cell - 1 (target: <= 0.10); ``scaling`` = 1-worker wall / 2-worker
     wall (target: >= 1.7 on 2 cores). Worker start-up (spawn, import, model) is reported apart:
     it is paid once per sweep, not per cell."""
@@ -700,16 +700,14 @@ def bench_sweep(forces=SWEEP_FORCES) -> dict:
             in_worker[jobs] = float(np.mean(table.column("wall_time").to_pylist()))
     per_cell = sweeps[1].run_time / len(forces)
     warm_per_cell = float(np.mean(warm))
-    scenario = load_scenario(name, list(SWEEP_SETS))
-    physics = float(np.median([_physics_wall(Robot.load(config=scenario.robot), scenario.duration,
-                                             scenario.sim.timestep) for _ in range(3)]))
+    physics = float(np.mean(sweeps[1].physics_times))   # each cell's own ticks in mj_step
     return {"scenario": "push_stepping", "sim_time": 14.0, "cells": len(forces),
             "warm_run_wall_per_cell": round(warm_per_cell, 4),
             "sweep_wall_per_cell_1_job": round(per_cell, 4),
             "overhead": round(per_cell / warm_per_cell - 1.0, 4),
             "cell_wall_in_worker_1_job": round(in_worker[1], 4),
-            # a cell in its worker (load and run, summary-only) against the bare physics of the
-            # same simulated time (all these cells survive the 14 s)
+            # a cell in its worker (load and run, summary-only) against its own physics (its
+            # ticks' time in mj_step), means over the cells
             "physics_wall_per_cell": round(physics, 4),
             "cell_physics_ratio": round(in_worker[1] / physics, 4),
             "sweep_cell_physics_ratio": round(per_cell / physics, 4),

@@ -76,6 +76,7 @@ SOURCE = loop_library.SOURCE   # the loop kernel's C source
 EVENT_COUNT, EVENT_PUSH, EVENT_HELD, EVENT_WARNING, EVENT_ESTIMATE, EVENT_CONTACT = (
     1, 2, 4, 8, 16, 32)
 EVENT_FATAL = 64   # MuJoCo raised a fatal error: advance raises mujoco.FatalError
+EVENT_REFERENCE = 128   # a reference tick the Python loop must see (set_wake)
 
 _JOINT_TYPES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2,
                 "JointModelRevoluteUnaligned": 3}
@@ -137,6 +138,14 @@ class PythonTicks:
     last_tick_tracked = False
     # the physics' own wall time is timed by the compiled ticks only
     physics_time = (math.nan, 0)
+    # every tick is the caller's: no reference-tick checks here (CompiledTicks.set_run_checks)
+    estimate_error = None
+
+    def set_run_checks(self, *_) -> None:
+        pass
+
+    def set_wake(self, *_) -> None:
+        pass
 
     @property
     def ik_unreachable_ticks(self) -> int:
@@ -385,6 +394,33 @@ class CompiledTicks:
     @property
     def ik_unreachable_ticks(self) -> int:
         return int(self._read_stats()[STATS.at("ik_unreachable_ticks")])
+
+    def set_run_checks(self, ref_every: int, falls) -> None:
+        """The run's reference ticks, every ``ref_every`` ticks from tick 0, and its fall
+        detector (contacts.py FallDetector): from then on the C ticks sum the estimate's error
+        at each (:attr:`estimate_error`) and judge falls for :meth:`set_wake`."""
+        robot = falls.robot
+        self._lib.gr_set_run_checks(self._handle, int(ref_every), int(robot.torso_body_id),
+                                    int(robot.floor_geom_id), int(robot.sole_geom_id["left"]),
+                                    int(robot.sole_geom_id["right"]),
+                                    float(falls.pelvis_min_height), float(falls.min_cos_tilt))
+
+    def set_wake(self, skip_reference: bool, threshold: float = math.inf,
+                 omega: float = 1.0) -> None:
+        """With ``skip_reference``, :meth:`advance` runs through the reference ticks at which
+        nothing needs the Python loop and stops (EVENT_REFERENCE) at those that may: a fall
+        candidate, or a COM-error measure (:meth:`Regenerator.due`'s, bounded above) at
+        ``threshold`` [m] or more (inf: no regeneration); ``omega`` [1/s] the LIP's."""
+        self._lib.gr_set_wake(self._handle, int(skip_reference), float(threshold), float(omega))
+
+    @property
+    def estimate_error(self) -> tuple[float, float, float, float, int]:
+        """The estimate's errors summed at the reference ticks before a fall (set_run_checks;
+        experiment.py Experiment._estimate_error): position sum of squares [m^2] and max [m],
+        velocity sum of squares [m^2/s^2] and max [m/s], samples."""
+        stats = self._read_stats()
+        sums = stats[STATS["estimate_error"]].tolist()
+        return (*sums, int(stats[STATS.at("estimate_samples")]))
 
     @property
     def physics_time(self) -> tuple[float, int]:

@@ -1,7 +1,10 @@
 """One experiment: scenario -> pattern -> closed loop -> trace.mcap + summary.json.
 
 State topics are written every reference period (10 ms, 100 Hz); events (/step, /push, /fault)
-when they happen. The run stops at ``duration``, or ``FALL_GRACE`` after a detected fall (the
+when they happen. A summary-only run (``out_dir`` None, a sweep's cell) writes nothing; without
+hooks its compiled ticks also run through the reference ticks at which this loop would not act
+(they sum the estimate's error and judge falls and the trigger's COM errors themselves), with the
+same summary. The run stops at ``duration``, or ``FALL_GRACE`` after a detected fall (the
 fall itself stays in the trace).
 
 Faults inside the loop never stop a run with an exception; each is logged, written to
@@ -114,11 +117,13 @@ def build_regenerator(scenario: Scenario, pattern, multibody, preview) -> Regene
 
 
 def run_experiment(scenario: Scenario, out_dir: Path | None, progress=None, reference_hook=None,
-                   state_hook=None) -> dict:
+                   state_hook=None, timing: dict | None = None) -> dict:
     """Run one scenario; writes out_dir/trace.mcap and out_dir/summary.json, returns the summary.
 
     ``out_dir`` None: a summary-only run (a sweep's cell): nothing is written, no trace is
-    encoded, and the summary returned is the one the traced run writes.
+    encoded, and the summary returned is the one the traced run writes. ``timing``: a dict that
+    gets ``physics`` [s], the wall time the ticks spent in ``mj_step`` (NaN on the Python loop),
+    and ``steps``, their number (machine-dependent, so not in the summary; the benchmarks' unit).
 
     progress(sim_time, total) is called about every 0.5 s of simulated time,
     reference_hook(time, pattern, regenerator, estimate) and state_hook(tick_state, loop) every
@@ -136,6 +141,8 @@ def run_experiment(scenario: Scenario, out_dir: Path | None, progress=None, refe
         run.simulate()
     finally:
         summary = run.finish()
+        if timing is not None:
+            timing["physics"], timing["steps"] = run.ticks.physics_time
     return summary
 
 
@@ -204,8 +211,18 @@ class Experiment:
         else:   # summary-only: what the summary needs is computed all the same
             self.trace = self.recorder = _NO_TRACE
         self.logged = {}                       # fault kind -> times logged at WARNING
-        self.ticks = make_ticker(loop, sensors)   # compiled.py: C ticks, or the Python loop's
+        self.ticks = ticks = make_ticker(loop, sensors)   # compiled.py: C ticks, or Python's
         self.next_tick = 0                     # the index of the next tick to run
+        ticks.set_run_checks(self.ref_every, self.falls)   # the C ticks' estimate error, falls
+        # A summary-only run without hooks lets the C ticks run through the reference ticks at
+        # which nothing here would act (no fall, COM errors below the trigger's threshold, no
+        # plan horizon ahead: _advance): the summary is the same.
+        regenerator = self.regenerator
+        self.skip_reference = (out_dir is None and reference_hook is None and state_hook is None
+                               and (regenerator is None or regenerator.wakes()))
+        ticks.set_wake(self.skip_reference, math.inf if regenerator is None
+                       else rc.com_error_threshold, 1.0 if regenerator is None
+                       else regenerator.omega)
 
     # ---- the loop --------------------------------------------------------------------------
     def simulate(self) -> None:
@@ -242,8 +259,16 @@ class Experiment:
         last one or one with an event (compiled.py); the ticks in between need nothing from
         here. Returns how many ran (0: a push starts or ends first)."""
         k, ref_every = self.next_tick, self.ref_every
-        last = min(self.stop_tick - 1, k + (-k) % ref_every,
+        last = min(self.stop_tick - 1,
                    k + (-k) % self.progress_every if self.progress is not None else self.stop_tick)
+        if not self.skip_reference:
+            last = min(last, k + (-k) % ref_every)
+        elif self.regenerator is not None:   # the C ticks stop where a trigger may fire (set_wake)
+            horizon = self.regenerator.horizon_from(self.pattern.pattern)
+            if horizon < math.inf:   # and at the last reference tick starting before this
+                ahead = max(0, math.floor((horizon - self.d.time) / self.timing.control_period))
+                target = k + ahead - (k + ahead) % ref_every
+                last = min(last, target if target >= k else k + (-k) % ref_every)
         self.ticks.set_checks([self.steps.in_contact[s] for s in SIDES], not self.summary["fell"],
                               self.nan_since is not None)
         ran = self.ticks.advance(last - k + 1, self.pushes.next_time)
@@ -359,7 +384,8 @@ class Experiment:
         mujoco.mj_subtreeVel(self.loop.m, d)
         self.recorder.write(state, d, com_in_sim, ankles_in_sim, forces)
         if not summary["fell"]:
-            self._estimate_error(state, d, com_in_sim)
+            if self.ticks.estimate_error is None or not self.ticks.last_tick_tracked:
+                self._estimate_error(state, d, com_in_sim)   # else summed by the C ticks
             reason = self.falls.check(d)
             if reason is not None:
                 summary.update(fell=True, fall_time=round(d.time, 6), fall_reason=reason)
@@ -433,6 +459,10 @@ class Experiment:
         summary["loop"] = ticks.backend   # "compiled" or "python" (gaitregen.compiled)
         summary["backends"] = backend.ran(ticks, self.multibody, self.preview, self.regenerator)
         total_p2, max_p, total_v2, max_v, n = self.estimate_error
+        compiled = ticks.estimate_error   # the C ticks' sums, over the reference ticks they ran
+        if compiled is not None:
+            total_p2, max_p = total_p2 + compiled[0], max(max_p, compiled[1])
+            total_v2, max_v, n = total_v2 + compiled[2], max(max_v, compiled[3]), n + compiled[4]
         summary["estimate_error"] = {   # gaitregen.experiment Experiment._estimate_error
             "position_rms": round(math.sqrt(total_p2 / n), 6) if n else None,   # [m]
             "position_max": round(max_p, 6) if n else None,                     # [m]

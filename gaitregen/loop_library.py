@@ -37,6 +37,8 @@ def load():
                 "gr_layout": (None, [p]),
                 "gr_setup": (i, [p] * 8), "gr_set_pattern": (i, [p, i, p, p, i, d, d, d, d]),
                 "gr_set_checks": (None, [p, i, i, i, i]), "gr_stats": (None, [p, p]),
+                "gr_set_run_checks": (None, [p, i, i, i, i, i, d, d]),
+                "gr_set_wake": (None, [p, i, d, d]),
                 "gr_advance": (i, [p, i, d, p]), "gr_error": (ctypes.c_char_p, []),
                 "gr_set_noise": (None, [p, p, ctypes.c_long, ctypes.c_long]),
                 "gr_first_order_filter": (None, [p, ctypes.c_long, ctypes.c_long, d, p, p]),

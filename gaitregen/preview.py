@@ -39,6 +39,7 @@ compiled code) instead of a Python loop over samples; it agrees with the plain-f
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import importlib.util
 import logging
@@ -143,50 +144,10 @@ class PreviewController:
         self._preview_steps = max(1, round(preview_time / dt))
         self._preview_time = self._preview_steps * self._dt
         self._zmp_lever = self._com_height / GRAVITY  # [s^2] c - lever * c'' is the ZMP
-
-        a, b, c = self.cart_table_matrices()
-        a_aug = np.zeros((4, 4))
-        a_aug[0, 0] = 1.0
-        a_aug[0, 1:] = c @ a
-        a_aug[1:, 1:] = a
-        b_aug = np.concatenate([c @ b, b])  # (4, 1)
-        q_aug = np.zeros((4, 4))
-        q_aug[0, 0] = q_error
-        r = np.array([[r_jerk]])
-        p = _solve_discrete_are(a_aug, b_aug, q_aug, r)
-        s_inv = 1.0 / (r_jerk + (b_aug.T @ p @ b_aug).item())
-        gain = s_inv * (b_aug.T @ p @ a_aug).ravel()  # [G_I, G_x]
-        a_closed_t = (a_aug - b_aug @ gain[None, :]).T
-        preview_gains = np.empty(self._preview_steps)
-        column = p[:, 0].copy()  # (A_c')^(j-1) P I~
-        for j in range(self._preview_steps):
-            preview_gains[j] = -s_inv * float(b_aug[:, 0] @ column)
-            column = a_closed_t @ column
-        self._integral_gain = float(gain[0])
-        self._state_gain = gain[1:].copy()
-        self._preview_gains = preview_gains
-        for array in (self._state_gain, self._preview_gains):
-            array.setflags(write=False)
-        # _preview.c's parameters, the numbers _run_axis computes (so the same floats)
-        dt = self._dt
-        self._recursion_parameters = np.array(
-            [dt, dt * dt / 2.0, dt**3 / 6.0, self._zmp_lever, self._integral_gain,
-             *(float(value) for value in self._state_gain)])
-        # closed loop z(k+1) = F z(k) + G [p_ref(k), feedforward(k)] (module docstring)
-        lever = self._zmp_lever
-        jerk_of_state = np.array([-gain[0], -gain[0] - gain[1], -gain[2],
-                                  gain[0] * lever - gain[3]])
-        jerk_of_input = np.array([gain[0], -1.0])
-        closed = np.zeros((4, 4))
-        closed[0] = [1.0, 1.0, 0.0, -lever]
-        closed[1:, 1:] = a
-        closed[1:] += b @ jerk_of_state[None, :]
-        drive = np.zeros((4, 2))
-        drive[0] = [-1.0, 0.0]
-        drive[1:] += b @ jerk_of_input[None, :]
-        self._modes, self._eigenvectors = np.linalg.eig(closed)
-        self._to_modes = np.linalg.inv(self._eigenvectors)
-        self._modal_drive = self._to_modes @ drive
+        # the gains: a pure function of these numbers, designed once a process (every run of a
+        # sweep's worker builds the same controllers); its arrays are read-only
+        self.__dict__.update(_design(self._dt, self._com_height, self._preview_steps,
+                                     float(q_error), float(r_jerk)))
 
     @property
     def dt(self) -> float:
@@ -348,3 +309,59 @@ class PreviewController:
                        v + dt * a + half_dt2 * jerk,
                        a + dt * jerk)
         return np.array([out_c, out_v, out_a])
+
+
+@functools.lru_cache(maxsize=16)
+def _design(dt: float, com_height: float, preview_steps: int, q_error: float,
+            r_jerk: float) -> dict:
+    """:class:`PreviewController`'s gains and closed-loop matrices (its attributes by name,
+    every array read-only) for sampling period ``dt`` [s], cart height ``com_height`` [m],
+    ``preview_steps`` samples, weights ``q_error`` [1/m^2] and ``r_jerk`` [s^6/m^2]."""
+    lever = com_height / GRAVITY  # [s^2] c - lever * c'' is the ZMP
+    a = np.array([[1.0, dt, dt * dt / 2.0], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    b = np.array([[dt**3 / 6.0], [dt * dt / 2.0], [dt]])
+    c = np.array([[1.0, 0.0, -lever]])
+
+    a_aug = np.zeros((4, 4))
+    a_aug[0, 0] = 1.0
+    a_aug[0, 1:] = c @ a
+    a_aug[1:, 1:] = a
+    b_aug = np.concatenate([c @ b, b])  # (4, 1)
+    q_aug = np.zeros((4, 4))
+    q_aug[0, 0] = q_error
+    r = np.array([[r_jerk]])
+    p = _solve_discrete_are(a_aug, b_aug, q_aug, r)
+    s_inv = 1.0 / (r_jerk + (b_aug.T @ p @ b_aug).item())
+    gain = s_inv * (b_aug.T @ p @ a_aug).ravel()  # [G_I, G_x]
+    a_closed_t = (a_aug - b_aug @ gain[None, :]).T
+    preview_gains = np.empty(preview_steps)
+    column = p[:, 0].copy()  # (A_c')^(j-1) P I~
+    for j in range(preview_steps):
+        preview_gains[j] = -s_inv * float(b_aug[:, 0] @ column)
+        column = a_closed_t @ column
+    integral_gain, state_gain = float(gain[0]), gain[1:].copy()
+    # _preview.c's parameters, the numbers _run_axis computes (so the same floats)
+    recursion_parameters = np.array(
+        [dt, dt * dt / 2.0, dt**3 / 6.0, lever, integral_gain,
+         *(float(value) for value in state_gain)])
+    # closed loop z(k+1) = F z(k) + G [p_ref(k), feedforward(k)] (module docstring)
+    jerk_of_state = np.array([-gain[0], -gain[0] - gain[1], -gain[2],
+                              gain[0] * lever - gain[3]])
+    jerk_of_input = np.array([gain[0], -1.0])
+    closed = np.zeros((4, 4))
+    closed[0] = [1.0, 1.0, 0.0, -lever]
+    closed[1:, 1:] = a
+    closed[1:] += b @ jerk_of_state[None, :]
+    drive = np.zeros((4, 2))
+    drive[0] = [-1.0, 0.0]
+    drive[1:] += b @ jerk_of_input[None, :]
+    modes, eigenvectors = np.linalg.eig(closed)
+    to_modes = np.linalg.inv(eigenvectors)
+    design = {"_integral_gain": integral_gain, "_state_gain": state_gain,
+              "_preview_gains": preview_gains, "_recursion_parameters": recursion_parameters,
+              "_modes": modes, "_eigenvectors": eigenvectors, "_to_modes": to_modes,
+              "_modal_drive": to_modes @ drive}
+    for value in design.values():
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
+    return design

@@ -5,6 +5,7 @@ solves them with IPOPT or the compiled SQP; nothing here solves anything."""
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -50,6 +51,7 @@ class Expressions:
     time_lower_bounds: ca.SX  # [T0, T1, T2] lower bounds of this solve, of p [s]
 
 
+@functools.lru_cache(maxsize=16)   # once a process per settings (a sweep's worker runs many)
 def build_expressions(settings: OptimizerSettings) -> Expressions:
     v = ca.SX.sym("v", 4)
     p = ca.SX.sym("p", N_PARAMETERS)

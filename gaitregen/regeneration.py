@@ -374,6 +374,24 @@ class Regenerator:
             return "com_error"
         return "horizon" if self._horizon_due(t, pattern) else None
 
+    def wakes(self) -> bool:
+        """Whether :meth:`due` can be None at every reference tick whose COM errors are below the
+        threshold (compiled.py's skipped reference ticks): not so with the ``continuous``
+        policy (every tick of a swing) or ``state_velocity = "period_mean"`` (a sample each
+        reference period)."""
+        return self.resolve_policy != "continuous" and self.config.state_velocity != "period_mean"
+
+    def horizon_from(self, pattern: GaitPattern) -> float:
+        """[s] the earliest time at which :meth:`due` may return ``"horizon"`` for ``pattern``
+        (inf: not with this plan): the start of the first present step from which fewer than
+        ``extra_steps`` planned steps remain while the commanded gait goes on."""
+        steps = pattern.footsteps
+        if not steps or steps[-1].index >= self.last_commanded:
+            return math.inf
+        first = steps[-1].index - self.extra_steps + 1   # present step index it is due from
+        half = 0.5 * pattern.parameters.double_support_time
+        return next((fs.start_time - half for fs in steps if fs.index >= first), math.inf)
+
     def _horizon_due(self, t: float, pattern: GaitPattern) -> bool:
         """Whether a regenerated plan is about to run out while the commanded gait goes on:
         fewer than ``extra_steps`` steps after the present one (:meth:`due`'s ``"horizon"``)."""

@@ -83,3 +83,41 @@ def test_summary_only_run_with_the_noise_on_and_a_fall_same_summary(tmp_path):
     assert traced["fell"] and traced["estimate_error"]["samples"] > 0
     assert _masked(json.dumps(only, indent=2)) == _masked(json.dumps(traced, indent=2))
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["summary.json", "trace.mcap", "traced"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("method", "push", "skips"), [
+    ("kryczka2015", "{step=6, phase=0.6, force=110.0, duration=0.1, direction=\"stance\"}", True),
+    ("kryczka2015_sole", "{step=6, phase=0.3, force=60.0, duration=0.1, direction=\"stance\"}",
+     True),
+    ("position_only", "{step=6, phase=0.5, force=90.0, duration=0.1, direction=\"swing\"}",
+     True),   # it falls
+    # re-planned every reference period of a swing: every reference tick is the Python loop's
+    ("ihmc_icp", "{step=6, phase=0.4, force=60.0, duration=0.1, direction=\"forward\"}", False),
+])
+def test_summary_only_runs_skip_quiet_reference_ticks_and_give_the_same_summary(
+        tmp_path, monkeypatch, method, push, skips):
+    # without a trace the C ticks run through the reference ticks at which nothing would act
+    # (no fall, COM errors below the trigger's threshold, no plan horizon ahead): far fewer
+    # returns to Python, the same summary (regenerations, steps, falls, estimate errors)
+    from gaitregen import compiled
+
+    calls = []
+    advance = compiled.CompiledTicks.advance
+
+    def counted(self, count, next_push):
+        calls.append(count)
+        return advance(self, count, next_push)
+    monkeypatch.setattr(compiled.CompiledTicks, "advance", counted)
+    scenario = load_scenario(EXPERIMENTS / "push_walking.toml", [
+        f'regeneration.method="{method}"', f"push=[{push}]", "duration=16"])
+    traced = run_experiment(scenario, tmp_path / "traced")
+    traced_calls = len(calls)
+    calls.clear()
+    only = run_experiment(scenario, None)
+    assert only["loop"] == "compiled"
+    assert _masked(json.dumps(only, indent=2)) == _masked(json.dumps(traced, indent=2))
+    if skips:
+        assert len(calls) < traced_calls / 3, (len(calls), traced_calls)
+    else:
+        assert len(calls) == traced_calls

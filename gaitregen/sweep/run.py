@@ -50,6 +50,8 @@ class SweepReport:
     run_time: float = 0.0         # [s] from then until the last cell's row was written
     cpu_times: list[float] = dataclasses.field(default_factory=list)   # [s] each cell's, in
     #                               its worker (the bench's load-insensitive figure)
+    physics_times: list[float] = dataclasses.field(default_factory=list)   # [s] each cell's
+    #                               ticks in mj_step (the bench's unit)
     results: Path | None = None
     envelope: list[Path] = dataclasses.field(default_factory=list)
 
@@ -138,6 +140,7 @@ def run_sweep(plan: dict, *, jobs: int = 1, backend: str = "local", address: str
                 cell = by_id[cell_id]
                 row = {k: key_value(t, types[k]) for k, t in cell.values}
                 report.cpu_times.append(payload.pop("cpu_time", math.nan))
+                report.physics_times.append(payload.pop("physics_time", math.nan))
                 row.update(cell=cell.id, variant=cell.variant, **payload)
                 results.add(row)
                 finished_at = time.perf_counter()

@@ -74,7 +74,9 @@ def run_cell(task: dict) -> dict:
             path = Path(tmp) / path.name
             path.write_text(task["text"], encoding="utf-8")
         scenario = load_scenario(path, task["overrides"])
-        summary = run_experiment(scenario, Path(task["keep"]) if task.get("keep") else None)
+        timing = {}
+        summary = run_experiment(scenario, Path(task["keep"]) if task.get("keep") else None,
+                                 timing=timing)
     impulse = sum(p.get("impulse") or 0.0 for p in summary["pushes"])
     regenerations = summary["regenerations"]
     return {
@@ -88,6 +90,7 @@ def run_cell(task: dict) -> dict:
                                if r.get("planned_footsteps_in_world")), default=None),
         "wall_time": round(time.perf_counter() - started, 4),
         "cpu_time": time.process_time() - cpu_started,   # [s] for the bench; not a column
+        "physics_time": timing["physics"],   # [s] its ticks' mj_step: the bench's; not a column
     }
 
 
