@@ -102,7 +102,7 @@
 #define GR_S_TILT_OFFSET 4   /* 2: [rad] the estimator's tilt-correction offset (x, y), world frame */
 #define GR_S_PHYSICS_TIME 6   /* 1: [s] wall time spent in mj_step by the ticks (machine-dependent) */
 #define GR_S_PHYSICS_STEPS 7   /* 1: mj_step calls by the ticks */
-#define GR_S_ESTIMATE_ERROR 8   /* 4: estimate vs true COM at the reference ticks before a fall: sum of squares [m^2] and max [m] of the position, the same of the velocity */
+#define GR_S_ESTIMATE_ERROR 8   /* 4: estimate vs true COM at the reference ticks before a fall: sum of squares [m^2] and max [m] of the position, then the velocity's */
 #define GR_S_ESTIMATE_SAMPLES 12   /* 1: reference ticks in estimate_error */
 #define GR_S_COUNT 13
 

@@ -183,8 +183,8 @@ STATS = Layout("GR_S", (
     ("tilt_offset", 2, "[rad] the estimator's tilt-correction offset (x, y), world frame"),
     ("physics_time", 1, "[s] wall time spent in mj_step by the ticks (machine-dependent)"),
     ("physics_steps", 1, "mj_step calls by the ticks"),
-    ("estimate_error", 4, "estimate vs true COM at the reference ticks before a fall: sum of "
-                          "squares [m^2] and max [m] of the position, the same of the velocity"),
+    ("estimate_error", 4, ("estimate vs true COM at the reference ticks before a fall: sum "
+                           "of squares [m^2] and max [m] of the position, then the velocity's")),
     ("estimate_samples", 1, "reference ticks in estimate_error"),
 ))
 
