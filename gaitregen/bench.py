@@ -372,14 +372,15 @@ def bench_actuators(name: str = "push_stepping", repeats: int = ACTUATOR_REPEATS
               for a, s in scenarios.items()}
     loop = {"servo": [], "motor": []}
     physics = {"servo": [], "motor": []}
+    own = {"servo": [], "motor": []}   # the loop over its own physics (timed_run)
     fell = {}
     for _ in range(repeats):
         for actuator, scenario in scenarios.items():
             with tempfile.TemporaryDirectory() as out:
-                started = time.perf_counter()
-                summary = run_experiment(scenario, Path(out))
-                wall = time.perf_counter() - started
-            loop[actuator].append(summary["sim_time"] / wall)
+                run = timed_run(scenario, Path(out))
+            summary = run["summary"]
+            loop[actuator].append(summary["sim_time"] / run["wall"])
+            own[actuator].append(run["wall"] / run["physics"])
             fell[actuator] = summary["fell"]
             physics[actuator].append(summary["sim_time"] / _physics_wall(
                 robots[actuator], summary["sim_time"], scenario.sim.timestep))
@@ -392,6 +393,8 @@ def bench_actuators(name: str = "push_stepping", repeats: int = ACTUATOR_REPEATS
             "physics_realtime_factor_servo": float(np.median(physics["servo"])),
             "physics_realtime_factor_motor": float(np.median(physics["motor"])),
             "physics_ratio": float(np.median(physics_ratios)),
+            "overhead_ratio_servo": float(np.median(own["servo"])),
+            "overhead_ratio_motor": float(np.median(own["motor"])),
             "nv": {a: int(r.mj_model.nv) for a, r in robots.items()}, "fell": fell}
 
 
@@ -521,8 +524,26 @@ def bench_startup(name: str = "com_feedback", repeats: int = STARTUP_REPEATS) ->
             "floor_s": float(np.median(floor)), "floor_imports": FLOOR_IMPORTS}
 
 
+def machine() -> dict:
+    """What ran the bench: the code (gaitregen.provenance), the CPU, the libraries."""
+    import platform
+
+    from gaitregen import provenance
+
+    cpu = platform.processor() or platform.machine()
+    try:   # the model name, where Linux tells it
+        with open("/proc/cpuinfo", encoding="utf-8") as info:
+            cpu = next((line.split(":", 1)[1].strip() for line in info
+                        if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return {**provenance.stamp(), "cpu": cpu, "cpus": os.cpu_count(),
+            "python": platform.python_version(), "mujoco": mujoco.__version__,
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+
+
 def run_bench(parts=("solver", "regeneration", "closed_loop"), progress=None) -> dict:
-    result = {}
+    result = {"machine": machine(), "parts": list(parts)}
     if progress:
         progress("bare physics step")
     result["physics"] = {"step_ms": physics_step_ms(), "scenario": "push_stepping",
@@ -631,7 +652,10 @@ def format_table(result: dict) -> str:
                      f"{a['ratio']:.2f} (goal >= 0.7); physics alone "
                      f"{a['physics_realtime_factor_servo']:.1f}x -> "
                      f"{a['physics_realtime_factor_motor']:.1f}x ({a['physics_ratio']:.2f}; "
-                     f"nv {a['nv']['servo']} -> {a['nv']['motor']})")
+                     f"nv {a['nv']['servo']} -> {a['nv']['motor']})"
+                     + (f"; each over its own physics {a['overhead_ratio_servo']:.2f} (servo), "
+                        f"{a['overhead_ratio_motor']:.2f} (motor)"
+                        if "overhead_ratio_motor" in a else ""))
     n = result.get("noise")
     if n:
         lines.append(f"sensor noise {n['scenario']} ({n['sim_time']:.0f} s simulated, {n['repeats']} "
