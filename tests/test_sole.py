@@ -482,7 +482,7 @@ def _one_batch_plan(method, state, context, grid_times, fine_times):
     """The relaxed plan's choice with the coarse and refined rows evaluated as one batch."""
     times = np.vstack([grid_times, fine_times])
     cost, extra = method._evaluate(times, state, context)
-    cost = method._admissible(cost, times, context)
+    cost = method._admissible(cost, method._lands(times, context))
     i = int(np.argmin(cost))
     return tuple(times[i]), float(cost[i]), tuple(float(e[i]) for e in extra)
 
