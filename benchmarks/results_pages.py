@@ -14,6 +14,8 @@ The data live under ``results/`` with the commit and settings that made them:
   one model-error axis at a time (``benchmarks/realism_sweep.sh``), with ``results/robustness.png``;
 * ``results/estimators.json``: the two built-in estimators on the paper's experiments, noise on
   and off, the push's margin and the true COM in place of an estimate (``benchmarks/estimators.py``);
+* ``results/bench.json``: ``gaitregen bench --json`` on one machine, every part, with the commit
+  and the machine (README.md "Timing");
 * the step-adjustment methods' own declarations (``gaitregen.methods``): the protocol table.
 
 Each section between ``<!-- results:NAME -->`` and ``<!-- /results:NAME -->`` of the page
@@ -422,11 +424,86 @@ def estimators_markdown() -> str:
     return "\n".join(lines) + "\n"
 
 
+TIMING_TARGETS = {   # the figures the project holds itself to, as ratios to the physics
+    "closed": "≤ 1.4×", "cell": "≤ 1.15×", "regeneration": "≤ 40", "regeneration_p99": "≤ 100",
+    "plan": "≤ 20 steps"}
+
+
+def timing_markdown(path: Path = RESULTS / "bench.json") -> str:
+    """README.md's timing table, from ``gaitregen bench --json`` (results/bench.json)."""
+    b = json.loads(path.read_text(encoding="utf-8"))
+    m, step = b["machine"], b["physics"]["step_ms"]
+    c, r, o, w = b["closed_loop"], b["regeneration"], b["regeneration_sole"], b["sweep"]
+    f, u = b["solver"], b.get("startup")
+    commit = (m.get("commit") or "?")[:7]
+    rows = [
+        ("physics step (`mj_step` inside `push_stepping`'s loop)", f"{step * 1e3:.1f} µs", "1",
+         ""),
+        (f"closed loop `{c['scenario']}`, {c['sim_time']:g} s, full trace",
+         f"{c['realtime_factor']:.1f}× real time", f"{c['overhead_ratio']:.2f}×",
+         TIMING_TARGETS["closed"]),
+        ("the same run summary-only (no trace)",
+         f"{c['summary_only_realtime_factor']:.1f}× real time",
+         f"{c['summary_only_overhead_ratio']:.2f}×", ""),
+        (f"sweep cell in a worker (`{w['scenario']}`, {w['sim_time']:g} s, summary-only)",
+         f"{w['cell_wall_in_worker_1_job']:.3f} s", f"{w['cell_physics_ratio']:.2f}×",
+         TIMING_TARGETS["cell"]),
+        ("sweep, 2 jobs against 1", f"{w['scaling_2_jobs']:.2f}×", "", ""),
+        (f"regeneration `{r['method']}`, median / p99",
+         f"{r['median_ms']:.2f} / {r['p99_ms']:.2f} ms",
+         f"{r['median_steps']:.0f} / {r['p99_steps']:.0f} steps",
+         f"{TIMING_TARGETS['regeneration']} / {TIMING_TARGETS['regeneration_p99']}"),
+        (f"`{o['method']}`'s plan, median / p99", f"{o['plan_median_ms']:.2f} / "
+         f"{o['plan_p99_ms']:.2f} ms", f"{o['plan_median_steps']:.0f} / "
+         f"{o['plan_p99_steps']:.0f} steps", TIMING_TARGETS["plan"]),
+        (f"regeneration `{o['method']}`, median", f"{o['median_ms']:.2f} ms",
+         f"{o['median_steps']:.0f} steps", ""),
+        ("fast solver (the paper's problem), median", f"{f['fast']['median_ms'] * 1e3:.0f} µs",
+         f"{f['fast']['median_steps']:.1f} steps", ""),
+        ("IPOPT on the same states, median", f"{f['reference']['median_ms']:.2f} ms",
+         f"{f['reference']['median_ms'] / step:.0f} steps", ""),
+    ]
+    a, n, e = b.get("actuators"), b.get("noise"), b.get("estimator")
+    if a:
+        rows.append(("motor model against the servo model, closed loop",
+                     f"{a['ratio']:.2f}× the servo's real-time factor",
+                     f"{a['overhead_ratio_motor']:.2f}× / {a['overhead_ratio_servo']:.2f}× "
+                     "(motor / servo)", ""))
+    if n:
+        rows.append(("`sensors.noise = true`, cost", f"{100 * n['cost']:.1f} % (CPU "
+                     f"{100 * n['cpu_cost']:.1f} %)", "", ""))
+    if e:
+        rows.append(("`estimator.method = \"kalman\"`, cost", f"{100 * e['cost']:.1f} % (CPU "
+                     f"{100 * e['cpu_cost']:.1f} %)", "", ""))
+    if u:
+        rows.append(("start-up, command to the first tick (`com_feedback`)",
+                     f"{u['median_s']:.2f} s (imports alone {u['floor_s']:.2f} s)", "", ""))
+    lines = [f"`gaitregen bench` on {m['cpus']} × {m['cpu']}, {m['date']}, commit {commit} "
+             f"(`results/bench.json`). Ratios are to the physics of the same run (the time its "
+             f"ticks spent in `mj_step`), or in physics steps of {step * 1e3:.1f} µs, so they "
+             "compare across machines.", "",
+             "| figure | measured | ratio to the physics | target |", "|---|---|---|---|"]
+    lines += [f"| {a} | {b_} | {c_} | {d} |" for a, b_, c_, d in rows]
+    speed = RESULTS / "envelope-speed.json"
+    if speed.exists():
+        e = json.loads(speed.read_text(encoding="utf-8"))
+        before, after = e["runs"]["before"], e["runs"]["after"]
+        lines += ["", f"A {after['cells']}-cell slice of the push envelope "
+                  f"(`benchmarks/envelope_speed.py`, {e['jobs']} jobs, every variant): "
+                  f"{before['wall_s']:.0f} s at commit {before['commit'][:7]}, "
+                  f"{after['wall_s']:.0f} s at {after['commit'][:7]} ({e['speedup']:.2f}×), "
+                  + ("every results row the same but the wall times."
+                     if e["same_rows"] else
+                     f"{len(e['differing_cells'])} cells' rows differ.")]
+    return "\n".join(lines) + "\n"
+
+
 SECTIONS = {   # name: (the page holding it, what makes it)
     "drives": (README, drives_markdown),
     "envelope": (README, envelope_markdown),
     "realism": (README, realism_markdown),
     "status": (TOP_README, status_markdown),
+    "timing": (TOP_README, timing_markdown),
     "protocol": (METHODS / "README.md", protocol_markdown),
     "dcm_timing": (METHODS / "dcm_timing.md", lambda: method_markdown("dcm_timing")),
     "ihmc_icp": (METHODS / "ihmc_icp.md", lambda: method_markdown("ihmc_icp")),
