@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -32,8 +33,8 @@ VARIANTS = [
     "position_only=controller.regeneration=true,regeneration.method=position_only",
     "kryczka2015=controller.regeneration=true,regeneration.method=kryczka2015",
     "dcm_timing=controller.regeneration=true,regeneration.method=dcm_timing",
-    "dcm_timing_trigger=controller.regeneration=true,regeneration.method=dcm_timing,"
-    "regeneration.resolve=trigger",
+    ("dcm_timing_trigger=controller.regeneration=true,regeneration.method=dcm_timing,"
+     "regeneration.resolve=trigger"),
     "ihmc_icp=controller.regeneration=true,regeneration.method=ihmc_icp",
     "kryczka2015_sole=controller.regeneration=true,regeneration.method=kryczka2015_sole",
 ]
@@ -72,7 +73,9 @@ def rows(out: Path) -> dict:
 
 
 def same(a, b) -> bool:
-    return a == b or (a != a and b != b)   # NaN equals NaN here
+    """Equal, NaN equal to NaN."""
+    return a == b or (isinstance(a, float) and isinstance(b, float)
+                      and math.isnan(a) and math.isnan(b))
 
 
 def main() -> int:

@@ -453,9 +453,10 @@ def timing_markdown(path: Path = RESULTS / "bench.json") -> str:
          f"{r['median_ms']:.2f} / {r['p99_ms']:.2f} ms",
          f"{r['median_steps']:.0f} / {r['p99_steps']:.0f} steps",
          f"{TIMING_TARGETS['regeneration']} / {TIMING_TARGETS['regeneration_p99']}"),
-        (f"`{o['method']}`'s plan, median / p99", f"{o['plan_median_ms']:.2f} / "
-         f"{o['plan_p99_ms']:.2f} ms", f"{o['plan_median_steps']:.0f} / "
-         f"{o['plan_p99_steps']:.0f} steps", TIMING_TARGETS["plan"]),
+        (f"`{o['method']}`'s plan, median / p99",
+         f"{o['plan_median_ms']:.2f} / {o['plan_p99_ms']:.2f} ms",
+         f"{o['plan_median_steps']:.0f} / {o['plan_p99_steps']:.0f} steps",
+         TIMING_TARGETS["plan"]),
         (f"regeneration `{o['method']}`, median", f"{o['median_ms']:.2f} ms",
          f"{o['median_steps']:.0f} steps", ""),
         ("fast solver (the paper's problem), median", f"{f['fast']['median_ms'] * 1e3:.0f} µs",
@@ -467,21 +468,21 @@ def timing_markdown(path: Path = RESULTS / "bench.json") -> str:
     if a:
         rows.append(("motor model against the servo model, closed loop",
                      f"{a['ratio']:.2f}× the servo's real-time factor",
-                     f"{a['overhead_ratio_motor']:.2f}× / {a['overhead_ratio_servo']:.2f}× "
-                     "(motor / servo)", ""))
+                     (f"{a['overhead_ratio_motor']:.2f}× / "
+                      f"{a['overhead_ratio_servo']:.2f}× (motor / servo)"), ""))
     if n:
-        rows.append(("`sensors.noise = true`, cost", f"{100 * n['cost']:.1f} % (CPU "
-                     f"{100 * n['cpu_cost']:.1f} %)", "", ""))
+        rows.append(("`sensors.noise = true`, cost",
+                     f"{100 * n['cost']:.1f} % (CPU {100 * n['cpu_cost']:.1f} %)", "", ""))
     if e:
-        rows.append(("`estimator.method = \"kalman\"`, cost", f"{100 * e['cost']:.1f} % (CPU "
-                     f"{100 * e['cpu_cost']:.1f} %)", "", ""))
+        rows.append(("`estimator.method = \"kalman\"`, cost",
+                     f"{100 * e['cost']:.1f} % (CPU {100 * e['cpu_cost']:.1f} %)", "", ""))
     if u:
         rows.append(("start-up, command to the first tick (`com_feedback`)",
                      f"{u['median_s']:.2f} s (imports alone {u['floor_s']:.2f} s)", "", ""))
-    lines = [f"`gaitregen bench` on {m['cpus']} × {m['cpu']}, {m['date']}, commit {commit} "
-             f"(`results/bench.json`). Ratios are to the physics of the same run (the time its "
-             f"ticks spent in `mj_step`), or in physics steps of {step * 1e3:.1f} µs, so they "
-             "compare across machines.", "",
+    lines = [(f"`gaitregen bench` on {m['cpus']} × {m['cpu']}, {m['date']}, commit {commit} "
+              f"(`results/bench.json`). Ratios are to the physics of the same run (the time its "
+              f"ticks spent in `mj_step`), or in physics steps of {step * 1e3:.1f} µs, so they "
+              "compare across machines."), "",
              "| figure | measured | ratio to the physics | target |", "|---|---|---|---|"]
     lines += [f"| {a} | {b_} | {c_} | {d} |" for a, b_, c_, d in rows]
     speed = RESULTS / "envelope-speed.json"
