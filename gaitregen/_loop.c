@@ -664,19 +664,21 @@ static void estimate_error(Loop* L) {
   L->estimate_samples += 1;
 }
 
-/* Whether the Python loop must see this reference tick (gr_set_wake) */
-static int reference_wake(const Loop* L) {
-  if (!L->track_max) return 0;   /* after a fall: nothing to check */
-  if (fall_candidate(L)) return 1;
+/* What the Python loop may have to do at this reference tick (out's reference_flags): 1 a fall
+ * candidate, 2 a COM-error measure at the trigger's threshold or above (gr_set_wake); 0 after a
+ * fall (nothing is checked then) */
+static int reference_flags(const Loop* L) {
+  if (!L->track_max) return 0;
+  int flags = fall_candidate(L) ? 1 : 0;
   if (isfinite(L->wake_threshold)) {
     const double* out = L->out;
     double ex = out[GR_O_COM_ERROR], ey = out[GR_O_COM_ERROR + 1];
     double evx = out[GR_O_VELOCITY] - out[GR_O_REFERENCE + GR_ROW_COM_VELOCITY_IN_WORLD];
     double dcm = ex + evx / L->wake_omega;
     double measure = fmax(hypot(ex, ey), hypot(dcm, ey));
-    if (!(measure <= L->wake_threshold * (1.0 - 1e-6))) return 1;   /* NaN wakes too */
+    if (!(measure <= L->wake_threshold * (1.0 - 1e-6))) flags |= 2;   /* NaN too */
   }
-  return 0;
+  return flags;
 }
 
 void gr_set_checks(Loop* L, int left_in_contact, int right_in_contact, int track_max,
@@ -782,7 +784,9 @@ int gr_advance(Loop* L, int count, double next_push, int* ran) {
     if (L->ref_every > 0 && (L->tick_index - 1) % L->ref_every == 0) {   /* experiment.py's
                                                                              reference tick */
       if (L->track_max) estimate_error(L);
-      if (L->skip_reference && reference_wake(L)) events |= EVENT_REFERENCE;
+      int flags = reference_flags(L);
+      L->out[GR_O_REFERENCE_FLAGS] = flags;
+      if (L->skip_reference && flags) events |= EVENT_REFERENCE;
     }
     if (events) break;
   }

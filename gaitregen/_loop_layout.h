@@ -87,13 +87,14 @@
 #define GR_O_ZMP_IN_SIM 35   /* 2: [m] measured ZMP, MuJoCo's world */
 #define GR_O_FOOT_FORCE 37   /* 2: [N] vertical, (left, right) */
 #define GR_O_PELVIS_COMMAND_IN_WORLD 39   /* 3: [m] pelvis position the IK was given, pattern's world */
-#define GR_O_READINGS_VALID 42   /* 1: 0/1: the readings below were filled (sensor noise on) */
-#define GR_O_IMU_QUAT_TRUE 43   /* 4: IMU orientation read (w, x, y, z), MuJoCo's world */
-#define GR_O_IMU_QUAT_MEASURED 47   /* 4: the same with the sensor noise */
-#define GR_O_ENCODERS_TRUE 51   /* 64: [rad] link encoders read, actuator order */
-#define GR_O_ENCODERS_MEASURED 115   /* 64: [rad] the same with the sensor noise */
-#define GR_O_FOOT_FORCE_TRUE 179   /* 2: [N] vertical force read (left, right); foot_force: measured */
-#define GR_O_COUNT 181
+#define GR_O_REFERENCE_FLAGS 42   /* 1: at a reference tick (set_run_checks): 1 a fall candidate, 2 the trigger's COM-error measure at its threshold or above */
+#define GR_O_READINGS_VALID 43   /* 1: 0/1: the readings below were filled (sensor noise on) */
+#define GR_O_IMU_QUAT_TRUE 44   /* 4: IMU orientation read (w, x, y, z), MuJoCo's world */
+#define GR_O_IMU_QUAT_MEASURED 48   /* 4: the same with the sensor noise */
+#define GR_O_ENCODERS_TRUE 52   /* 64: [rad] link encoders read, actuator order */
+#define GR_O_ENCODERS_MEASURED 116   /* 64: [rad] the same with the sensor noise */
+#define GR_O_FOOT_FORCE_TRUE 180   /* 2: [N] vertical force read (left, right); foot_force: measured */
+#define GR_O_COUNT 182
 
 #define GR_S_MAX_ERR 0   /* 1: [m] largest COM error, estimate */
 #define GR_S_MAX_TRUE_ERR 1   /* 1: [m] largest COM error, true COM */

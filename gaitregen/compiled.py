@@ -77,6 +77,7 @@ EVENT_COUNT, EVENT_PUSH, EVENT_HELD, EVENT_WARNING, EVENT_ESTIMATE, EVENT_CONTAC
     1, 2, 4, 8, 16, 32)
 EVENT_FATAL = 64   # MuJoCo raised a fatal error: advance raises mujoco.FatalError
 EVENT_REFERENCE = 128   # a reference tick the Python loop must see (set_wake)
+REFERENCE_FALL, REFERENCE_TRIGGER = 1, 2   # CompiledTicks.reference_flags' bits
 
 _JOINT_TYPES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2,
                 "JointModelRevoluteUnaligned": 3}
@@ -140,6 +141,7 @@ class PythonTicks:
     physics_time = (math.nan, 0)
     # every tick is the caller's: no reference-tick checks here (CompiledTicks.set_run_checks)
     estimate_error = None
+    reference_flags = None
 
     def set_run_checks(self, *_) -> None:
         pass
@@ -191,6 +193,7 @@ class CompiledTicks:
         self._noise_first = 0                           # the tick index of its first row
         self._n_enc = len(loop.robot.link_encoder_adr)
         self._out_slices = {name: OUT[name] for name in OUT.fields}
+        self._flags_at = OUT.at("reference_flags")
         # out[]'s readings in SensorReadings' order (the encoders' first n_enc of MAX_JOINTS)
         n = self._n_enc
         parts = [OUT["imu_quat_true"], OUT["imu_quat_measured"],
@@ -412,6 +415,16 @@ class CompiledTicks:
         candidate, or a COM-error measure (:meth:`Regenerator.due`'s, bounded above) at
         ``threshold`` [m] or more (inf: no regeneration); ``omega`` [1/s] the LIP's."""
         self._lib.gr_set_wake(self._handle, int(skip_reference), float(threshold), float(omega))
+
+    @property
+    def reference_flags(self) -> int | None:
+        """At a reference tick (:meth:`set_run_checks`), what the caller may have to do there:
+        ``REFERENCE_FALL`` (a fall candidate) and ``REFERENCE_TRIGGER`` (a COM-error measure at
+        :meth:`set_wake`'s threshold or above) bits; None when the last tick was not judged
+        (a MuJoCo warning ended it: the caller checks everything)."""
+        if not self.last_tick_tracked:
+            return None
+        return int(self._out[self._flags_at])
 
     @property
     def estimate_error(self) -> tuple[float, float, float, float, int]:

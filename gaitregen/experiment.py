@@ -44,7 +44,7 @@ import numpy as np
 
 import gaitregen
 from gaitregen import backend, cbuild
-from gaitregen.compiled import make_ticker
+from gaitregen.compiled import REFERENCE_FALL, REFERENCE_TRIGGER, make_ticker
 from gaitregen.contacts import FallDetector, StepDetector
 from gaitregen.model import ANKLE_HEIGHT, SIDES, Robot, apply_model_error, lumped_robot, model_hash
 from gaitregen.multibody import PinocchioMultiBody
@@ -213,6 +213,7 @@ class Experiment:
         self.logged = {}                       # fault kind -> times logged at WARNING
         self.ticks = ticks = make_ticker(loop, sensors)   # compiled.py: C ticks, or Python's
         self.next_tick = 0                     # the index of the next tick to run
+        self._horizon = (None, math.inf)       # (latest plan, Regenerator.horizon_from of it)
         ticks.set_run_checks(self.ref_every, self.falls)   # the C ticks' estimate error, falls
         # A summary-only run without hooks lets the C ticks run through the reference ticks at
         # which nothing here would act (no fall, COM errors below the trigger's threshold, no
@@ -246,11 +247,14 @@ class Experiment:
             forces = {s: float(f) for s, f in zip(SIDES, state.foot_force)}
             ankles_in_sim = {s: d.xpos[self.foot_ids[s]] for s in SIDES}
             self._detect_step(forces, ankles_in_sim)
-            reference_tick = tick_index % ref_every == 0
-            if reference_tick and self.regenerator is not None and not self.summary["fell"]:
-                self._regenerate(state)
-            if reference_tick:
-                self._reference_period(state, tick_index, com_in_sim, ankles_in_sim, forces)
+            if tick_index % ref_every == 0:   # a reference tick
+                # what the C ticks judged here (None: check everything): a fall, the trigger
+                flags = self.ticks.reference_flags
+                if (self.regenerator is not None and not self.summary["fell"]
+                        and self._may_regenerate(flags, state.time)):
+                    self._regenerate(state)
+                self._reference_period(state, tick_index, com_in_sim, ankles_in_sim, forces,
+                                       flags is None or bool(flags & REFERENCE_FALL))
             if self.progress is not None and tick_index % self.progress_every == 0:
                 self.progress(d.time, self.scenario.duration)
 
@@ -331,6 +335,18 @@ class Experiment:
             self.trace.write("/step", d.time, record.as_dict())
 
     # ---- the checks of each reference period ------------------------------------------------
+    def _may_regenerate(self, flags: int | None, t: float) -> bool:
+        """Whether :meth:`Regenerator.due` may fire at ``t`` [s] given the C ticks' ``flags``
+        (None: not judged): the trigger's COM-error measure at its threshold, a plan horizon
+        ahead, or a policy that is asked every reference period (Regenerator.wakes)."""
+        regenerator = self.regenerator
+        if flags is None or flags & REFERENCE_TRIGGER or not regenerator.wakes():
+            return True
+        latest = self.pattern.pattern
+        if self._horizon[0] is not latest:   # the latest plan changes with a regeneration only
+            self._horizon = (latest, regenerator.horizon_from(latest))
+        return t >= self._horizon[1] - 1e-9
+
     def _regenerate(self, state) -> None:
         """Regenerates the pattern if the regenerator's trigger fires: the new one runs from
         ``latency`` on, blended, and re-times the pushes by step; a failure is a fault."""
@@ -366,9 +382,10 @@ class Experiment:
         else:
             self._fault(state.time, *outcome.fault)
 
-    def _reference_period(self, state, tick_index, com_in_sim, ankles_in_sim, forces) -> None:
+    def _reference_period(self, state, tick_index, com_in_sim, ankles_in_sim, forces,
+                          may_fall: bool = True) -> None:
         """The hooks, the state topics, and the fall check (a fall stops the run FALL_GRACE
-        later)."""
+        later; ``may_fall`` false: the C ticks found no fall candidate, so none is looked for)."""
         d, summary = self.d, self.summary
         if self.reference_hook is not None:
             self.reference_hook(state.time, self.pattern.pattern, self.regenerator,
@@ -386,7 +403,7 @@ class Experiment:
         if not summary["fell"]:
             if self.ticks.estimate_error is None or not self.ticks.last_tick_tracked:
                 self._estimate_error(state, d, com_in_sim)   # else summed by the C ticks
-            reason = self.falls.check(d)
+            reason = self.falls.check(d) if may_fall else None
             if reason is not None:
                 summary.update(fell=True, fall_time=round(d.time, 6), fall_reason=reason)
                 self._fault(d.time, "fall", reason)

@@ -166,6 +166,8 @@ OUT = Layout("GR_O", (
     ("zmp_in_sim", 2, "[m] measured ZMP, MuJoCo's world"),
     ("foot_force", 2, "[N] vertical, (left, right)"),
     ("pelvis_command_in_world", 3, "[m] pelvis position the IK was given, pattern's world"),
+    ("reference_flags", 1, ("at a reference tick (set_run_checks): 1 a fall candidate, 2 the "
+                            "trigger's COM-error measure at its threshold or above")),
     ("readings_valid", 1, "0/1: the readings below were filled (sensor noise on)"),
     ("imu_quat_true", 4, "IMU orientation read (w, x, y, z), MuJoCo's world"),
     ("imu_quat_measured", 4, "the same with the sensor noise"),

@@ -121,3 +121,41 @@ def test_summary_only_runs_skip_quiet_reference_ticks_and_give_the_same_summary(
         assert len(calls) < traced_calls / 3, (len(calls), traced_calls)
     else:
         assert len(calls) == traced_calls
+
+
+@pytest.mark.slow
+def test_traced_runs_skip_the_checks_the_c_ticks_rule_out_and_write_the_same_trace(
+        tmp_path, monkeypatch):
+    # the C ticks flag each reference tick with a fall candidate or a trigger measure at its
+    # threshold; where neither, the fall detector and the trigger are not asked: the trace and
+    # summary are those of a run that asks them at every reference tick (flags ignored)
+    from gaitregen import compiled
+    from gaitregen.contacts import FallDetector
+    from gaitregen.regeneration import Regenerator
+
+    scenario = load_scenario(EXPERIMENTS / "push_walking.toml", [
+        "push=[{step=6, phase=0.6, force=110.0, duration=0.1, direction=\"stance\"}]",
+        "duration=14"])
+    counts = {"check": 0, "due": 0}
+    check, due = FallDetector.check, Regenerator.due
+
+    def counted_check(self, d):
+        counts["check"] += 1
+        return check(self, d)
+
+    def counted_due(self, *args, **kwargs):
+        counts["due"] += 1
+        return due(self, *args, **kwargs)
+    monkeypatch.setattr(FallDetector, "check", counted_check)
+    monkeypatch.setattr(Regenerator, "due", counted_due)
+    flagged = run_experiment(scenario, tmp_path / "flagged")
+    asked = dict(counts)
+    counts.update(check=0, due=0)
+    monkeypatch.setattr(compiled.CompiledTicks, "reference_flags", property(lambda self: None))
+    every = run_experiment(scenario, tmp_path / "every")
+    assert ((tmp_path / "flagged" / "trace.mcap").read_bytes()
+            == (tmp_path / "every" / "trace.mcap").read_bytes())
+    assert _masked(json.dumps(flagged, indent=2)) == _masked(json.dumps(every, indent=2))
+    assert flagged["regenerations"]
+    assert asked["check"] < counts["check"] / 10 and asked["due"] < counts["due"] / 3, (
+        asked, counts)
