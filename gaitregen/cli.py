@@ -510,7 +510,8 @@ def _add_sweep_parser(commands: Any, common: argparse.ArgumentParser) -> None:
     sweep.add_argument("--address", metavar="ADDR",
                        help="address of an existing Ray cluster (default: start a local Ray)")
     sweep.add_argument("--keep-runs", action="store_true",
-                       help="keep each cell's trace and summary under DIR/runs/<cell>/")
+                       help="keep each cell's trace and summary under DIR/runs/<cell>/ "
+                            "(without it a cell encodes no trace)")
     sweep.add_argument("--out", type=Path, metavar="DIR", required=True,
                        help="output directory: new, empty, or a sweep's to resume")
     sweep.add_argument("--envelope-only", action="store_true",
