@@ -126,3 +126,58 @@ int gr_box_lsq(int N, int m, int n, const double *M, const double *c, const doub
     }
     return 0;
 }
+
+/* The residual rows of kryczka2015_sole's relaxed problem for N rows of step times
+ * (gaitregen/methods/kryczka2015_sole.py Kryczka2015Sole._evaluate, whose numpy arithmetic this
+ * mirrors operation for operation, so the same floats): the LIP's cosh, k sinh, sinh / k of
+ * each time, A, B, C (N, 3), and the scalars p (see SOLE_* below). Out: rows (N, 5, 4), the
+ * lateral residuals' coefficients of (p_y, f1, d2, 1); diff (N, 4), y3w - y1w (the limit
+ * cycle's miss); with sagittal, srows (N, 3, 3), the sagittal ones' of (p_x, x_SL, 1). */
+enum { SOLE_S, SOLE_Y0, SOLE_YD0, SOLE_ROOT, SOLE_ROOT_K, SOLE_DY3, SOLE_YD3_REF, SOLE_W0,
+       SOLE_Y1_REF, SOLE_W1, SOLE_Y2_REF, SOLE_COP, SOLE_X0, SOLE_XD0, SOLE_W2, SOLE_SL_REF,
+       SOLE_W5, SOLE_XD2_REF, SOLE_COUNT };
+
+int gr_sole_rows(int N, const double *A, const double *B, const double *C, const double *p,
+                 int sagittal, double *rows, double *diff, double *srows)
+{
+    static const double F1[4] = {0.0, 1.0, 0.0, 0.0}, F2[4] = {0.0, 1.0, 1.0, 0.0};
+    static const double K[4] = {0.0, 0.0, 0.0, 1.0}, P[4] = {1.0, 0.0, 0.0, 0.0};
+    static const double E[3] = {0.0, 1.0, 0.0};
+    if (N < 0)
+        return -1;
+    for (int n = 0; n < N; n++) {
+        const double A0 = A[3 * n], A1 = A[3 * n + 1], A2 = A[3 * n + 2];
+        const double B0 = B[3 * n], B1 = B[3 * n + 1], B2 = B[3 * n + 2];
+        const double C0 = C[3 * n], C1 = C[3 * n + 1], C2 = C[3 * n + 2];
+        double y1w[4] = {1.0 - A0, 0.0, 0.0, p[SOLE_S] + p[SOLE_Y0] * A0 + p[SOLE_YD0] * B0};
+        double yd1[4] = {-C0, 0.0, 0.0, p[SOLE_Y0] * C0 + p[SOLE_YD0] * A0};
+        double *r = rows + 20L * n, *dd = diff + 4L * n;
+        for (int j = 0; j < 4; j++) {
+            double u1 = y1w[j] - F1[j];
+            double y2w = F1[j] + u1 * A1 + yd1[j] * B1;
+            double yd2 = u1 * C1 + yd1[j] * A1;
+            double u2 = y2w - F2[j];
+            double y3w = F2[j] + u2 * A2 + yd2 * B2;
+            double yd3 = u2 * C2 + yd2 * A2;
+            dd[j] = y3w - y1w[j];
+            r[j] = p[SOLE_ROOT] * (y3w - y1w[j] - p[SOLE_DY3] * K[j]);
+            r[4 + j] = p[SOLE_ROOT_K] * (yd3 - p[SOLE_YD3_REF] * K[j]);
+            r[8 + j] = p[SOLE_W0] * (u1 - p[SOLE_Y1_REF] * K[j]);
+            r[12 + j] = p[SOLE_W1] * (u2 - p[SOLE_Y2_REF] * K[j]);
+            r[16 + j] = p[SOLE_COP] * P[j];
+        }
+        if (!sagittal)
+            continue;
+        double x_end0[3] = {1.0 - A0, 0.0, p[SOLE_X0] * A0 + p[SOLE_XD0] * B0};
+        double xd1[3] = {-C0, 0.0, p[SOLE_X0] * C0 + p[SOLE_XD0] * A0};
+        const double SL[3] = {0.0, 0.0, p[SOLE_SL_REF]}, XD[3] = {0.0, 0.0, p[SOLE_XD2_REF]};
+        double *s = srows + 9L * n;
+        for (int j = 0; j < 3; j++) {
+            double xd2 = (x_end0[j] - E[j]) * C1 + xd1[j] * A1;
+            s[j] = p[SOLE_W2] * (E[j] - SL[j]);
+            s[3 + j] = p[SOLE_W5] * (xd2 - XD[j]);
+            s[6 + j] = p[SOLE_COP] * P[j];
+        }
+    }
+    return 0;
+}

@@ -2,7 +2,8 @@
 ``lo <= z <= hi`` for N independent rows, by enumerating the faces of the box (each variable
 free, at its lower or at its upper bound; the lowest face minimiser inside the box is the
 minimum of the convex problem). The always-feasible regeneration's inner problem
-(gaitregen/methods/kryczka2015_sole.py) solves one per candidate timing.
+(gaitregen/methods/kryczka2015_sole.py) solves one per candidate timing; :func:`sole_rows`
+builds that problem's rows in the same C (its numpy arithmetic operation for operation).
 
 :func:`box_least_squares` runs the C of ``_boxlsq.c`` (built at install time, else at first
 use; ~1 us a row for n = 3, m = 5), else :func:`box_least_squares_numpy`, the reference it
@@ -37,7 +38,8 @@ def _load_kernel():
         p, i = ctypes.c_void_p, ctypes.c_int
         try:
             _kernel = cbuild.load_library("gaitregen_boxlsq", SOURCE, "-O2",
-                                          {"gr_box_lsq": (i, [i, i, i, p, p, p, p, p, p])})
+                                          {"gr_box_lsq": (i, [i, i, i, p, p, p, p, p, p]),
+                                           "gr_sole_rows": (i, [i, p, p, p, p, i, p, p, p])})
         except (OSError, subprocess.SubprocessError) as error:
             log.warning("compiled box least squares unavailable (%s); using numpy", error)
             _kernel = False
@@ -105,3 +107,28 @@ def box_least_squares(M, c, lo, hi):
     if status != 0:   # sizes checked above: not reached
         raise ValueError(f"gr_box_lsq: sizes N={N}, m={m}, n={n} refused")
     return z, cost
+
+
+SOLE_PARAMETERS = ("S", "y0", "yd0", "root", "root_k", "dy3", "yd3_ref", "w0", "y1_ref", "w1",
+                   "y2_ref", "cop", "x0", "xd0", "w2", "step_length_ref", "w5", "xd2_ref")
+"""gr_sole_rows' scalars, in its order (_boxlsq.c SOLE_*)."""
+
+
+def sole_rows(A, B, C, parameters: dict, sagittal: bool):
+    """kryczka2015_sole's residual rows from the C of ``_boxlsq.c`` (``gr_sole_rows``, the
+    method's numpy arithmetic operation for operation), or None without the kernel: (rows
+    (N, 5, 4), y3w - y1w (N, 4), sagittal rows (N, 3, 3) or None). ``A``, ``B``, ``C`` (N, 3):
+    cosh, k sinh and sinh / k of the times; ``parameters``: :data:`SOLE_PARAMETERS` by name."""
+    kernel = _load_kernel() if backend.compiled("boxlsq") else None
+    if kernel is None:
+        return None
+    A, B, C = (np.ascontiguousarray(a, dtype=float) for a in (A, B, C))
+    N = A.shape[0]
+    scalars = np.array([float(parameters[name]) for name in SOLE_PARAMETERS])
+    rows, diff = np.empty((N, 5, 4)), np.empty((N, 4))
+    srows = np.empty((N, 3, 3)) if sagittal else np.empty((1, 3, 3))
+    if kernel.gr_sole_rows(N, A.ctypes.data, B.ctypes.data, C.ctypes.data, scalars.ctypes.data,
+                           int(sagittal), rows.ctypes.data, diff.ctypes.data,
+                           srows.ctypes.data) != 0:
+        raise ValueError(f"gr_sole_rows: N={N} refused")
+    return rows, diff, (srows if sagittal else None)

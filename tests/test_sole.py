@@ -488,6 +488,49 @@ def _one_batch_plan(method, state, context, grid_times, fine_times):
 
 
 @pytest.mark.slow
+def test_the_compiled_residual_rows_are_the_numpy_ones_to_the_bit():
+    # gr_sole_rows (_boxlsq.c) against residual_rows on states of the pushed runs: sagittal
+    # and lateral rows, the limit cycle's miss, for the coarse grid of each
+    from gaitregen.bench import sample_run_states
+    from gaitregen.boxlsq import sole_rows
+    from gaitregen.methods import kryczka2015_sole as sole
+
+    asked = []
+    evaluate = sole.Kryczka2015Sole._evaluate
+
+    def recording(self, times, state, context):
+        asked.append((times, state, context))
+        return evaluate(self, times, state, context)
+    _, snapshots = sample_run_states(min_states=0, method="kryczka2015_sole")
+    sole.Kryczka2015Sole._evaluate = recording
+    try:
+        for i in np.linspace(0, len(snapshots) - 1, 30).astype(int):
+            regenerator, t, pattern, position, velocity = snapshots[i]
+            regenerator.last_time = -math.inf
+            regenerator.regenerate(t, pattern, position, velocity)
+    finally:
+        sole.Kryczka2015Sole._evaluate = evaluate
+    assert len(asked) >= 30
+    rng = np.random.default_rng(3)
+    for times, state, context in asked:
+        k = math.sqrt(state.com_height / GRAVITY)
+        A, B, C = np.cosh(times / k), k * np.sinh(times / k), np.sinh(times / k) / k
+        parameters = dict(zip(("S", "y0", "yd0", "root", "root_k", "dy3", "yd3_ref", "w0",
+                               "y1_ref", "w1", "y2_ref", "cop", "x0", "xd0", "w2",
+                               "step_length_ref", "w5", "xd2_ref"), rng.normal(size=18)))
+        parameters.update(S=state.stance_y, y0=state.y0, yd0=state.yd0, x0=state.x0,
+                          xd0=state.xd0, dy3=state.dy3)
+        for sagittal in (False, True):
+            compiled = sole_rows(A, B, C, parameters, sagittal)
+            reference = sole.residual_rows(A, B, C, parameters, sagittal)
+            assert compiled is not None
+            for got, want in zip(compiled, reference):
+                assert (got is None) == (want is None)
+                if want is not None:
+                    assert got.shape == want.shape and got.tobytes() == want.tobytes()
+
+
+@pytest.mark.slow
 def test_sole_plans_on_recorded_states_are_the_one_batch_plans():
     # states of the pushed runs of push_stepping and push_walking (the sagittal part on there)
     # at reference ticks where a regeneration could start, re-planned by the method: the same
