@@ -749,7 +749,7 @@ def bench_sweep(forces=SWEEP_FORCES) -> dict:
 
 def format_sweep(s: dict) -> str:
     return (f"sweep ({s['cells']} cells of {s['scenario']}, {s['sim_time']:g} s simulated): "
-            + (f"a cell in its worker {s['cell_physics_ratio']:.2f}x the bare physics "
+            + (f"a cell in its worker {s['cell_physics_ratio']:.2f}x its own physics "
                f"({s['physics_wall_per_cell']:.3f} s); " if "cell_physics_ratio" in s else "")
             + f"{s['sweep_wall_per_cell_1_job']:.3f} s per cell in 1 worker vs "
             f"{s['warm_run_wall_per_cell']:.3f} s warm in-process, overhead "

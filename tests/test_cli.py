@@ -294,5 +294,5 @@ def test_bench_table_shows_every_part():
                    "regeneration kryczka2015_sole (100 samples): median 3.00 ms",
                    "plan: median 1.250 ms, p99 2.000 ms", "6.7x real time",
                    "overhead ratio 6.50, summary-only 1.25", "compiled ticks, median of 3",
-                   "a cell in its worker 1.30x the bare physics"):
+                   "a cell in its worker 1.30x its own physics"):
         assert needle in text, needle
