@@ -6,9 +6,7 @@
  * order of itertools.product((0, 1, 2), repeat=n): 0 free, 1 at the lower bound, 2 at the upper;
  * each face's free variables by modified Gram-Schmidt QR (computed once a row per set of free
  * variables) and back substitution; a face counts
- * if its minimiser lies in the box within 1e-12; the first face of least cost wins; when the
- * first face, all variables free, lies in the box it is the minimum of the convex problem and
- * the others are not solved).
+ * if its minimiser lies in the box within 1e-12; the first face of least cost wins).
  *
  * Layout (row-major, C-contiguous doubles): M (N, m, n), c (N, m), lo and hi (N, n); out z
  * (N, n) and cost (N,) (+inf where no face lies in the box, e.g. non-finite input).
@@ -117,8 +115,6 @@ int gr_box_lsq(int N, int m, int n, const double *M, const double *c, const doub
                 for (int i = 0; i < n; i++)
                     best_z[i] = z[i];
             }
-            if (f == 0 && isfinite(cost))
-                break;   /* the unconstrained minimiser lies in the box: the minimum (convex) */
         }
         for (int i = 0; i < n; i++)
             z_out[(long)row * n + i] = best_z[i];
