@@ -268,7 +268,7 @@ class Experiment:
         if not self.skip_reference:
             last = min(last, k + (-k) % ref_every)
         elif self.regenerator is not None:   # the C ticks stop where a trigger may fire (set_wake)
-            horizon = self.regenerator.horizon_from(self.pattern.pattern)
+            horizon = self._horizon_time()
             if horizon < math.inf:   # and at the last reference tick starting before this
                 ahead = max(0, math.floor((horizon - self.d.time) / self.timing.control_period))
                 target = k + ahead - (k + ahead) % ref_every
@@ -339,13 +339,17 @@ class Experiment:
         """Whether :meth:`Regenerator.due` may fire at ``t`` [s] given the C ticks' ``flags``
         (None: not judged): the trigger's COM-error measure at its threshold, a plan horizon
         ahead, or a policy that is asked every reference period (Regenerator.wakes)."""
-        regenerator = self.regenerator
-        if flags is None or flags & REFERENCE_TRIGGER or not regenerator.wakes():
+        if flags is None or flags & REFERENCE_TRIGGER or not self.regenerator.wakes():
             return True
+        return t >= self._horizon_time() - 1e-9
+
+    def _horizon_time(self) -> float:
+        """[s] Regenerator.horizon_from of the latest plan (kept until a regeneration changes
+        the plan)."""
         latest = self.pattern.pattern
-        if self._horizon[0] is not latest:   # the latest plan changes with a regeneration only
-            self._horizon = (latest, regenerator.horizon_from(latest))
-        return t >= self._horizon[1] - 1e-9
+        if self._horizon[0] is not latest:
+            self._horizon = (latest, self.regenerator.horizon_from(latest))
+        return self._horizon[1]
 
     def _regenerate(self, state) -> None:
         """Regenerates the pattern if the regenerator's trigger fires: the new one runs from
