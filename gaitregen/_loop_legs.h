@@ -131,9 +131,18 @@ static void pull_tilt(Loop* L) {
 /* Mirrors estimator.py KalmanEstimator.filter: p the kinematic COM, com and the ankles this
  * tick's kinematics (relative to the pelvis), zmp the measured ZMP or NULL. The same loops in
  * the same order as there (5 states, 2 measurements), so the same floats. */
+enum { KF_N = 5 };   /* the filter's states per axis (estimator.py _N) */
+
+/* The filter's sum of KF_N products x[k sx] y[k sy], from k = 0 (estimator.py _dot's order) */
+static double kf_dot(const double* x, int sx, const double* y, int sy) {
+  double acc = 0.0;
+  for (int k = 0; k < KF_N; ++k) acc += x[k * sx] * y[k * sy];
+  return acc;
+}
+
 static void kalman(Loop* L, const double* p, const double* com, const double* zmp, double* pos,
                    double* vel) {
-  enum { N = 5, M = 2 };
+  enum { N = KF_N, M = 2 };
   const double* al = L->ankles_from_pelvis[0];
   const double* ar = L->ankles_from_pelvis[1];
   double relative[2][3];
@@ -191,38 +200,19 @@ static void kalman(Loop* L, const double* p, const double* com, const double* zm
   for (int a = 0; a < 2; ++a) {   /* predict: x = A x + B u */
     double x[N];
     memcpy(x, L->kf_state[a], sizeof x);
-    for (int i = 0; i < N; ++i) {
-      double acc = 0.0;
-      for (int k = 0; k < N; ++k) acc += A[i][k] * x[k];
-      L->kf_state[a][i] = acc + L->kf_b[i] * L->kf_input[a];
-    }
+    for (int i = 0; i < N; ++i) L->kf_state[a][i] = kf_dot(A[i], 1, x, 1) + L->kf_b[i] * L->kf_input[a];
   }
   double ap[N][N];   /* P = A P A^T + Q */
   for (int i = 0; i < N; ++i)
-    for (int j = 0; j < N; ++j) {
-      double acc = 0.0;
-      for (int k = 0; k < N; ++k) acc += A[i][k] * P[k][j];
-      ap[i][j] = acc;
-    }
+    for (int j = 0; j < N; ++j) ap[i][j] = kf_dot(A[i], 1, &P[0][j], N);
   for (int i = 0; i < N; ++i)
-    for (int j = 0; j < N; ++j) {
-      double acc = 0.0;
-      for (int k = 0; k < N; ++k) acc += ap[i][k] * A[j][k];
-      P[i][j] = acc + L->kf_q[i][j];
-    }
+    for (int j = 0; j < N; ++j) P[i][j] = kf_dot(ap[i], 1, A[j], 1) + L->kf_q[i][j];
   double pht[N][M], sm[M][M];   /* K = P H^T S^-1, S = H P H^T + R */
   for (int i = 0; i < N; ++i)
-    for (int c = 0; c < M; ++c) {
-      double acc = 0.0;
-      for (int k = 0; k < N; ++k) acc += P[i][k] * H[c][k];
-      pht[i][c] = acc;
-    }
+    for (int c = 0; c < M; ++c) pht[i][c] = kf_dot(P[i], 1, H[c], 1);
   for (int row = 0; row < M; ++row)
-    for (int c = 0; c < M; ++c) {
-      double acc = 0.0;
-      for (int k = 0; k < N; ++k) acc += H[row][k] * pht[k][c];
-      sm[row][c] = acc + (row == c ? L->kf_r[row] : 0.0);
-    }
+    for (int c = 0; c < M; ++c)
+      sm[row][c] = kf_dot(H[row], 1, &pht[0][c], M) + (row == c ? L->kf_r[row] : 0.0);
   double det = sm[0][0] * sm[1][1] - sm[0][1] * sm[1][0];
   double inverse[M][M] = {{sm[1][1] / det, -sm[0][1] / det}, {-sm[1][0] / det, sm[0][0] / det}};
   double gain[N][M];
@@ -231,11 +221,7 @@ static void kalman(Loop* L, const double* p, const double* com, const double* zm
   for (int a = 0; a < 2; ++a) {   /* x += K (y - H x) */
     double* x = L->kf_state[a];
     double y[M] = {p[a], odometry[a]}, innovation[M];
-    for (int row = 0; row < M; ++row) {
-      double acc = 0.0;
-      for (int k = 0; k < N; ++k) acc += H[row][k] * x[k];
-      innovation[row] = y[row] - acc;
-    }
+    for (int row = 0; row < M; ++row) innovation[row] = y[row] - kf_dot(H[row], 1, x, 1);
     for (int i = 0; i < N; ++i)
       x[i] = x[i] + (gain[i][0] * innovation[0] + gain[i][1] * innovation[1]);
   }

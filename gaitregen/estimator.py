@@ -626,51 +626,25 @@ class KalmanEstimator(Estimator):
         for axis, u in zip(self._state, self._input):
             x = axis[:]
             for i in range(n):
-                acc = 0.0
-                for k in range(n):
-                    acc += a[i][k] * x[k]
-                axis[i] = acc + b[i] * u
-        ap = [[0.0] * n for _ in range(n)]
-        for i in range(n):
-            for j in range(n):
-                acc = 0.0
-                for k in range(n):
-                    acc += a[i][k] * p[k][j]
-                ap[i][j] = acc
+                axis[i] = _dot(a[i], x) + b[i] * u
+        columns = list(zip(*p))
+        ap = [[_dot(a[i], columns[j]) for j in range(n)] for i in range(n)]
         q = self._process
         for i in range(n):
             for j in range(n):
-                acc = 0.0
-                for k in range(n):
-                    acc += ap[i][k] * a[j][k]
-                p[i][j] = acc + q[i][j]
+                p[i][j] = _dot(ap[i], a[j]) + q[i][j]
         # gain: K = P H^T S^-1, S = H P H^T + R
-        pht = [[0.0] * m for _ in range(n)]
-        for i in range(n):
-            for c in range(m):
-                acc = 0.0
-                for k in range(n):
-                    acc += p[i][k] * h[c][k]
-                pht[i][c] = acc
-        sm = [[0.0] * m for _ in range(m)]
-        for row in range(m):
-            for c in range(m):
-                acc = 0.0
-                for k in range(n):
-                    acc += h[row][k] * pht[k][c]
-                sm[row][c] = acc + (r[row] if row == c else 0.0)
+        pht = [[_dot(p[i], h[c]) for c in range(m)] for i in range(n)]
+        pht_columns = list(zip(*pht))
+        sm = [[_dot(h[row], pht_columns[c]) + (r[row] if row == c else 0.0) for c in range(m)]
+              for row in range(m)]
         det = sm[0][0] * sm[1][1] - sm[0][1] * sm[1][0]
         inverse = [[sm[1][1] / det, -sm[0][1] / det], [-sm[1][0] / det, sm[0][0] / det]]
         gain = [[pht[i][0] * inverse[0][c] + pht[i][1] * inverse[1][c] for c in range(m)]
                 for i in range(n)]
         # update: x += K (y - H x); P -= K (H P), (H P)[c][j] = pht[j][c]; kept symmetric
         for axis, y_ref, y_odo in zip(self._state, position, odometry):
-            innovation = []
-            for row, y in zip(h, (y_ref, y_odo)):
-                acc = 0.0
-                for k in range(n):
-                    acc += row[k] * axis[k]
-                innovation.append(y - acc)
+            innovation = [y - _dot(row, axis) for row, y in zip(h, (y_ref, y_odo))]
             for i in range(n):
                 axis[i] = axis[i] + (gain[i][0] * innovation[0] + gain[i][1] * innovation[1])
         for i in range(n):
@@ -695,6 +669,15 @@ class KalmanEstimator(Estimator):
         return {"a": self._a, "b": self._b, "h": self._h, "q": self._process, "r": self._r,
                 "p": self._p, "z_gain": self._z_gain, "ankle_height": self._ankle_height,
                 "flat": self._flat}
+
+
+def _dot(x, y) -> float:
+    """``sum x[k] y[k]`` from k = 0, one product at a time (the order _loop_legs.h kf_dot adds
+    them in; not ``sum()``, which adds floats compensated from Python 3.12 on)."""
+    acc = 0.0
+    for a, b in zip(x, y):
+        acc += a * b
+    return acc
 
 
 def estimator_class(spec: str) -> type[Estimator]:
