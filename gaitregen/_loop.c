@@ -642,13 +642,13 @@ static int fall_candidate(const Loop* L) {
 }
 
 /* Mirrors experiment.py Experiment._estimate_error: the estimate against the true COM at a
- * reference tick before a fall (velocity: MuJoCo's COM velocity; position: the true COM moved
- * into the pattern's world by the measured ZMP); ticks with no foot loaded left out */
+ * reference tick before a fall (velocity: MuJoCo's COM velocity, subtree_linvel, which the
+ * caller has filled; position: the true COM moved into the pattern's world by the measured
+ * ZMP); ticks with no foot loaded left out */
 static void estimate_error(Loop* L) {
   const double* out = L->out;
   if (!out[GR_O_ZMP_VALID]) return;
-  mjData* d = L->d;
-  mj_subtreeVel(L->m, d);
+  const mjData* d = L->d;
   const double* com = d->subtree_com + 3 * L->pelvis_body;
   const double* v = d->subtree_linvel + 3 * L->pelvis_body;
   const double* zm = out + GR_O_ZMP_MEASURED_IN_WORLD;
@@ -783,6 +783,7 @@ int gr_advance(Loop* L, int count, double next_push, int* ran) {
     }
     if (L->ref_every > 0 && (L->tick_index - 1) % L->ref_every == 0) {   /* experiment.py's
                                                                              reference tick */
+      mj_subtreeVel(L->m, d);   /* COM velocities: here and the trace's /com/true */
       if (L->track_max) estimate_error(L);
       int flags = reference_flags(L);
       L->out[GR_O_REFERENCE_FLAGS] = flags;

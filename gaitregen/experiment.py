@@ -253,8 +253,7 @@ class Experiment:
                 if (self.regenerator is not None and not self.summary["fell"]
                         and self._may_regenerate(flags, state.time)):
                     self._regenerate(state)
-                self._reference_period(state, tick_index, com_in_sim, ankles_in_sim, forces,
-                                       flags is None or bool(flags & REFERENCE_FALL))
+                self._reference_period(state, tick_index, com_in_sim, ankles_in_sim, forces, flags)
             if self.progress is not None and tick_index % self.progress_every == 0:
                 self.progress(d.time, self.scenario.duration)
 
@@ -387,9 +386,10 @@ class Experiment:
             self._fault(state.time, *outcome.fault)
 
     def _reference_period(self, state, tick_index, com_in_sim, ankles_in_sim, forces,
-                          may_fall: bool = True) -> None:
+                          flags: int | None = None) -> None:
         """The hooks, the state topics, and the fall check (a fall stops the run FALL_GRACE
-        later; ``may_fall`` false: the C ticks found no fall candidate, so none is looked for)."""
+        later). ``flags``: what the C ticks judged at this tick (CompiledTicks.reference_flags;
+        they have also filled ``subtree_linvel`` then); None: everything is done here."""
         d, summary = self.d, self.summary
         if self.reference_hook is not None:
             self.reference_hook(state.time, self.pattern.pattern, self.regenerator,
@@ -400,13 +400,13 @@ class Experiment:
                 self._record_push(state.time, push_message(event, force, body),
                                   external_push_entry(state.time, force, body)
                                   if event == "start" else None)
-        # MuJoCo fills subtree_linvel only on demand (no sensor here needs it): for /com/true
-        # and the estimate's error
-        mujoco.mj_subtreeVel(self.loop.m, d)
+        if flags is None:   # MuJoCo fills subtree_linvel only on demand: for /com/true and
+            mujoco.mj_subtreeVel(self.loop.m, d)   # the estimate's error (else the C ticks did)
         self.recorder.write(state, d, com_in_sim, ankles_in_sim, forces)
         if not summary["fell"]:
             if self.ticks.estimate_error is None or not self.ticks.last_tick_tracked:
                 self._estimate_error(state, d, com_in_sim)   # else summed by the C ticks
+            may_fall = flags is None or bool(flags & REFERENCE_FALL)
             reason = self.falls.check(d) if may_fall else None
             if reason is not None:
                 summary.update(fell=True, fall_time=round(d.time, 6), fall_reason=reason)
