@@ -193,19 +193,6 @@ def test_a_malformed_estimator_name_fails_at_load(spec):
     assert "package.module:Class" in str(info.value)
 
 
-def test_the_cli_reports_an_estimator_that_does_not_load_exit_2_nothing_written(tmp_path,
-                                                                                 capsys):
-    from gaitregen.cli import main
-
-    out = tmp_path / "run"
-    code = main(["run", str(ROOT / "experiments" / "com_feedback.toml"), "--set",
-                 'estimator.method="no_such_package.mod:Cls"', "--out", str(out)])
-    _, err = capsys.readouterr()
-    assert code == 2
-    assert err.count("\n") == 1 and "estimator.method: cannot import" in err, err
-    assert not out.exists()
-
-
 def test_the_summary_gives_each_estimators_error_against_the_true_com(tmp_path):
     """Both built-ins on the same noisy run: the error is recorded (rms <= max), the Kalman
     filter's velocity error well below the paper's average's, its position (the paper's

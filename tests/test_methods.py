@@ -447,16 +447,17 @@ def test_a_method_that_does_not_load_is_a_one_line_scenario_error_when_the_run_i
     assert not out.exists()   # nothing written
 
 
-def test_the_cli_reports_a_method_that_does_not_load_in_one_line_exit_2_nothing_written(
-        tmp_path, capsys):
+@pytest.mark.parametrize("key", ["regeneration.method", "estimator.method"])
+def test_the_cli_reports_a_plug_in_that_does_not_load_in_one_line_exit_2_nothing_written(
+        tmp_path, capsys, key):
     from gaitregen.cli import main
 
     out = tmp_path / "run"
     code = main(["run", str(ROOT / "experiments" / "com_feedback.toml"), "--set",
-                 "regeneration.method=no_such_package.mod:Cls", "--out", str(out)])
+                 f'{key}="no_such_package.mod:Cls"', "--out", str(out)])
     _, err = capsys.readouterr()
     assert code == 2
-    assert err.count("\n") == 1 and "regeneration.method: cannot import" in err, err
+    assert err.count("\n") == 1 and f"{key}: cannot import" in err, err
     assert not out.exists()
 
 
