@@ -256,28 +256,21 @@ PROBE_DURATION = 4.0   # [s] simulated by each probe run of physics_probe (its f
 PHYSICS_PROBES = 5     # probes of physics_step_ms; the median is reported
 
 
-def timed_run(scenario, out_dir: Path | None, progress=None) -> dict:
-    """The scenario's whole run (``run_experiment``'s work; ``out_dir`` None: summary-only)
-    timed: ``wall`` [s], ``setup`` [s] (to the first tick, with ``progress``), ``physics``
+def timed_run(scenario, out_dir: Path | None) -> dict:
+    """The scenario's whole run (``run_experiment``; ``out_dir`` None: summary-only) timed:
+    ``wall`` [s], ``setup`` [s] (to the first tick: its first progress call), ``physics``
     [s] the wall time its ticks spent in ``mj_step`` (the compiled loop's timer: the bare
     physics of this very run, contacts and all) over ``steps`` of them, and ``summary``."""
-    from gaitregen.experiment import Experiment
-
-    ticking = []
+    ticking, timing = [], {}
 
     def first_tick(*_):
         if not ticking:
             ticking.append(time.perf_counter())
     started = time.perf_counter()
-    run = Experiment(scenario, out_dir, progress=first_tick if progress is None else progress)
-    try:
-        run.simulate()
-    finally:
-        summary = run.finish()
+    summary = run_experiment(scenario, out_dir, progress=first_tick, timing=timing)
     wall = time.perf_counter() - started
-    physics, steps = run.ticks.physics_time
     return {"summary": summary, "wall": wall, "setup": (ticking[0] - started) if ticking
-            else math.nan, "physics": physics, "steps": steps}
+            else math.nan, "physics": timing["physics"], "steps": timing["steps"]}
 
 
 def physics_probe(name: str = "push_stepping"):
