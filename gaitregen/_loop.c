@@ -37,6 +37,7 @@ enum {
   EVENT_CONTACT = 32,     /* a foot's force crossed the step detector's threshold */
   EVENT_FATAL = 64,       /* MuJoCo raised a fatal error (gr_error has its message) */
   EVENT_REFERENCE = 128,  /* a reference tick the Python loop must see (gr_set_wake) */
+  EVENT_CAPTURE = 256,    /* the capture is full, or its last row closes the trace's chunk */
 };
 
 typedef struct {
@@ -114,6 +115,11 @@ typedef struct {
   int delay_ticks, delay_head;
   double* delayed;               /* delay_ticks x nu: the commands not yet applied (a ring) */
   int warning_count[mjNWARNING];
+  /* the trace's capture (gr_set_capture): a row gathered at each reference tick run through */
+  int capture_width, capture_capacity, capture_count;
+  const int* capture_source;     /* capture_width (source, index) pairs: CAPTURE_* below */
+  double* capture_rows;          /* capture_capacity x capture_width (the caller's array) */
+  double capture_deadline_ns;    /* a reference tick at this log time [ns] or later returns */
   /* the last tick (loop_layout.py OUT) */
   double out[GR_O_COUNT];
 } Loop;
@@ -460,6 +466,40 @@ void gr_first_order_filter(const double* u, long n, long cols, double leak, cons
   }
 }
 
+/* The trace's state frames (trace/writer.py StateFrame.write_many; MCAP and protobuf are
+ * little-endian, as this machine: checked below). k frames of ``size`` bytes into ``block``,
+ * frame i being ``template`` with: the double values[i * value_stride + value_index[j]] at byte
+ * byte_offset[j] (j < n; any alignment); times[i] at each time_offset[t] (t < n_times); for each
+ * record r < n_records, its sequence first[r] + i (uint32) and log_times[i] twice (log and
+ * publish time, uint64) at head_offset[r]; the stamp_length bytes stamps[i * stamp_length ..]
+ * at each stamp_offset[s] (s < n_stamps). The caller checks every offset against size. */
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
+#error "gr_encode_frames writes little-endian numbers as they are in memory"
+#endif
+void gr_encode_frames(const unsigned char* template, long size, long k, const double* values,
+                      long value_stride, const long* value_index, const long* byte_offset,
+                      long n, const double* times, const long* time_offset, long n_times,
+                      const long* head_offset, const unsigned int* first, long n_records,
+                      const unsigned long long* log_times, const unsigned char* stamps,
+                      long stamp_length, const long* stamp_offset, long n_stamps,
+                      unsigned char* block) {
+  for (long i = 0; i < k; ++i) {
+    unsigned char* out = block + i * size;
+    const double* row = values + i * value_stride;
+    memcpy(out, template, (size_t)size);
+    for (long j = 0; j < n; ++j) memcpy(out + byte_offset[j], row + value_index[j], sizeof(double));
+    for (long t = 0; t < n_times; ++t) memcpy(out + time_offset[t], times + i, sizeof(double));
+    for (long r = 0; r < n_records; ++r) {
+      unsigned int sequence = first[r] + (unsigned int)i;
+      memcpy(out + head_offset[r], &sequence, 4);
+      memcpy(out + head_offset[r] + 4, log_times + i, 8);
+      memcpy(out + head_offset[r] + 12, log_times + i, 8);
+    }
+    for (long s = 0; s < n_stamps; ++s)
+      memcpy(out + stamp_offset[s], stamps + i * stamp_length, (size_t)stamp_length);
+  }
+}
+
 double* gr_out(Loop* L) { return L->out; }
 
 /* the sizes of the shared arrays this file was built with (loop_layout.py, checked by
@@ -625,6 +665,85 @@ void gr_set_wake(Loop* L, int skip_reference, double threshold, double omega) {
   L->wake_omega = omega;
 }
 
+/* The trace's capture (experiment.py _StateRecorder): with capacity > 0, at each reference tick
+ * gr_advance runs through without returning, a row of ``width`` doubles is gathered into
+ * ``rows`` (capacity x width, alive until the next call): element j is
+ * source[2j]'s array at index source[2j + 1] (the CAPTURE_* arrays, after the tick's physics
+ * and mj_subtreeVel, as the Python loop reads them at a reference tick it sees). Once
+ * the last slot is filled, or at a row from gr_set_capture_deadline's time on, gr_advance
+ * returns after that tick (EVENT_CAPTURE: the rows want writing out, the tick nothing else), so
+ * no row is lost and none waits past the deadline;
+ * gr_capture_count and gr_clear_capture hand them over. capacity 0: off. Returns 0, or -1 for an index out of its
+ * array. */
+enum {
+  CAPTURE_OUT = 0, CAPTURE_SENSORDATA, CAPTURE_CTRL, CAPTURE_ACT_DOT, CAPTURE_ACTUATOR_FORCE,
+  CAPTURE_XPOS, CAPTURE_XQUAT, CAPTURE_SUBTREE_COM, CAPTURE_SUBTREE_LINVEL, CAPTURE_ZERO,
+  CAPTURE_SOURCES
+};
+
+static const double capture_zero = 0.0;
+
+static const double* capture_array(const Loop* L, int source, long* size) {
+  const mjModel* m = L->m;
+  const mjData* d = L->d;
+  switch (source) {
+    case CAPTURE_OUT: *size = GR_O_COUNT; return L->out;
+    case CAPTURE_SENSORDATA: *size = m->nsensordata; return d->sensordata;
+    case CAPTURE_CTRL: *size = m->nu; return d->ctrl;
+    case CAPTURE_ACT_DOT: *size = m->na; return d->act_dot;
+    case CAPTURE_ACTUATOR_FORCE: *size = m->nu; return d->actuator_force;
+    case CAPTURE_XPOS: *size = 3L * m->nbody; return d->xpos;
+    case CAPTURE_XQUAT: *size = 4L * m->nbody; return d->xquat;
+    case CAPTURE_SUBTREE_COM: *size = 3L * m->nbody; return d->subtree_com;
+    case CAPTURE_SUBTREE_LINVEL: *size = 3L * m->nbody; return d->subtree_linvel;
+    case CAPTURE_ZERO: *size = 1; return &capture_zero;
+    default: *size = 0; return NULL;
+  }
+}
+
+int gr_set_capture(Loop* L, const int* source, int width, double* rows, int capacity) {
+  for (int j = 0; j < width && capacity > 0; ++j) {
+    long size;
+    const double* array = capture_array(L, source[2 * j], &size);
+    if (!array || source[2 * j + 1] < 0 || source[2 * j + 1] >= size) return -1;
+  }
+  L->capture_source = source;
+  L->capture_width = width;
+  L->capture_rows = rows;
+  L->capture_capacity = capacity > 0 ? capacity : 0;
+  L->capture_count = 0;
+  L->capture_deadline_ns = -INFINITY;
+  return 0;
+}
+
+/* the log time [ns] (the tick's time x 1e9, rounded half to even as Python's round) from which
+ * a captured reference tick returns (EVENT_CAPTURE; -inf: every one) */
+void gr_set_capture_deadline(Loop* L, double deadline_ns) { L->capture_deadline_ns = deadline_ns; }
+
+/* the rows waiting (at the front of gr_set_capture's array) */
+int gr_capture_count(const Loop* L) { return L->capture_count; }
+
+/* the rows waiting dropped (written by the caller): the next one goes to the front */
+void gr_clear_capture(Loop* L) { L->capture_count = 0; }
+
+static void capture(Loop* L) {
+  double* row = L->capture_rows + (long)L->capture_count * L->capture_width;
+  const int* source = L->capture_source;
+  for (int j = 0; j < L->capture_width; ++j) {
+    long size;
+    row[j] = capture_array(L, source[2 * j], &size)[source[2 * j + 1]];
+  }
+  L->capture_count += 1;
+}
+
+/* a row of the present state, now (a reference tick the Python loop sees); 0, or -1 if full or
+ * off */
+int gr_capture_now(Loop* L) {
+  if (L->capture_count >= L->capture_capacity) return -1;
+  capture(L);
+  return 0;
+}
+
 /* Mirrors contacts.py FallDetector.check: 1 if fallen (pelvis low, torso tilted, a non-sole
  * geom on the floor) */
 static int fall_candidate(const Loop* L) {
@@ -788,6 +907,16 @@ int gr_advance(Loop* L, int count, double next_push, int* ran) {
       int flags = reference_flags(L);
       L->out[GR_O_REFERENCE_FLAGS] = flags;
       if (L->skip_reference && flags) events |= EVENT_REFERENCE;
+      else if (L->capture_capacity && !events && n < count) {   /* a tick Python will not see */
+        if (L->capture_count < L->capture_capacity) {
+          capture(L);   /* then returns if full, or if this frame closes the trace's chunk */
+          if (L->capture_count == L->capture_capacity ||
+              nearbyint(L->out[GR_O_TIME] * 1e9) >= L->capture_deadline_ns)
+            events |= EVENT_CAPTURE;
+        } else {   /* full (a caller that did not write them out): the Python loop's tick */
+          events |= EVENT_REFERENCE;
+        }
+      }
     }
     if (events) break;
   }

@@ -14,7 +14,9 @@ next tick the Python loop must see, and hands over that tick's :class:`TickState
   (or the first finite one after it), or a foot force crossing a threshold of the step detector
   (:mod:`gaitregen.contacts`). Every tick the Python loop acts on is therefore a tick it sees;
   in between, nothing it computes would change (the step detector only changes state on a
-  crossing).
+  crossing). For a traced run they gather the trace's state topics at the reference ticks they
+  run through (:meth:`CompiledTicks.set_capture`), and :func:`frame_encoder` lays those
+  frames' bytes into their templates.
 * :class:`PythonTicks` runs one Python tick per call: the reference implementation, used when
   there is no C compiler or :mod:`gaitregen.backend` asks for it (``GAITREGEN_BACKEND=python``,
   or the loop's own ``GAITREGEN_LOOP=python``).
@@ -77,7 +79,12 @@ EVENT_COUNT, EVENT_PUSH, EVENT_HELD, EVENT_WARNING, EVENT_ESTIMATE, EVENT_CONTAC
     1, 2, 4, 8, 16, 32)
 EVENT_FATAL = 64   # MuJoCo raised a fatal error: advance raises mujoco.FatalError
 EVENT_REFERENCE = 128   # a reference tick the Python loop must see (set_wake)
+EVENT_CAPTURE = 256     # alone: the captured rows want writing out, the last tick nothing else
 REFERENCE_FALL, REFERENCE_TRIGGER = 1, 2   # CompiledTicks.reference_flags' bits
+# the arrays CompiledTicks.set_capture gathers from (_loop.c's CAPTURE_*, in order): out[],
+# MjData's fields of these names (flat), and a zero
+CAPTURE_SOURCES = ("out", "sensordata", "ctrl", "act_dot", "actuator_force", "xpos", "xquat",
+                   "subtree_com", "subtree_linvel", "zero")   # "zero": 0.0 (index 0)
 
 _JOINT_TYPES = {"JointModelRX": 0, "JointModelRY": 1, "JointModelRZ": 2,
                 "JointModelRevoluteUnaligned": 3}
@@ -346,6 +353,51 @@ class CompiledTicks:
             raise mujoco.FatalError(self._lib.gr_error().decode(errors="replace"))
         return self._ran.value
 
+    def set_capture(self, sources, capacity: int) -> None:
+        """At each reference tick :meth:`advance` runs through without returning (set_wake's
+        ``skip_reference``), gather one row: element j is ``sources[j]`` = (array, index), an
+        array of :data:`CAPTURE_SOURCES` (flat) read after the tick, as the Python loop would at
+        a reference tick it sees. When the last of ``capacity`` rows is filled, or a row is from
+        :meth:`set_capture_deadline`'s time on, it returns after that tick with
+        :data:`EVENT_CAPTURE` alone (the rows want writing out; :meth:`captured` hands them
+        over), so none is lost. Raises ValueError for an index out of its array."""
+        pairs = np.array([(CAPTURE_SOURCES.index(name), index) for name, index in sources],
+                         dtype=np.intc).reshape(-1, 2)
+        rows = np.zeros((capacity, len(pairs)))
+        if self._lib.gr_set_capture(self._handle, pairs.ctypes.data, len(pairs),
+                                    rows.ctypes.data, capacity) != 0:
+            raise ValueError("compiled loop: a capture index is out of its array")
+        self._capture = (pairs, rows)   # the C side reads and writes them: kept alive
+
+    @staticmethod
+    def frame_encoder(*args):
+        """:func:`frame_encoder` (StateFrame.write_many's ``encoder`` for captured rows)."""
+        return frame_encoder(*args)
+
+    def set_capture_deadline(self, log_time_ns: float) -> None:
+        """From a reference tick at ``log_time_ns`` (its time x 1e9, rounded) on, :meth:`advance`
+        returns after capturing it (:data:`EVENT_CAPTURE`; ``-math.inf``: at every one; the
+        default)."""
+        self._lib.gr_set_capture_deadline(self._handle, float(log_time_ns))
+
+    def capture_now(self) -> bool:
+        """Gather a row of the present state (a tick the Python loop sees) after those waiting;
+        False if ``capacity`` rows are waiting (none gathered)."""
+        return self._lib.gr_capture_now(self._handle) == 0
+
+    def captured(self) -> np.ndarray:
+        """The rows waiting, in tick order (a view; they stay until :meth:`clear_capture`)."""
+        return self._capture[1][:self._lib.gr_capture_count(self._handle)]
+
+    def clear_capture(self) -> None:
+        """Drop the rows waiting (written): the next one captured is the first."""
+        self._lib.gr_clear_capture(self._handle)
+
+    @property
+    def readings_out_index(self) -> np.ndarray:
+        """Where out[] holds the sensor readings, in SensorReadings' order (its ``packed``)."""
+        return self._readings_index
+
     @property
     def last_tick_tracked(self) -> bool:
         """Whether the last tick's COM errors are in :attr:`maxima` (every tick's, but one that
@@ -448,3 +500,53 @@ class CompiledTicks:
         x, y = self._read_stats()[STATS["tilt_offset"]].tolist()
         return x, y
 
+
+def frame_encoder(template: np.ndarray, value_index, byte_offset, time_offset,
+                  head_offset, stamp_offset, stamp_length: int):
+    """StateFrame.write_many's ``encoder``: for one frame shape (its bytes ``template``;
+    where its doubles, times, record headers (sequence and times) and /tf stamps go; all
+    checked here, once), a function ``(values, times, first, log_times, stamps)`` -> the
+    frames' bytes (k, size): ``values`` float (k, >= max(value_index) + 1), rows possibly
+    spaced wider (a view of a wider array's first columns), ``times`` [s] (k,), ``first``
+    each record's first sequence, ``log_times`` [ns] (k,), ``stamps`` k stamps of
+    ``stamp_length`` bytes."""
+    template = np.ascontiguousarray(template, dtype=np.uint8)
+    size = template.size
+    arrays = [np.ascontiguousarray(a, dtype=np.int64).ravel()
+              for a in (value_index, byte_offset, time_offset, head_offset, stamp_offset)]
+    value_index, byte_offset, time_offset, head_offset, stamp_offset = arrays
+    for offsets, width in ((byte_offset, 8), (time_offset, 8), (head_offset, 20),
+                           (stamp_offset, stamp_length)):
+        if len(offsets) and (offsets.min() < 0 or offsets.max() + width > size):
+            raise ValueError("frame_encoder: an offset outside the frame")
+    if len(value_index) != len(byte_offset) or (len(value_index) and value_index.min() < 0):
+        raise ValueError("frame_encoder: one byte offset per value index, none negative")
+    columns = int(value_index.max()) + 1 if len(value_index) else 0
+    encode = loop_library.load().gr_encode_frames
+    records = len(head_offset)
+    fixed = [a.ctypes.data for a in (template, value_index, byte_offset, time_offset,
+                                     head_offset, stamp_offset)]   # looked up once
+    template_at, value_index_at, byte_offset_at, time_offset_at, head_at, stamp_at = fixed
+    n_values, n_times, n_stamps = len(value_index), len(time_offset), len(stamp_offset)
+
+    def run(values, times, first, log_times, stamps) -> np.ndarray:
+        k = len(values)
+        times = np.ascontiguousarray(times, dtype=float)
+        first = np.ascontiguousarray(first, dtype=np.uint32)
+        log_times = np.ascontiguousarray(log_times, dtype=np.uint64)
+        if (values.dtype != float or values.ndim != 2 or values.shape[1] < columns
+                or values.strides[1] != values.itemsize
+                or values.strides[0] % values.itemsize or times.shape != (k,)
+                or first.shape != (records,) or log_times.shape != (k,)
+                or len(stamps) != k * stamp_length):
+            raise ValueError("frame_encoder: values, times, sequences, log times and stamps "
+                             "of the frames do not fit the shape")
+        block = np.empty((k, size), dtype=np.uint8)
+        stride = values.strides[0] // values.itemsize if k > 1 else values.shape[1]
+        encode(template_at, size, k, values.ctypes.data, stride, value_index_at,
+               byte_offset_at, n_values, times.ctypes.data, time_offset_at, n_times, head_at,
+               first.ctypes.data, records, log_times.ctypes.data, stamps, stamp_length,
+               stamp_at, n_stamps, block.ctypes.data)
+        return block
+    run.arrays = (template, *arrays)   # the C side reads them: kept alive
+    return run

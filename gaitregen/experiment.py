@@ -1,11 +1,14 @@
 """One experiment: scenario -> pattern -> closed loop -> trace.mcap + summary.json.
 
 State topics are written every reference period (10 ms, 100 Hz); events (/step, /push, /fault)
-when they happen. A summary-only run (``out_dir`` None, a sweep's cell) writes nothing; without
-hooks its compiled ticks also run through the reference ticks at which this loop would not act
-(they sum the estimate's error and judge falls and the trigger's COM errors themselves), with the
-same summary. The run stops at ``duration``, or ``FALL_GRACE`` after a detected fall (the
-fall itself stays in the trace).
+when they happen. A summary-only run (``out_dir`` None, a sweep's cell) writes nothing. Without
+hooks the compiled ticks run through the reference ticks at which this loop would not act (they
+sum the estimate's error and judge falls and the trigger's COM errors themselves), with the same
+summary; in a traced run they gather each such tick's state topics into a row
+(:meth:`_StateRecorder.capture`), written as frames when the rows are full, before any other
+record, and by the time the trace's open chunk would close (so a killed run loses no more than
+the trace writer's promise): the same trace, byte for byte. The run stops at ``duration``, or
+``FALL_GRACE`` after a detected fall (the fall itself stays in the trace).
 
 Faults inside the loop never stop a run with an exception; each is logged, written to
 ``/fault`` (kind, message) and appended to ``summary["faults"]`` (time, kind, message):
@@ -44,8 +47,9 @@ import numpy as np
 
 import gaitregen
 from gaitregen import backend, cbuild
-from gaitregen.compiled import REFERENCE_FALL, REFERENCE_TRIGGER, make_ticker
+from gaitregen.compiled import EVENT_CAPTURE, REFERENCE_FALL, REFERENCE_TRIGGER, make_ticker
 from gaitregen.contacts import FallDetector, StepDetector
+from gaitregen.loop_layout import OUT, ROW
 from gaitregen.model import ANKLE_HEIGHT, SIDES, Robot, apply_model_error, lumped_robot, model_hash
 from gaitregen.multibody import PinocchioMultiBody
 from gaitregen.pattern import (
@@ -219,8 +223,12 @@ class Experiment:
         # which nothing here would act (no fall, COM errors below the trigger's threshold, no
         # plan horizon ahead: _advance): the summary is the same.
         regenerator = self.regenerator
-        self.skip_reference = (out_dir is None and reference_hook is None and state_hook is None
-                               and (regenerator is None or regenerator.wakes()))
+        # A traced one has the C ticks capture the state topics' inputs at every reference tick
+        # (_StateRecorder.capture) and writes those frames after each return: the same trace.
+        captured = out_dir is not None and self.recorder.capture(ticks)
+        self.skip_reference = (reference_hook is None and state_hook is None
+                               and (regenerator is None or regenerator.wakes())
+                               and (out_dir is None or captured))
         ticks.set_wake(self.skip_reference, math.inf if regenerator is None
                        else rc.com_error_threshold, 1.0 if regenerator is None
                        else regenerator.omega)
@@ -274,7 +282,16 @@ class Experiment:
                 last = min(last, target if target >= k else k + (-k) % ref_every)
         self.ticks.set_checks([self.steps.in_contact[s] for s in SIDES], not self.summary["fell"],
                               self.nan_since is not None)
-        ran = self.ticks.advance(last - k + 1, self.pushes.next_time)
+        count, ran = last - k + 1, 0
+        try:
+            while True:
+                ran += self.ticks.advance(count - ran, self.pushes.next_time)
+                if getattr(self.ticks, "events", 0) != EVENT_CAPTURE:   # (Python ticks: none)
+                    break
+                self.recorder.flush()   # that tick wants nothing else: on to the next
+        except KeyboardInterrupt:   # the ticks it ran are simulated (and their frames written)
+            self.sim_end = self.d.time
+            raise
         self.next_tick += ran
         return ran
 
@@ -506,6 +523,9 @@ class _NoTrace:
     def write(self, *_) -> None:
         pass
 
+    def flush(self) -> None:
+        pass
+
     def close(self) -> None:
         pass
 
@@ -603,6 +623,7 @@ class _StateRecorder:
     def __init__(self, trace: TraceWriter, robot: Robot, bodies: list[str], sensors=False):
         """sensors: write /sensors too (sensors.noise on: the true and measured readings)."""
         self._sensors = sensors
+        self._trace = trace
         self._frame = frame = trace.state_frame(
             state_topics(len(robot.actuator_names), sensors), bodies)
         self._slot = {(topic, field): frame.slot(topic, field) for topic, field in [
@@ -628,11 +649,22 @@ class _StateRecorder:
                              if slots and side_by_side else None)
         self._robot = robot
         self._poses = frame.poses
+        self._ticks = None   # the compiled ticks capturing the frames' inputs (capture)
+        self._done = 0       # of the rows they hold, those already written (flush)
 
     def write(self, state, d, com_in_sim, ankles_in_sim, forces) -> None:
         """One reference tick: ``state`` (the pattern's world), the true COM and ankles
         (MuJoCo's world, [m]) and the vertical foot forces [N] by side; ``d.subtree_linvel``
-        computed for this tick."""
+        computed for this tick. While the compiled ticks capture (:meth:`capture`), ``state``
+        is their last tick's and ``d`` as it left: its row is gathered now and written with
+        those waiting."""
+        if self._ticks is not None:
+            if not self._ticks.capture_now():   # full: write those waiting first
+                self.flush()
+                self._ticks.capture_now()
+            if round(state.time * 1e9) >= self._trace.closing_time_ns:
+                self.flush()   # this frame closes the open chunk: what a kill loses as before
+            return
         robot, slot, v = self._robot, self._slot, self._frame.values
         ref, est = state.reference, state.estimate
         v[slot["/com/reference", "position"]] = ref.com_in_world
@@ -679,3 +711,134 @@ class _StateRecorder:
                     v[where] = value
             present += (True,)
         self._frame.write(state.time, present, (_SUPPORT[int(ref.support)],))
+
+    CAPTURE_ROWS = 64   # reference ticks the compiled ticks gather before returning (0.64 s)
+
+    def capture(self, ticks) -> bool:
+        """Have ``ticks`` gather what :meth:`write` reads at the reference ticks they run
+        through (CompiledTicks.set_capture), for :meth:`flush` to write: the same frames, from
+        the same floats, without a return to Python each. Returns whether they do (the Python
+        ticks cannot: every reference tick is then written by :meth:`write`).
+
+        A captured row is laid out as the frame's :attr:`StateFrame.values` (each number
+        gathered where the frame reads it), then the inputs of the fields computed here."""
+        if not hasattr(ticks, "set_capture"):
+            return False
+        robot, frame, slot = self._robot, self._frame, self._slot
+        size = frame.values.size
+        sources = [("zero", 0)] * size   # the frame's time slots and computed fields: set later
+        reference = OUT["reference"].start
+
+        def put(where, array, indices) -> None:
+            positions = (range(where.start, where.stop) if isinstance(where, slice)
+                         else np.asarray(where).ravel().tolist())
+            indices = [int(i) for i in indices]
+            if len(positions) != len(indices):
+                raise ValueError(f"state frame: {len(positions)} values from {len(indices)}")
+            for position, index in zip(positions, indices):
+                sources[position] = (array, index)
+
+        def out(name):
+            return range(OUT[name].start, OUT[name].stop)
+
+        def row(name):
+            return range(reference + ROW[name].start, reference + ROW[name].stop)
+
+        def body(body_id):
+            return range(3 * body_id, 3 * body_id + 3)
+        nu = robot.mj_model.nu
+        put(slot["/com/reference", "position"], "out", row("com_in_world"))
+        put(slot["/com/reference", "velocity"], "out", row("com_velocity_in_world"))
+        put(slot["/com/estimate", "position"], "out", out("position"))
+        put(slot["/com/estimate", "velocity"], "out", out("velocity"))
+        put(slot["/com/true", "position"], "subtree_com", body(robot.pelvis_body_id))
+        put(slot["/com/true", "velocity"], "subtree_linvel", body(robot.pelvis_body_id))
+        put(slot["/zmp/reference", "position"], "out", row("zmp_reference_in_world"))
+        put(slot["/zmp/measured", "position"], "out", out("zmp_measured_in_world"))
+        put(slot["/feet", "left_reference"], "out", row("l_ankle_in_world"))
+        put(slot["/feet", "right_reference"], "out", row("r_ankle_in_world"))
+        put(slot["/feet", "left_measured_in_sim"], "xpos", body(robot.foot_body_id["left"]))
+        put(slot["/feet", "right_measured_in_sim"], "xpos", body(robot.foot_body_id["right"]))
+        put(slot["/feet", "left_force"], "out", out("foot_force")[:1])
+        put(slot["/feet", "right_force"], "out", out("foot_force")[1:])
+        put(slot["/controller", "com_error"], "out", out("com_error"))
+        if ticks.loop.config.feedback_enabled:   # else as write() without a FeedbackOutput
+            put(slot["/controller", "zmp_modified"], "out", out("zmp_modified"))
+            put(slot["/controller", "pelvis_shift"], "out", out("pelvis_shift"))
+        else:
+            put(slot["/controller", "zmp_modified"], "out", row("zmp_reference_in_world"))
+        put(slot["/joints", "link_position"], "sensordata", robot.link_encoder_adr)
+        put(slot["/joints", "motor_torque"], "actuator_force", range(nu))
+        if robot.motor_encoder_adr is not None:
+            put(slot["/joints", "motor_position"], "sensordata", robot.motor_encoder_adr)
+        end = robot.robot_body_count + 1
+        tf = (np.arange(frame.poses.size) + size - frame.poses.size).reshape(frame.poses.shape)
+        put(tf[:, :3], "xpos", range(3, 3 * end))
+        xquat = np.arange(4, 4 * end).reshape(-1, 4)
+        put(tf[:, 3:6], "xquat", xquat[:, 1:].ravel())
+        put(tf[:, 6], "xquat", xquat[:, 0])
+        if self._sensors:
+            put(np.concatenate([np.arange(where.start, where.stop)
+                                for where in self._sensor_slots]),
+                "out", ticks.readings_out_index)
+        extra = {}   # after the frame's values: what flush needs besides them
+
+        def append(name, array, indices) -> None:
+            start = len(sources)
+            sources.extend((array, int(i)) for i in indices)
+            extra[name] = slice(start, len(sources))
+        append("time", "out", out("time"))
+        append("support", "out", out("support"))
+        append("zmp_valid", "out", out("zmp_valid"))
+        if robot.motor_encoder_adr is None:   # the servo model's activation (joint_readings)
+            append("ctrl", "ctrl", range(nu))
+            append("act_dot", "act_dot", range(nu))
+            self._servo_timeconst = np.array(robot.mj_model.actuator_dynprm[:, 0])
+        self._extra = extra
+        ticks.set_capture(sources, self.CAPTURE_ROWS)
+        self._ticks = ticks
+        self._trace.before_write = self.flush   # the frames waiting go first: the file's order
+        return True
+
+    def flush(self) -> None:
+        """Write the frames the compiled ticks captured since the last call (:meth:`capture`),
+        in tick order: the values :meth:`write` would have put in each, built for all at once.
+        Called by the trace before any other record is written and when it closes, and when
+        the capture is full."""
+        ticks = self._ticks
+        if ticks is None:
+            return
+        rows = ticks.captured()
+        if len(rows) > self._done:
+            # An interrupt (KeyboardInterrupt) may stop the writing at any frame: those written
+            # are counted, and the close's flush writes the rest
+            written = self._frame.frames_written
+            try:
+                self._write_rows(rows[self._done:])
+            finally:
+                self._done += self._frame.frames_written - written
+        if self._done >= len(rows):
+            ticks.clear_capture()
+            self._done = 0
+        ticks.set_capture_deadline(self._trace.closing_time_ns)
+
+    def _write_rows(self, rows: np.ndarray) -> None:
+        """The frames of captured ``rows`` (capture's layout; their computed fields filled in
+        place: writing them twice gives the same frames)."""
+        slot, extra = self._slot, self._extra
+        if "ctrl" in extra:   # Robot.joint_readings' motor position of the servo model
+            rows[:, slot["/joints", "motor_position"]] = (
+                rows[:, extra["ctrl"]] - self._servo_timeconst * rows[:, extra["act_dot"]])
+        link = rows[:, slot["/joints", "link_position"]]
+        motor = rows[:, slot["/joints", "motor_position"]]
+        torque = rows[:, slot["/joints", "motor_torque"]]
+        stiffness = self._robot.spring_stiffness
+        rows[:, slot["/joints", "spring_torque"]] = np.where(
+            stiffness > 0.0, stiffness * (motor - link), torque)
+        tail = (True,) if self._sensors else ()
+        present = [(True, True, True, True, zmp, True, True, True) + tail
+                   for zmp in (rows[:, extra["zmp_valid"]][:, 0] != 0.0).tolist()]
+        strings = [(_SUPPORT[side],)
+                   for side in rows[:, extra["support"]][:, 0].astype(int).tolist()]
+        self._frame.write_many(rows[:, extra["time"]][:, 0].tolist(), rows, present, strings,
+                               self._ticks.frame_encoder)

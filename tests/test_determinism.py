@@ -15,7 +15,7 @@ import re
 
 import pytest
 
-from gaitregen.experiment import WALL_CLOCK_SUMMARY_KEYS, run_experiment
+from gaitregen.experiment import WALL_CLOCK_SUMMARY_KEYS, _StateRecorder, run_experiment
 from gaitregen.regeneration import WALL_CLOCK_FIELDS
 from gaitregen.scenario import load_scenario
 from gaitregen.trace import read_trace
@@ -112,15 +112,15 @@ def test_summary_only_runs_skip_quiet_reference_ticks_and_give_the_same_summary(
     scenario = load_scenario(EXPERIMENTS / "push_walking.toml", [
         f'regeneration.method="{method}"', f"push=[{push}]", "duration=16"])
     traced = run_experiment(scenario, tmp_path / "traced")
-    traced_calls = len(calls)
     calls.clear()
     only = run_experiment(scenario, None)
     assert only["loop"] == "compiled"
     assert _masked(json.dumps(only, indent=2)) == _masked(json.dumps(traced, indent=2))
+    reference_ticks = round(scenario.duration / 0.01)
     if skips:
-        assert len(calls) < traced_calls / 3, (len(calls), traced_calls)
+        assert len(calls) < reference_ticks / 3, (len(calls), reference_ticks)
     else:
-        assert len(calls) == traced_calls
+        assert len(calls) >= reference_ticks
 
 
 @pytest.mark.slow
@@ -152,6 +152,8 @@ def test_traced_runs_skip_the_checks_the_c_ticks_rule_out_and_write_the_same_tra
     asked = dict(counts)
     counts.update(check=0, due=0)
     monkeypatch.setattr(compiled.CompiledTicks, "reference_flags", property(lambda self: None))
+    # and every reference tick seen here (no capture: each frame written as its tick is seen)
+    monkeypatch.setattr(_StateRecorder, "capture", lambda self, ticks: False)
     every = run_experiment(scenario, tmp_path / "every")
     assert ((tmp_path / "flagged" / "trace.mcap").read_bytes()
             == (tmp_path / "every" / "trace.mcap").read_bytes())
@@ -159,3 +161,49 @@ def test_traced_runs_skip_the_checks_the_c_ticks_rule_out_and_write_the_same_tra
     assert flagged["regenerations"]
     assert asked["check"] < counts["check"] / 10 and asked["due"] < counts["due"] / 3, (
         asked, counts)
+
+
+@pytest.mark.parametrize("settings", [
+    [],                                                    # pushes, regenerations, faults
+    ["sensors.noise=true", "controller.regeneration=false"],   # /sensors; a fall
+    ["robot.actuator=\"servo\"", "controller.feedback=false"],  # the servo's motor position
+], ids=["pushed", "noise", "servo-no-feedback"])
+def test_captured_frames_are_the_frames_written_tick_by_tick(tmp_path, monkeypatch, settings):
+    # the C ticks gather each reference tick's state into rows the recorder writes in batches
+    # (_StateRecorder.capture); the same file as writing each frame when its tick is seen
+    scenario = load_scenario(EXPERIMENTS / "push_stepping.toml", ["push.0.step=3", *settings])
+    scenario = dataclasses.replace(scenario, duration=7.0, pushes=scenario.pushes[:1])
+    captured = run_experiment(scenario, tmp_path / "captured")
+    with monkeypatch.context() as patch:
+        patch.setattr(_StateRecorder, "capture", lambda self, ticks: False)
+        each = run_experiment(scenario, tmp_path / "each")
+    assert captured["loop"] == "compiled"
+    assert ((tmp_path / "captured" / "trace.mcap").read_bytes()
+            == (tmp_path / "each" / "trace.mcap").read_bytes())
+    assert _masked(json.dumps(captured, indent=2)) == _masked(json.dumps(each, indent=2))
+    frames = [t for t, _ in read_trace(tmp_path / "captured" / "trace.mcap")["/com/true"]]
+    assert len(frames) == round(captured["sim_time"] / 0.01)
+
+
+def test_an_interrupt_while_frames_are_written_loses_none_and_repeats_none(tmp_path,
+                                                                           monkeypatch):
+    # KeyboardInterrupt inside the batch writing (here: the 5th batch's chunk append): the
+    # frames of the batch not yet in the file are written when the trace closes, once each
+    from gaitregen.trace.mcap_writer import McapWriter
+
+    add_frames, calls = McapWriter.add_frames, []
+
+    def interrupted(self, *args):
+        calls.append(1)
+        if len(calls) == 5:
+            raise KeyboardInterrupt
+        return add_frames(self, *args)
+    monkeypatch.setattr(McapWriter, "add_frames", interrupted)
+    scenario = load_scenario(EXPERIMENTS / "com_feedback.toml", ["duration=5"])
+    with pytest.raises(KeyboardInterrupt):
+        run_experiment(scenario, tmp_path / "run")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    frames = [t for t, _ in read_trace(tmp_path / "run" / "trace.mcap")["/com/true"]]
+    assert frames == pytest.approx([0.01 * i for i in range(len(frames))])
+    assert summary["sim_time"] - 0.012 <= frames[-1] <= summary["sim_time"]
+    assert len(calls) > 5   # the close wrote the rest

@@ -1,6 +1,7 @@
 """Trace writer: MCAP layout, protobuf schemas, /tf, metadata, NaN handling, chunking,
 determinism, and what Foxglove's and Rerun's readers see."""
 
+import itertools
 import json
 import math
 
@@ -446,12 +447,22 @@ def test_rerun_imports_poses_as_transforms_and_fields_as_numbers(tmp_path):
 
 def rewrite_with_mcaps_writer(path, out):
     """``path`` written again through ``mcap.writer.Writer``, record by record: the same header,
-    metadata, schemas, channels and messages, each chunk closed where ``path`` closes it."""
+    metadata, schemas, channels and messages, each chunk closed where ``path`` closes it and
+    compressed at the trace's zstd level (``Writer`` calls ``zstandard.compress`` at its default)."""
+    import types
+    from unittest import mock
+
+    import mcap.writer
+    import zstandard
     from mcap.records import Channel, Chunk, Footer, Header, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader, breakup_chunk
     from mcap.writer import CompressionType, Writer
 
-    with open(path, "rb") as source, open(out, "wb") as target:
+    from gaitregen.trace.mcap_writer import ZSTD_LEVEL
+
+    at_level = types.SimpleNamespace(compress=lambda data: zstandard.compress(data, ZSTD_LEVEL))
+    with (open(path, "rb") as source, open(out, "wb") as target,
+          mock.patch.object(mcap.writer, "zstandard", at_level)):
         writer = Writer(target, chunk_size=2**40, compression=CompressionType.ZSTD)
         registered = set()
 
@@ -633,6 +644,54 @@ def test_state_frame_writes_the_bytes_of_one_write_per_message(tmp_path, interva
                         [by_topic["/feet"]["support"]])
     assert framed.read_bytes() == one_by_one.read_bytes()
     assert len(read_trace(framed)["/zmp/measured"]) == sum(i % 7 != 3 for i in range(400))
+
+
+@pytest.mark.parametrize("encoder", ["numpy", "compiled"])
+@pytest.mark.parametrize("interval", [0.03, math.inf])   # chunks closed by time, by size
+def test_frames_written_many_at_once_are_the_frames_written_one_by_one(tmp_path, interval,
+                                                                        encoder):
+    from gaitregen.compiled import frame_encoder
+
+    names = [f"body{i}" for i in range(23)]
+    rng = np.random.default_rng(11)
+    times = [0.01 * i + (1.0 if i > 150 else 0.0) for i in range(300)]   # stamps change length
+    present = [[True, i % 7 != 3, True, True] for i in range(300)]
+    strings = [[str(rng.choice(["double", "left", "right"]))] for _ in range(300)]
+    one_by_one, many = tmp_path / "one_by_one.mcap", tmp_path / "many.mcap"
+    with TraceWriter(one_by_one, METADATA, max_chunk_interval=interval) as trace:
+        frame = trace.state_frame(_FRAME_TOPICS, names)
+        rows = rng.normal(size=(300, frame.values.size + 5))   # wider: as captured rows are
+        for i in range(300):
+            frame.values[:] = rows[i, :frame.values.size]
+            frame.write(times[i], present[i], strings[i])
+    with TraceWriter(many, METADATA, max_chunk_interval=interval) as trace:
+        frame = trace.state_frame(_FRAME_TOPICS, names)
+        first = 0
+        for size in itertools.cycle([1, 7, 2, 30, 5]):   # batches across chunks and shapes
+            end = min(first + size, 300)
+            values = (rows[first:end] if encoder == "compiled"
+                      else rows[first:end, :frame.values.size].copy())
+            frame.write_many(times[first:end], values, present[first:end], strings[first:end],
+                             frame_encoder if encoder == "compiled" else None)
+            first = end
+            if first == 300:
+                break
+        assert frame.frames_written == 300
+    assert many.read_bytes() == one_by_one.read_bytes()
+
+
+def test_the_frame_encoder_refuses_offsets_outside_the_frame_and_rows_too_narrow():
+    from gaitregen.compiled import frame_encoder
+
+    template = np.zeros(64, dtype=np.uint8)
+    with pytest.raises(ValueError, match="outside the frame"):
+        frame_encoder(template, [0], [60], [], [], [], 0)
+    encode = frame_encoder(template, [3], [0], [8], [16], [], 0)
+    with pytest.raises(ValueError, match="do not fit"):
+        encode(np.zeros((2, 3)), [0.0, 0.1], [0], [0, 1], b"")
+    block = encode(np.arange(8.0).reshape(2, 4), [0.5, 1.5], [7], [10, 11], b"")
+    assert block[1, :8].view(float)[0] == 7.0 and block[1, 8:16].view(float)[0] == 1.5
+    assert block[1, 16:20].view(np.uint32)[0] == 8 and block[1, 20:28].view(np.uint64)[0] == 11
 
 
 def test_state_frame_refuses_topics_and_fields_it_cannot_write(tmp_path):

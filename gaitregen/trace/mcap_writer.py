@@ -4,7 +4,8 @@
 about 4 us a message in pure Python, a third of the 1 kHz loop's trace cost); the records and
 their order are those of ``Writer`` (ZSTD chunks, message indexes, CRCs, schemas and channels
 repeated in the summary, statistics, summary offsets), byte for byte when its chunks are closed
-at the same points (checked by the tests). When to close a chunk is the caller's decision
+at the same points and compressed at the same level (:data:`ZSTD_LEVEL`; checked by the
+tests). When to close a chunk is the caller's decision
 (``TraceWriter``).
 """
 
@@ -19,7 +20,6 @@ from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
     Channel,
-    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
@@ -43,8 +43,15 @@ assert MESSAGE_RECORD.size == MESSAGE_RECORD_OVERHEAD
 SEQUENCE_AND_TIMES = struct.Struct("<IQQ")
 """A Message record's sequence, log time and publish time (at byte 11 of the record)."""
 
-_ZSTD = zstandard.ZstdCompressor(level=3)   # zstandard.compress()'s level (what mcap's Writer
-#                                           calls), one compressor instead of one per chunk
+_CHUNK_HEAD = struct.Struct("<BQQQQII4sQ")
+"""An MCAP Chunk record up to its records: opcode, record length, message start and end times,
+uncompressed size and CRC, the compression ("zstd", length-prefixed), the records' length."""
+
+ZSTD_LEVEL = 1
+"""The chunks' zstd level: on a trace's chunks level 1 takes ~60 % of level 3's time (mcap's
+Writer calls ``zstandard.compress``, level 3) for ~1 % more bytes."""
+
+_ZSTD = zstandard.ZstdCompressor(level=ZSTD_LEVEL)   # one compressor instead of one per chunk
 
 
 class McapWriter:
@@ -158,6 +165,37 @@ class McapWriter:
         self.chunk_messages += len(entries)
         self._message_count += len(entries)
 
+    def add_frames(self, records: bytes, size: int, log_times: Sequence[int],
+                   entries: Sequence[tuple[int, int]]) -> None:
+        """Frames of message records built by the caller (``StateFrame``), ``size`` bytes each,
+        frame i at ``log_times[i]``, in order: as :meth:`add_records` of each in turn."""
+        chunk = self._chunk
+        base = len(chunk)
+        chunk += records
+        earliest, latest = min(log_times), max(log_times)
+        if self.chunk_messages:
+            self._chunk_start_ns = min(self._chunk_start_ns, earliest)
+            self._chunk_end_ns = max(self._chunk_end_ns, latest)
+        else:
+            self._chunk_start_ns, self._chunk_end_ns = earliest, latest
+        if self._message_count:
+            self._start_ns = min(self._start_ns, earliest)
+            self._end_ns = max(self._end_ns, latest)
+        else:
+            self._start_ns, self._end_ns = earliest, latest
+        frames = len(log_times)
+        starts = range(base, base + frames * size, size)
+        counts, indexes = self._message_counts, self._message_indexes
+        # message index entries in the order add_records would append them (by frame)
+        for channel_id, offset in entries:
+            index = indexes.get(channel_id)
+            if index is None:
+                index = indexes[channel_id] = []
+            index.extend(zip(log_times, [start + offset for start in starts]))
+            counts[channel_id] = counts.get(channel_id, 0) + frames
+        self.chunk_messages += frames * len(entries)
+        self._message_count += frames * len(entries)
+
     def flush(self) -> None:
         """Close the open chunk (if it holds a message) and flush the stream."""
         self._write_chunk()
@@ -166,29 +204,31 @@ class McapWriter:
     def _write_chunk(self) -> None:
         if not self.chunk_messages:
             return
-        chunk_data = bytes(self._chunk)
-        compressed = _ZSTD.compress(chunk_data)
-        chunk = Chunk(compression="zstd", data=compressed,
-                      message_start_time=self._chunk_start_ns,
-                      message_end_time=self._chunk_end_ns,
-                      uncompressed_crc=zlib.crc32(chunk_data), uncompressed_size=len(chunk_data))
+        records = self._chunk
+        compressed = _ZSTD.compress(records)
+        # the Chunk record as mcap.records.Chunk.write writes it, in one struct
+        head = _CHUNK_HEAD.pack(Opcode.CHUNK, _CHUNK_HEAD.size - 9 + len(compressed),
+                                self._chunk_start_ns, self._chunk_end_ns, len(records),
+                                zlib.crc32(records), 4, b"zstd", len(compressed))
         stream = self._stream
         chunk_start = stream.tell()
-        chunk_length = self._write_record(chunk)
-        index_start = stream.tell()
-        builder = RecordBuilder()
-        offsets = {}
-        for channel_id, records in self._message_indexes.items():
-            offsets[channel_id] = index_start + builder.count
-            builder.write(_message_index_record(channel_id, records))
-        index_length = builder.count
-        stream.write(builder.end())
+        stream.write(head)
+        stream.write(compressed)
+        chunk_length = len(head) + len(compressed)
+        index_start = chunk_start + chunk_length
+        offsets, parts, position = {}, [], index_start
+        for channel_id, entries in self._message_indexes.items():
+            offsets[channel_id] = position
+            part = _message_index_record(channel_id, entries)
+            parts.append(part)
+            position += len(part)
+        stream.write(b"".join(parts))
         self._chunk_indexes.append(ChunkIndex(
-            message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
+            message_start_time=self._chunk_start_ns, message_end_time=self._chunk_end_ns,
             chunk_start_offset=chunk_start, chunk_length=chunk_length,
-            message_index_offsets=offsets, message_index_length=index_length,
-            compression=chunk.compression, compressed_size=len(compressed),
-            uncompressed_size=chunk.uncompressed_size))
+            message_index_offsets=offsets, message_index_length=position - index_start,
+            compression="zstd", compressed_size=len(compressed),
+            uncompressed_size=len(records)))
         self._chunk = bytearray()
         self._message_indexes = {}
         self.chunk_messages = 0

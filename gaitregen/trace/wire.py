@@ -13,6 +13,7 @@ diverging simulation neither crashes the writer nor loses what it diverged to.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -110,9 +111,15 @@ def timestamp_field(time_ns: int) -> bytes:
     """A FrameTransform's ``timestamp`` (field 1, google.protobuf.Timestamp: seconds, nanos)
     for a log time [ns] >= 0, tag and length included; zeros left out as the library does."""
     seconds, nanos = divmod(time_ns, 1_000_000_000)
-    timestamp = ((b"\x08" + _varint(seconds) if seconds else b"")
-                 + (b"\x10" + _varint(nanos) if nanos else b""))
+    timestamp = _field(0x08, seconds) + _field(0x10, nanos)
     return b"\x0a" + _varint(len(timestamp)) + timestamp
+
+
+@functools.lru_cache(maxsize=4096)
+def _field(tag: int, value: int) -> bytes:
+    """A varint field (``tag`` byte, then ``value``), empty for 0: the timestamps' seconds and
+    nanos, which repeat from frame to frame (kept)."""
+    return bytes((tag,)) + _varint(value) if value else b""
 
 
 def _varint(value: int) -> bytes:

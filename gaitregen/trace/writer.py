@@ -26,7 +26,7 @@ import contextlib
 import math
 import os
 import signal
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Self
 
@@ -118,6 +118,9 @@ class TraceWriter:
         self._latest_ns: int | None = None  # latest log time written
         self._on_disk_ns: int | None = None  # latest log time handed to the OS (or the first)
         self._body_names: tuple[str, ...] = ()
+        # called before any record but a StateFrame's (and before closing): a holder of frames
+        # writes them first, so the file keeps the order of the times
+        self.before_write: Callable[[], None] | None = None
         self._tf_encoder: FrameTransformsEncoder | None = None
         try:
             self._writer = McapWriter(self._stream, profile="", library=f"gaitregen {__version__}")
@@ -170,6 +173,8 @@ class TraceWriter:
             negative or not finite, or the writer is closed. TypeError: a value of the wrong
             type (e.g. text for a number). (All programming errors.)
         """
+        if self.before_write is not None:
+            self.before_write()
         channel = self._channels.get(topic)
         if channel is None:
             raise KeyError(f"unknown trace topic {topic!r}; known: {', '.join(TOPIC_SCHEMAS)}")
@@ -216,6 +221,8 @@ class TraceWriter:
         Raises:
             ValueError: shapes do not match the names, bad time, or the writer is closed.
         """
+        if self.before_write is not None:
+            self.before_write()
         log_time_ns = self._check_time(TF_TOPIC, time_s)
         if self._tf_encoder is None or tuple(names) != self._body_names:
             self._body_names = tuple(names)
@@ -254,6 +261,15 @@ class TraceWriter:
         writer.add_message(channel_id, log_time_ns, sequence, data)
         self._after_add(log_time_ns)
 
+    @property
+    def closing_time_ns(self) -> float:
+        """[ns] the log time from which a message written closes the open chunk (and hands it
+        to the OS): a caller holding messages back writes them before one of this time, and so
+        loses no more on a kill than the writer would (-inf before the first message)."""
+        if self._on_disk_ns is None:
+            return -math.inf
+        return self._on_disk_ns + self._interval_ns
+
     def _after_add(self, log_time_ns: int) -> None:
         """After a message at ``log_time_ns``: close the chunk once it spans the interval."""
         if self._latest_ns is None or log_time_ns > self._latest_ns:
@@ -265,7 +281,7 @@ class TraceWriter:
 
     def _write_out_chunk(self) -> None:
         """Close the open chunk and hand it (and everything before it) to the OS."""
-        with _signals_held():
+        with signals_held():
             self._writer.flush()
             self._on_disk_ns = self._latest_ns
 
@@ -273,9 +289,11 @@ class TraceWriter:
         """Finish the file (summary and indexes) and close it. Safe to call more than once."""
         if self._closed:
             return
+        if self.before_write is not None:
+            self.before_write()
         self._closed = True
         try:
-            with _signals_held():
+            with signals_held():
                 self._writer.finish()
         finally:
             self._stream.close()
@@ -328,6 +346,8 @@ class StateFrame:
             size += 7 * len(self._body_names)
         self.values = np.zeros(size)
         self._layouts: dict[tuple, tuple] = {}
+        self._run_plans: dict[tuple, tuple] = {}   # per shape: write_many's header offsets
+        self.frames_written = 0   # frames whose messages are all in the file's chunks
 
     def slot(self, topic: str, field: str) -> slice:
         """Where ``values`` holds ``field`` of ``topic``."""
@@ -378,17 +398,20 @@ class StateFrame:
         self._layouts[key] = layout
         return layout
 
-    def write(self, time_s: float, present: Sequence[bool], strings: Sequence[str]) -> None:
+    def write(self, time_s: float, present: Sequence[bool], strings: Sequence[str],
+              values: np.ndarray | None = None) -> None:
         """Write the frame at simulated time ``time_s`` [s]: the messages whose ``present`` is
         true (in the order they were given), ``strings`` their string fields in order, the
-        numbers from :attr:`values`."""
+        numbers from ``values`` (laid out as :attr:`values`; default: :attr:`values` itself;
+        its time slots are overwritten)."""
         writer = self._writer
         log_time_ns = writer._check_time("state frame", time_s)
         stamp = timestamp_field(log_time_ns)
         key = (tuple(present), tuple(strings), len(stamp))
         layout = self._layouts.get(key) or self._layout(key)
         data, value_index, byte_index, headers, tf = layout
-        values = self.values
+        if values is None:
+            values = self.values
         for _, _, start in headers:
             values[start] = time_s
         data[byte_index] = values[value_index].view(np.uint8)
@@ -405,7 +428,116 @@ class StateFrame:
             writer._tf_sequence += 1
             data[stamps] = np.frombuffer(stamp, dtype=np.uint8)
             entries.append((writer._tf_channel, record))
-        records = data.tobytes()
+        self._add_frame(data.tobytes(), log_time_ns, entries)
+        self.frames_written += 1
+
+    def write_many(self, times: Sequence[float], values: np.ndarray,
+                   present: Sequence[Sequence[bool]], strings: Sequence[Sequence[str]],
+                   encoder=None) -> None:
+        """:meth:`write` of each frame in turn (the same bytes): at ``times`` [s], the numbers
+        from the rows of ``values`` (frames x at least the size of :attr:`values`, floats;
+        numpy's path overwrites its time slots), ``present`` and ``strings`` one per frame. The
+        frames of one shape in a row are made at once: by ``encoder`` if given
+        (compiled.CompiledTicks.frame_encoder: called once per shape with the frame's template
+        and offsets, it gives the function that fills the frames), else by numpy."""
+        writer = self._writer
+        times = list(times)
+        log_times = [writer._check_time("state frame", t) for t in times]
+        stamps = [timestamp_field(ns) for ns in log_times]
+        keys = [(tuple(p), tuple(s), len(stamp)) for p, s, stamp in zip(present, strings, stamps)]
+        first, count = 0, len(keys)
+        while first < count:
+            end = first + 1
+            while end < count and keys[end] == keys[first]:
+                end += 1
+            self._write_run(keys[first], times[first:end], log_times[first:end],
+                            stamps[first:end], values[first:end], encoder)
+            first = end
+
+    def _write_run(self, key, times, log_times, stamps, values, encoder) -> None:
+        """Frames of one shape ``key``, in order (:meth:`write_many`)."""
+        writer = self._writer
+        data, value_index, byte_index, headers, tf = self._layouts.get(key) or self._layout(key)
+        plan = self._run_plans.get(key)
+        if plan is None:
+            plan = self._run_plans[key] = self._run_plan(key, encoder)
+        head_at, starts, entries, encode = plan
+        k = len(times)
+        channels = [channel for channel, _, _ in headers]
+        first = [channel.sequence for channel in channels]
+        for channel in channels:
+            channel.sequence += k
+        if tf is not None:
+            first.append(writer._tf_sequence)
+            writer._tf_sequence += k
+        if encode is not None:
+            block = encode(values, times, first, log_times, b"".join(stamps))
+        else:
+            block = np.empty((k, data.size), dtype=np.uint8)
+            block[:] = data
+            values[:, starts] = np.asarray(times)[:, None]
+            block[:, byte_index] = np.ascontiguousarray(values[:, value_index]).view(np.uint8)
+            if tf is not None:
+                block[:, tf[1]] = np.frombuffer(b"".join(stamps),
+                                                dtype=np.uint8).reshape(k, 1, -1)
+            stamped = np.empty((k, len(first)), dtype=_SEQUENCE_AND_TIMES_DTYPE)
+            stamped["sequence"] = np.asarray(first) + np.arange(k)[:, None]
+            stamped["log"] = stamped["publish"] = np.asarray(log_times)[:, None]
+            block[:, head_at] = stamped.view(np.uint8).reshape(k, -1)
+        records, size = block.tobytes(), block.shape[1]
+        mcap, interval = writer._writer, writer._interval_ns
+        first = 0
+        while first < k:
+            # the frames from ``first`` on that close no chunk, as _add_frame would add them
+            end, chunk_bytes = first, mcap.chunk_bytes
+            latest, on_disk = writer._latest_ns, writer._on_disk_ns
+            while end < k and chunk_bytes + size <= CHUNK_SIZE:
+                log_time_ns = log_times[end]
+                if latest is None or log_time_ns > latest:
+                    latest_after = log_time_ns
+                else:
+                    latest_after = latest
+                if on_disk is None:
+                    on_disk = log_time_ns
+                elif latest_after - on_disk >= interval:
+                    break
+                latest, chunk_bytes, end = latest_after, chunk_bytes + size, end + 1
+            if end > first:
+                mcap.add_frames(records[first * size:end * size], size, log_times[first:end],
+                                entries)
+                writer._latest_ns, writer._on_disk_ns = latest, on_disk
+                self.frames_written += end - first
+            if end < k:   # this one closes a chunk (or passes CHUNK_SIZE)
+                self._add_frame(records[end * size:(end + 1) * size], log_times[end], entries)
+                self.frames_written += 1
+                end += 1
+            first = end
+
+    def _run_plan(self, key, encoder) -> tuple:
+        """For frames of shape ``key``: where each record's sequence and times go (bytes),
+        the time slots, the records' (channel id, offset), and ``encoder``'s function for it
+        (write_many), or None."""
+        writer = self._writer
+        data, value_index, byte_index, headers, tf = self._layouts[key]
+        records = [record for _, record, _ in headers] + ([tf[0]] if tf is not None else [])
+        head_at = (np.asarray(records)[:, None] + 11 + np.arange(SEQUENCE_AND_TIMES.size)).ravel()
+        starts = [start for _, _, start in headers]
+        entries = ([(channel.id, record) for channel, record, _ in headers]
+                   + ([(writer._tf_channel, tf[0])] if tf is not None else []))
+        encode = None
+        if encoder is not None:
+            offsets = byte_index.reshape(-1, 8)[:, 0]
+            is_time = np.isin(value_index, starts)
+            stamp_at = tf[1] if tf is not None else np.zeros((0, 0), dtype=np.int64)
+            encode = encoder(data, value_index[~is_time], offsets[~is_time], offsets[is_time],
+                             np.asarray(records) + 11, stamp_at[:, 0] if stamp_at.size else
+                             stamp_at.ravel(), key[2] if tf is not None else 0)
+        return head_at, starts, entries, encode
+
+    def _add_frame(self, records: bytes, log_time_ns: int, entries) -> None:
+        """One frame's message records (``entries``: channel id, offset in ``records``) to the
+        open chunk, closing chunks where the messages written one by one would."""
+        writer = self._writer
         ends = [record for _, record in entries[1:]] + [len(records)]
         mcap = writer._writer
         if mcap.chunk_bytes + len(records) > CHUNK_SIZE:
@@ -424,19 +556,35 @@ class StateFrame:
             writer._after_add(log_time_ns)
 
 
+# SEQUENCE_AND_TIMES as a numpy record (write_many: the headers of many records at once)
+_SEQUENCE_AND_TIMES_DTYPE = np.dtype([("sequence", "<u4"), ("log", "<u8"), ("publish", "<u8")])
+
+
 @contextlib.contextmanager
-def _signals_held() -> Iterator[None]:
-    """Hold SIGINT and SIGTERM back (delivered on exit) so a record is never half written."""
+def signals_held() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM back (delivered on exit) so a record is never half written.
+
+    A signal that came just before (its Python handler not yet run) is raised before the block
+    starts, not inside it."""
     if not hasattr(signal, "pthread_sigmask"):  # Windows: nothing to hold back with
         yield
         return
     # _signal's function: signal.pthread_sigmask turns the returned mask into a set of enums,
     # ~100 us a call, here twice per chunk
-    previous = _signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
+    previous = None
     try:
+        previous = _signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
+        _run_pending_handlers()
         yield
     finally:
-        _signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        if previous is not None:
+            _signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        else:   # raised as the mask was set: the handler of a signal that came before it
+            _signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD_SIGNALS)
+
+
+def _run_pending_handlers() -> None:
+    """Nothing: entering a Python function runs the handlers of signals already received."""
 
 
 _HELD_SIGNALS = (int(signal.SIGINT), int(signal.SIGTERM))
