@@ -120,11 +120,16 @@ def box_least_squares(M, c, lo, hi):
     kernel = _load_kernel() if backend.compiled("boxlsq") else None
     if kernel is None or n > MAX_VARIABLES or m > MAX_RESIDUALS:
         return box_least_squares_numpy(M, c, lo, hi)
-    arrays = [np.ascontiguousarray(a, dtype=float) for a in (M, c, lo, hi)]
+    M, c, lo, hi = (a if type(a) is np.ndarray and a.dtype == np.float64
+                    and a.flags.c_contiguous else np.ascontiguousarray(a, dtype=float)
+                    for a in (M, c, lo, hi))
+    if c.shape != (N, m) or lo.shape != (N, n) or hi.shape != (N, n):
+        raise ValueError(f"box_least_squares: c {c.shape}, lo {lo.shape}, hi {hi.shape} for "
+                         f"M {M.shape}")
     z = np.empty((N, n))
     cost = np.empty(N)
-    status = kernel.gr_box_lsq(N, m, n, *(a.ctypes.data for a in arrays), z.ctypes.data,
-                               cost.ctypes.data)
+    status = kernel.gr_box_lsq(N, m, n, M.ctypes.data, c.ctypes.data, lo.ctypes.data,
+                               hi.ctypes.data, z.ctypes.data, cost.ctypes.data)
     if status != 0:   # sizes checked above: not reached
         raise ValueError(f"gr_box_lsq: sizes N={N}, m={m}, n={n} refused")
     return z, cost
