@@ -441,10 +441,16 @@ class StateFrame:
         (compiled.CompiledTicks.frame_encoder: called once per shape with the frame's template
         and offsets, it gives the function that fills the frames), else by numpy."""
         writer = self._writer
-        times = list(times)
-        log_times = [writer._check_time("state frame", t) for t in times]
+        times = [float(t) for t in times]
+        if times and not (math.isfinite(sum(times)) and min(times) >= 0.0):
+            for t in times:   # the first bad one, as write() names it
+                writer._check_time("state frame", t)
+        if writer._closed:
+            raise ValueError("trace is closed; cannot write state frame")
+        log_times = [round(t * 1e9) for t in times]   # TraceWriter._check_time's
         stamps = [timestamp_field(ns) for ns in log_times]
-        keys = [(tuple(p), tuple(s), len(stamp)) for p, s, stamp in zip(present, strings, stamps)]
+        keys = [(p if type(p) is tuple else tuple(p), s if type(s) is tuple else tuple(s),
+                 len(stamp)) for p, s, stamp in zip(present, strings, stamps)]
         first, count = 0, len(keys)
         while first < count:
             end = first + 1
