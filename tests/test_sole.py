@@ -625,3 +625,27 @@ def test_sole_box_problems_on_recorded_states_are_solved_to_their_minimum():
                 least = float(np.sum((M[row] @ free + c[row]) ** 2))
                 assert cost[row] == pytest.approx(least, rel=1e-7, abs=1e-12)
     assert worst_conditioned > 1e8 and inside_rows > 100, (worst_conditioned, inside_rows)
+
+
+def test_the_plans_grid_helpers_give_numpys_floats():
+    # the relaxed plan's axes and grids without numpy's general paths: the same floats as
+    # np.linspace, np.unique and itertools.product (the plans are compared bit for bit)
+    import itertools
+
+    from gaitregen.methods import kryczka2015_sole as sole
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        start, stop = sorted(rng.uniform(0.0, 1.5, size=2))
+        if rng.random() < 0.1:
+            stop = start   # a degenerate cell
+        assert np.array_equal(sole._fine_axis(start, stop),
+                              np.linspace(start, stop, sole.REFINE_POINTS))
+        assert np.array_equal(sole._steps_axis(start, stop),
+                              np.linspace(start, stop, sole.AROUND_POINTS))
+        clipped = np.clip(np.linspace(start - 0.2, stop + 0.2, 5), start, stop)
+        assert np.array_equal(sole._distinct(clipped), np.unique(clipped))
+        assert np.array_equal(sole._linspace(start, stop, 16), np.linspace(start, stop, 16))
+    axes = [rng.normal(size=n) for n in (4, 3, 2)]
+    assert np.array_equal(sole._product(axes), np.array(list(itertools.product(*axes))))
+    assert sole._swing_peak(0.3) == sole._swing_peak_from(0.3) and sole._swing_peak(-1.0) == 24.0
