@@ -4,9 +4,10 @@
 # forward and backward, COM velocity changes of 0.1-0.8 m/s in 0.05 m/s steps (force =
 # delta_v x 33.96 kg / 0.1 s, rounded to the newton), for regeneration off, the paper's method
 # and the always-feasible one, the last also with its sagittal stepping
-# (regeneration.sagittal_deviation = "step"). Results in $RUNS/directions/ (results.parquet,
+# (regeneration.sagittal_deviation = "step") and with a new plan allowed while the last one
+# blends in (regeneration.wait_for_blend = false). Results in $RUNS/directions/ (results.parquet,
 # envelope.png, envelope.md; RUNS=results for the ones that ship); benchmarks/results_pages.py makes the
-# Results page's "Every direction" table from them. 960 cells: ~5 min on 2 cores.
+# Results page's "Every direction" table from them. 1200 cells: ~6 min on 2 cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 G=${GAITREGEN:-.venv/bin/gaitregen}
@@ -20,4 +21,5 @@ FORCES=34,51,68,85,102,119,136,153,170,187,204,221,238,255,272   # [N]: 0.10-0.8
     --variant kryczka2015=controller.regeneration=true,regeneration.method=kryczka2015 \
     --variant kryczka2015_sole=controller.regeneration=true,regeneration.method=kryczka2015_sole \
     --variant kryczka2015_sole_step=controller.regeneration=true,regeneration.method=kryczka2015_sole,regeneration.sagittal_deviation=step \
+    --variant kryczka2015_sole_noblend=controller.regeneration=true,regeneration.method=kryczka2015_sole,regeneration.wait_for_blend=false \
     --jobs "$JOBS" --out "$RUNS/directions"

@@ -555,9 +555,12 @@ def timing_markdown(path: Path = RESULTS / "bench.json") -> str:
 
 DIRECTIONS = ("stance", "swing", "forward", "backward")
 DIRECTION_GOALS = {"forward": 0.7, "backward": 0.5, "swing": 0.35, "stance": 0.3}   # [m/s]
-DIRECTION_VARIANTS = ("off", "kryczka2015", "kryczka2015_sole", "kryczka2015_sole_step")
+DIRECTION_VARIANTS = ("off", "kryczka2015", "kryczka2015_sole", "kryczka2015_sole_step",
+                      "kryczka2015_sole_noblend")
 DIRECTION_JUDGED = {"kryczka2015_sole": "`kryczka2015_sole`",
-                    "kryczka2015_sole_step": "with sagittal stepping (`sagittal_deviation = \"step\"`)"}
+                    "kryczka2015_sole_step": "with sagittal stepping (`sagittal_deviation = \"step\"`)",
+                    "kryczka2015_sole_noblend": "with a new plan allowed while the last one "
+                                                "blends in (`wait_for_blend = false`)"}
 
 
 def _largest_survived(rows: list[dict]) -> str:
