@@ -281,3 +281,28 @@ def test_without_noise_both_estimators_give_the_papers_outcomes(estimators):
                           and r["estimator"] == estimator and not r["fell"])
             assert kept[-1] == edge and kept == [f for f in sorted(
                 {r["force"] for r in margin}) if f <= edge], (method, estimator, kept)
+
+
+def test_a_plan_while_the_last_blends_in_catches_swing_side_pushes_and_loses_none():
+    # docs/results.md "Every direction": kryczka2015_sole with wait_for_blend = false against
+    # its default, cell by cell (results/directions/)
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(ROOT / "results" / "directions" / "results.parquet").to_pylist()
+    fell = {(r["variant"], r["push.0.direction"], r["push.0.phase"], r["push.0.force"]): r["fell"]
+            for r in rows}
+    cells = [key[1:] for key in fell if key[0] == "kryczka2015_sole"]
+    changed = [c for c in cells
+               if fell[("kryczka2015_sole_noblend", *c)] != fell[("kryczka2015_sole", *c)]]
+    assert not [c for c in changed if fell[("kryczka2015_sole_noblend", *c)]]   # none worse
+    assert [c for c in changed if c[0] != "swing"] == [("forward", 0.5, 153.0)]
+    largest = {}
+    for r in rows:
+        if r["variant"] == "kryczka2015_sole_noblend" and r["push.0.direction"] == "swing" \
+                and not r["fell"]:
+            phase = r["push.0.phase"]
+            largest[phase] = max(largest.get(phase, 0.0), r["delta_v"])
+    assert [round(largest[p], 2) for p in sorted(largest)] == [0.45, 0.5, 0.45, 0.3]
+    _says("docs/results.md", "toward the swing side it survives 0.45–0.50 m/s at phases "
+          "0.3–0.5; it falls in no cell the default survives, and elsewhere survives one push "
+          "more (forward, 0.45 m/s at phase 0.5)")
