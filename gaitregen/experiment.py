@@ -224,7 +224,8 @@ class Experiment:
         # plan horizon ahead: _advance): the summary is the same.
         regenerator = self.regenerator
         # A traced one has the C ticks capture the state topics' inputs at every reference tick
-        # (_StateRecorder.capture) and writes those frames after each return: the same trace.
+        # (_StateRecorder.capture), the frames written before any other record and by the time
+        # the open chunk would close: the same trace.
         captured = out_dir is not None and self.recorder.capture(ticks)
         self.skip_reference = (reference_hook is None and state_hook is None
                                and (regenerator is None or regenerator.wakes())
