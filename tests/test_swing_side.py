@@ -6,10 +6,10 @@ direction", results/directions/)."""
 from __future__ import annotations
 
 import pytest
+from conftest import EXPERIMENTS
 
 from gaitregen.experiment import run_experiment
 from gaitregen.scenario import load_scenario
-from conftest import EXPERIMENTS
 
 SOLE = ["controller.regeneration=true", "regeneration.method=kryczka2015_sole"]
 
