@@ -369,11 +369,6 @@ class CompiledTicks:
             raise ValueError("compiled loop: a capture index is out of its array")
         self._capture = (pairs, rows)   # the C side reads and writes them: kept alive
 
-    @staticmethod
-    def frame_encoder(*args):
-        """:func:`frame_encoder` (StateFrame.write_many's ``encoder`` for captured rows)."""
-        return frame_encoder(*args)
-
     def set_capture_deadline(self, log_time_ns: float) -> None:
         """From a reference tick at ``log_time_ns`` (its time x 1e9, rounded) on, :meth:`advance`
         returns after capturing it (:data:`EVENT_CAPTURE`; ``-math.inf``: at every one; the

@@ -47,7 +47,13 @@ import numpy as np
 
 import gaitregen
 from gaitregen import backend, cbuild
-from gaitregen.compiled import EVENT_CAPTURE, REFERENCE_FALL, REFERENCE_TRIGGER, make_ticker
+from gaitregen.compiled import (
+    EVENT_CAPTURE,
+    REFERENCE_FALL,
+    REFERENCE_TRIGGER,
+    frame_encoder,
+    make_ticker,
+)
 from gaitregen.contacts import FallDetector, StepDetector
 from gaitregen.loop_layout import OUT, ROW
 from gaitregen.model import ANKLE_HEIGHT, SIDES, Robot, apply_model_error, lumped_robot, model_hash
@@ -524,9 +530,6 @@ class _NoTrace:
     def write(self, *_) -> None:
         pass
 
-    def flush(self) -> None:
-        pass
-
     def close(self) -> None:
         pass
 
@@ -842,4 +845,4 @@ class _StateRecorder:
         strings = [(_SUPPORT[side],)
                    for side in rows[:, extra["support"]][:, 0].astype(int).tolist()]
         self._frame.write_many(rows[:, extra["time"]][:, 0].tolist(), rows, present, strings,
-                               self._ticks.frame_encoder)
+                               frame_encoder)
