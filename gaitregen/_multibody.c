@@ -331,6 +331,24 @@ EXPORT void gr_mb_com_ik(int n, const int* axes, const double* constants, const 
   }
 }
 
+/* A body's spin angular momentum in the world frame (3 lanes) [kg m^2/s], R I R^T w: its
+ * rotation R (9 lanes), angular velocity w (3 lanes) [rad/s], inertia I (constant, about its
+ * COM, in its frame) from its constants b. */
+INLINE void spin_world(const double* b, const lane R[9], const lane w[3], lane world[3]) {
+  lane local[3], spin[3];
+  for (int a = 0; a < 3; a++)   /* R^T w */
+    for (int j = 0; j < BLOCK; j++)
+      local[a][j] = R[a][j] * w[0][j] + R[3 + a][j] * w[1][j] + R[6 + a][j] * w[2][j];
+  for (int a = 0; a < 3; a++)   /* I local, I constant */
+    for (int j = 0; j < BLOCK; j++)
+      spin[a][j] = b[B_INERTIA + 3 * a] * local[0][j] + b[B_INERTIA + 3 * a + 1] * local[1][j]
+                   + b[B_INERTIA + 3 * a + 2] * local[2][j];
+  for (int a = 0; a < 3; a++)   /* R spin */
+    for (int j = 0; j < BLOCK; j++)
+      world[a][j] = R[3 * a][j] * spin[0][j] + R[3 * a + 1][j] * spin[1][j]
+                    + R[3 * a + 2][j] * spin[2][j];
+}
+
 /* Whole-body COM (n, 3) [m] and centroidal momentum (n, 6) [P, L about the COM] for n samples
  * spaced dt [s], velocities from central differences of the pelvis positions and of the joint
  * angles (angle_rates, from the cosines and sines). */
@@ -339,8 +357,7 @@ EXPORT void gr_mb_momentum(int n, double dt, const int* axes, const double* cons
                            double* com, double* momentum) {
   const double mass = constants[C_MASS], rigid_mass = constants[C_RIGID_MASS];
   for (int s0 = 0; s0 < n; s0 += BLOCK) {
-    lane body_com[NLEG][NJOINT][3], body_velocity[NLEG][NJOINT][3];
-    lane body_rotation[NLEG][NJOINT][9], body_angular[NLEG][NJOINT][3];
+    lane body_com[NLEG][NJOINT][3], body_velocity[NLEG][NJOINT][3], body_spin[NLEG][NJOINT][3];
     lane p0[3], v0[3], rigid_com[3], first[3], linear[3], cs[NJOINT][NLEG], sn[NJOINT][NLEG];
     for (int a = 0; a < 3; a++) {
       rates(pelvis + a, 3, n, s0, dt, v0[a]);
@@ -379,12 +396,10 @@ EXPORT void gr_mb_momentum(int n, double dt, const int* axes, const double* cons
           for (int j = 0; j < BLOCK; j++) {
             body_com[leg][k][a][j] = p[a][j] + lever[a][j];
             body_velocity[leg][k][a][j] = v[a][j] + turn[a][j];
-            body_angular[leg][k][a][j] = w[a][j];
             first[a][j] += b[B_MASS] * body_com[leg][k][a][j];
             linear[a][j] += b[B_MASS] * body_velocity[leg][k][a][j];
           }
-        for (int a = 0; a < 9; a++)
-          for (int j = 0; j < BLOCK; j++) body_rotation[leg][k][a][j] = R[a][j];
+        spin_world(b, (const lane*)R, (const lane*)w, body_spin[leg][k]);
       }
     }
     lane c[3], relative[3], angular[3];
@@ -399,20 +414,8 @@ EXPORT void gr_mb_momentum(int n, double dt, const int* axes, const double* cons
     for (int leg = 0; leg < NLEG; leg++) {
       for (int k = 0; k < NJOINT; k++) {
         const double* b = body(constants, leg, k);
-        const lane* Rk = (const lane*)body_rotation[leg][k];
-        const lane* w = (const lane*)body_angular[leg][k];
-        lane local[3], spin[3], world[3], orbit[3];
-        for (int a = 0; a < 3; a++)   /* R^T w */
-          for (int j = 0; j < BLOCK; j++)
-            local[a][j] = Rk[a][j] * w[0][j] + Rk[3 + a][j] * w[1][j] + Rk[6 + a][j] * w[2][j];
-        for (int a = 0; a < 3; a++)   /* I local, I constant */
-          for (int j = 0; j < BLOCK; j++)
-            spin[a][j] = b[B_INERTIA + 3 * a] * local[0][j] + b[B_INERTIA + 3 * a + 1] * local[1][j]
-                         + b[B_INERTIA + 3 * a + 2] * local[2][j];
-        for (int a = 0; a < 3; a++)   /* R spin */
-          for (int j = 0; j < BLOCK; j++)
-            world[a][j] = Rk[3 * a][j] * spin[0][j] + Rk[3 * a + 1][j] * spin[1][j]
-                          + Rk[3 * a + 2][j] * spin[2][j];
+        const lane* world = (const lane*)body_spin[leg][k];
+        lane orbit[3];
         for (int a = 0; a < 3; a++)
           for (int j = 0; j < BLOCK; j++) relative[a][j] = body_com[leg][k][a][j] - c[a][j];
         cross((const lane*)relative, (const lane*)body_velocity[leg][k], orbit);
