@@ -6,7 +6,11 @@
 * loop: ``_loop.c`` (:mod:`gaitregen.compiled`); python: the Python ticks (ClosedLoop.tick);
 * multibody: ``_multibody.c`` (:mod:`gaitregen.multibody`); python: its numpy path;
 * preview: ``_preview.c`` (:mod:`gaitregen.preview`); python: the plain-float recursion;
-* solver: CasADi-generated C (:mod:`gaitregen.optimizer`); python: CasADi's virtual machine.
+* solver: CasADi-generated C (:mod:`gaitregen.optimizer`); python: CasADi's virtual machine;
+* boxlsq: ``_boxlsq.c`` (:mod:`gaitregen.boxlsq`); python: its numpy path;
+* pattern: ``_pattern.c`` (:mod:`gaitregen.pattern_kernel`), a regenerated pattern's feet
+  and motion in two calls; python: numpy and the multibody and preview kernels one call at
+  a time.
 
 Each "python" side is the reference its compiled side is tested against.
 "compiled" falls back, with a warning, to what runs without a C compiler (the Python ticks, the
@@ -26,7 +30,7 @@ from gaitregen.errors import GaitregenError
 ENVIRONMENT = "GAITREGEN_BACKEND"
 LOOP_ENVIRONMENT = "GAITREGEN_LOOP"   # the loop's own switch, kept for scripts that set it
 CHOICES = ("compiled", "python")
-KERNELS = ("loop", "multibody", "preview", "solver", "boxlsq")
+KERNELS = ("loop", "multibody", "preview", "solver", "boxlsq", "pattern")
 
 
 def requested(kernel: str) -> str:

@@ -1,8 +1,9 @@
 """The project's C: built at install time, else compiled once at first use and cached.
 
-Four kernels ship as C sources (:data:`KERNELS`: the closed loop ``_loop.c``, the multi-body
+Five kernels ship as C sources (:data:`KERNELS`: the closed loop ``_loop.c``, the multi-body
 kernel ``_multibody.c``, the preview recursion ``_preview.c``, the batched box least squares
-``_boxlsq.c``). ``pip install`` (``setup.py``)
+``_boxlsq.c``, a regenerated pattern's feet and motion ``_pattern.c``, which includes the
+multi-body and preview sources). ``pip install`` (``setup.py``)
 builds each into the package as ``lib<name>-<key>.so``, with the command and flags used here at
 run time, so the floats are the same either way; ``<key>`` covers the source, the headers beside
 it, the flags and (for the loop) MuJoCo's version, so a library built for other sources (an
@@ -92,6 +93,9 @@ KERNELS = (
     Kernel("gaitregen_multibody", "_multibody.c", "-O3", ("-fno-math-errno", "-fno-trapping-math")),
     Kernel("gaitregen_preview", "_preview.c", "-O3"),
     Kernel("gaitregen_boxlsq", "_boxlsq.c", "-O2"),   # boxlsq.py, the sole method's inner QP
+    # pattern_kernel.py: a regenerated pattern's feet and motion, on the two kernels it includes
+    Kernel("gaitregen_pattern", "_pattern.c", "-O3", ("-fno-math-errno", "-fno-trapping-math"),
+           key_files=("_multibody.c", "_preview.c")),
 )
 
 _compile_seconds = 0.0   # wall time this process spent generating and compiling C [s]

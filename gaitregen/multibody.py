@@ -343,6 +343,14 @@ class VectorizedMultiBody:
                                momentum.ctypes.data, out.ctypes.data)
         return com, out
 
+    def compiled_model(self):
+        """``(axes, constants, IK constants, weight m g [N])``: the model as ``_multibody.c``'s
+        kernels take it (arrays: intc, doubles), for a C kernel built on them
+        (:mod:`gaitregen.pattern_kernel`); None without the compiled kernel."""
+        if self._kernel is None:
+            return None
+        return self._axes_c, self._constants, self._ik_constants, self.mass * GRAVITY
+
     def match_com(self, com_target_xy, pelvis, l_ankle, r_ankle, com, sensitivity,
                   tolerance: float, max_iterations: int):
         """Stage 2's chord iteration (:func:`gaitregen.pattern._match_multibody_com`'s loop,

@@ -679,9 +679,16 @@ def _steady_lip_com(params: GaitParameters, footsteps, time: np.ndarray) -> np.n
     return lip_com
 
 
+MATCH_PROBE = 0.01   # [m] stage 2's finite-difference step, assumed: well inside the leg's reach
+MATCH_TOLERANCE = 1e-6   # [m] stage 2's tolerance on the largest COM error, assumed: far below
+#                          what the robot follows (the estimator's noise is ~0.3 mm)
+MATCH_ITERATIONS = 10    # stage 2's most chord iterations (it takes 2-3), assumed
+
+
 def _match_multibody_com(model: MultiBodyModel, com_target_xy: np.ndarray, pelvis: np.ndarray,
-                         l_ankle: np.ndarray, r_ankle: np.ndarray, tolerance: float = 1e-6,
-                         max_iterations: int = 10):
+                         l_ankle: np.ndarray, r_ankle: np.ndarray,
+                         tolerance: float = MATCH_TOLERANCE,
+                         max_iterations: int = MATCH_ITERATIONS):
     """Stage 2: pelvis horizontal trajectory whose multi-body COM equals the target (N, 2) [m].
 
     Chord iteration ``pelvis += (target - com) / s`` for all samples at once, with the per-axis
@@ -694,7 +701,7 @@ def _match_multibody_com(model: MultiBodyModel, com_target_xy: np.ndarray, pelvi
     """
     pelvis = pelvis.copy()
     com = np.asarray(model.com_in_world(pelvis, l_ankle, r_ankle), dtype=float)
-    probe = 0.01  # [m] finite-difference step, assumed: well inside the leg's reach
+    probe = MATCH_PROBE
     shifted = pelvis.copy()
     shifted[:, :2] += probe
     com_shifted = np.asarray(model.com_in_world(shifted, l_ankle, r_ankle), dtype=float)

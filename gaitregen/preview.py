@@ -184,6 +184,14 @@ class PreviewController:
         """``G_p(1..N_L)`` (N_L,), read-only."""
         return self._preview_gains
 
+    def kernel_arguments(self):
+        """``(preview steps, preview gains (steps,), recursion parameters)`` for a C kernel that
+        runs ``_preview.c``'s tracking (:mod:`gaitregen.pattern_kernel`), or None where track
+        would not run it (``GAITREGEN_BACKEND=python``, no C compiler)."""
+        if not backend.compiled("preview") or _load_kernel() is None:
+            return None
+        return self._preview_steps, self._preview_gains, self._recursion_parameters
+
     def cart_table_matrices(self):
         """Discrete cart-table model ``(A (3,3), B (3,1), C (1,3))`` at ``dt``."""
         dt = self._dt

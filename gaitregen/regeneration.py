@@ -68,12 +68,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from gaitregen import pattern_kernel
 from gaitregen.contacts import TOUCHDOWN_FORCE
 from gaitregen.lip import GRAVITY
 from gaitregen.methods import MethodSetup, StepContext, StepPlan, build_method
 from gaitregen.pattern import (
     MULTIBODY_PASSES,
     SAMPLED_FIELDS,
+    DeferredMultibody,
     Footstep,
     GaitParameters,
     GaitPattern,
@@ -814,7 +816,12 @@ class Regenerator:
                 "right": np.array(ref.r_ankle_in_world, dtype=float)}
         # the present swing, if in the air at t, continues from its phase in the old timing
         swing_phase = min(max((t - fs.start_time) / fs.single_support_time, 0.0), 1.0)
-        ankles = ankle_trajectories(p, new_steps, time, feet, swing_phase)
+        compiled_feet = pattern_kernel.feet_and_support(p, new_steps, time, feet, swing_phase)
+        if compiled_feet is None:
+            ankles = ankle_trajectories(p, new_steps, time, feet, swing_phase)
+            support = support_phases(new_steps, time)
+        else:
+            ankles, support = compiled_feet[:2], compiled_feet[2]
         zmp_reference = zmp_reference_trajectory(p, new_steps, time, feet,
                                                  ref.zmp_reference_in_world)
         cop = np.asarray(solution.cop_offset, dtype=float)
@@ -824,29 +831,40 @@ class Regenerator:
             # support as the ZMP moves to the new foot
             hold = np.clip((touchdown0 + t_ds - time) / t_ds, 0.0, 1.0)
             zmp_reference[:, :2] += hold[:, None] * cop
-        support = support_phases(new_steps, time)
-        # -- COM: preview control from the estimated state (paper Sec. II-B)
+        # -- COM: preview control from the estimated state (paper Sec. II-B), then the pelvis
         z = p.com_height
         accel = (np.asarray(com_position[:2]) - zmp_reference[0]) * GRAVITY / z
-        cart = self.preview.track(zmp_reference, initial_position=np.asarray(com_position[:2]),
-                                  initial_velocity=np.asarray(com_velocity[:2]),
-                                  initial_acceleration=accel)
-        com = np.empty((count, 3))
-        com[:, :2] = cart.position
-        com[:, 2] = z
-        com_vel = np.zeros((count, 3))
-        com_vel[:, :2] = cart.velocity
-        pelvis = np.empty((count, 3))
-        pelvis[:, :2] = cart.position + (np.asarray(ref.pelvis_in_world[:2])
-                                         - np.asarray(ref.com_in_world[:2]))
-        pelvis[:, 2] = p.pelvis_height
-        pelvis, sensitivity = _match_multibody_com(self.multibody, cart.position, pelvis,
-                                                   ankles[0], ankles[1])
-        # the final motion's multi-body COM and ZMP only when asked (nothing in the loop does)
-        pelvis, *multibody = _correct_multibody_zmp(
-            self.multibody, self.preview, zmp_reference, pelvis, ankles[0], ankles[1],
-            sensitivity, self.multibody_passes, defer_final=True)
-        mb_com, mb_zmp = multibody if len(multibody) == 2 else (multibody[0], multibody[0])
+        pelvis_offset = (np.asarray(ref.pelvis_in_world[:2]) - np.asarray(ref.com_in_world[:2]))
+        motion = pattern_kernel.motion(
+            self.multibody, self.preview, zmp_reference,
+            np.stack([np.asarray(com_position[:2]), np.asarray(com_velocity[:2]), accel], axis=1),
+            pelvis_offset, p.pelvis_height, z, ankles[0], ankles[1], self.multibody_passes)
+        if motion is not None:   # the same floats as the stages below, in two compiled calls
+            com, com_vel, pelvis = motion
+            pelvis.setflags(write=False)
+            mb_com = mb_zmp = DeferredMultibody(self.multibody, self.preview.dt, pelvis,
+                                                ankles[0], ankles[1])
+        else:
+            cart = self.preview.track(zmp_reference,
+                                      initial_position=np.asarray(com_position[:2]),
+                                      initial_velocity=np.asarray(com_velocity[:2]),
+                                      initial_acceleration=accel)
+            com = np.empty((count, 3))
+            com[:, :2] = cart.position
+            com[:, 2] = z
+            com_vel = np.zeros((count, 3))
+            com_vel[:, :2] = cart.velocity
+            pelvis = np.empty((count, 3))
+            pelvis[:, :2] = cart.position + pelvis_offset
+            pelvis[:, 2] = p.pelvis_height
+            pelvis, sensitivity = _match_multibody_com(self.multibody, cart.position, pelvis,
+                                                       ankles[0], ankles[1])
+            # the final motion's multi-body COM and ZMP only when asked (nothing in the loop
+            # does)
+            pelvis, *multibody = _correct_multibody_zmp(
+                self.multibody, self.preview, zmp_reference, pelvis, ankles[0], ankles[1],
+                sensitivity, self.multibody_passes, defer_final=True)
+            mb_com, mb_zmp = multibody if len(multibody) == 2 else (multibody[0], multibody[0])
         return GaitPattern(
             time=time, com_in_world=com, com_velocity_in_world=com_vel,
             zmp_reference_in_world=zmp_reference, pelvis_in_world=pelvis,

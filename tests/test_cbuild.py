@@ -9,7 +9,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from gaitregen import boxlsq, cbuild, loop_library, multibody, preview
+from gaitregen import boxlsq, cbuild, loop_library, multibody, pattern_kernel, preview
 
 needs_compiler = pytest.mark.skipif(cbuild.compiler() is None, reason="no C compiler")
 
@@ -29,8 +29,9 @@ def kernel_dir(tmp_path, monkeypatch):
 
 
 def test_the_loaders_ask_for_the_kernels_setup_builds(monkeypatch):
-    """compiled.py, multibody.py, preview.py and boxlsq.py look for the installed library under the key of
-    cbuild.KERNELS' entry (what setup.py builds); a loader passing other flags fails here."""
+    """compiled.py, multibody.py, preview.py, boxlsq.py and pattern_kernel.py look for the
+    installed library under the key of cbuild.KERNELS' entry (what setup.py builds); a loader
+    passing other flags fails here."""
     mujoco_version = cbuild.mujoco_paths()[2]
     asked = {}
 
@@ -43,12 +44,13 @@ def test_the_loaders_ask_for_the_kernels_setup_builds(monkeypatch):
     monkeypatch.setattr(cbuild, "installed_library", installed_library)
     monkeypatch.setattr(cbuild, "build_library", no_build)
     for module, attribute in ((loop_library, "_library"), (multibody, "_kernel"),
-                              (preview, "_kernel"), (boxlsq, "_kernel")):
+                              (preview, "_kernel"), (boxlsq, "_kernel"),
+                              (pattern_kernel, "_kernel")):
         monkeypatch.setattr(module, attribute, None)
     with pytest.raises(OSError):
         loop_library.load()
     assert multibody._load_kernel() is None and preview._load_kernel() is None
-    assert boxlsq._load_kernel() is None
+    assert boxlsq._load_kernel() is None and pattern_kernel._load_kernel() is None
     expected = {k.name: cbuild.installed_key(k.name, cbuild.PACKAGE / k.source, k.optimisation,
                                              k.flags, k.key_extra(mujoco_version))
                 for k in cbuild.KERNELS}
