@@ -9,7 +9,13 @@ worktree first on ``PYTHONPATH``, one after the other (nothing else should run m
 
     python benchmarks/envelope_speed.py --before COMMIT [--after COMMIT] [--out FILE]
 
-Writes ``results/envelope-speed.json`` (or ``--out``): the commits, the cells, the walls [s].
+Before its slice is timed, each worktree runs one cell per variant, untimed: its C kernels and
+the fast solvers' generated C are compiled there (once per machine for an installed package,
+here once per worktree: the cache's key holds the source's directory), so the walls compare
+the sweeps, not the compilers.
+
+Writes ``results/envelope-speed.json`` (or ``--out``): the commits, the cells, the walls [s],
+and the cells whose rows differ (sweep/cell (variant)).
 """
 
 from __future__ import annotations
@@ -50,10 +56,18 @@ SWEEPS = {   # name: the sweep's arguments after the scenario
 JOBS = 2
 
 
+WARM_UP = ["--grid", "push.0.phase=0.3", "--grid", "push.0.force=40"]   # one cell a variant
+
+
 def run_slice(checkout: Path, out: Path) -> float:
-    """[s] the wall time of the slice's sweeps run from ``checkout`` into ``out``."""
+    """[s] the wall time of the slice's sweeps run from ``checkout`` into ``out``, after the
+    untimed warm-up (module docstring) into ``out``/warm-up."""
     env = {**os.environ, "PYTHONPATH": str(checkout)}
     variants = [arg for v in VARIANTS for arg in ("--variant", v)]
+    scenario = SWEEPS["stance"][:SWEEPS["stance"].index("--grid")]
+    subprocess.run([str(GAITREGEN), "sweep", *scenario, *WARM_UP, "--jobs", str(JOBS), "--out",
+                    str(out / "warm-up"), *variants], cwd=checkout, env=env, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     started = time.perf_counter()
     for name, args in SWEEPS.items():
         subprocess.run([str(GAITREGEN), "sweep", *args, "--jobs", str(JOBS), "--out",
@@ -105,7 +119,8 @@ def main() -> int:
                                      "cells": len(tables[label])}
             print(f"{label} {sha[:7]}: {wall:.1f} s, {len(tables[label])} cells", flush=True)
     before, after = tables["before"], tables["after"]
-    differing = sorted({f"{name}/{cell}" for (name, cell), row in before.items()
+    differing = sorted({f"{name}/{cell} ({row.get('variant')})"
+                        for (name, cell), row in before.items()
                         if (name, cell) not in after
                         or not all(same(v, after[(name, cell)].get(k)) for k, v in row.items())})
     result["same_rows"] = not differing and before.keys() == after.keys()
