@@ -7,7 +7,7 @@ backward at phase 0.6; forces 40-150 N in 10 N steps: 420 cells, 2 jobs. Each co
 out into a temporary git worktree and run with this checkout's ``gaitregen`` executable and that
 worktree first on ``PYTHONPATH``, one after the other (nothing else should run meanwhile).
 
-    python benchmarks/envelope_speed.py --before COMMIT [--after COMMIT] [--out FILE]
+    python benchmarks/envelope_speed.py --before COMMIT [--after COMMIT] [--out FILE] [--note TEXT]
 
 Before its slice is timed, each worktree runs one cell per variant, untimed: its C kernels and
 the fast solvers' generated C are compiled there (once per machine for an installed package,
@@ -97,6 +97,9 @@ def main() -> int:
     parser.add_argument("--before", required=True)
     parser.add_argument("--after", default="HEAD")
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "envelope-speed.json")
+    parser.add_argument("--note", default=None,
+                        help="why rows differ, if they do (a change of results between the two "
+                             "commits), shown with the figures")
     args = parser.parse_args()
     result = {"what": "a 420-cell slice of the push envelope, before and after",
               "made_by": "benchmarks/envelope_speed.py", "jobs": JOBS, "cpus": os.cpu_count(),
@@ -125,6 +128,8 @@ def main() -> int:
                         or not all(same(v, after[(name, cell)].get(k)) for k, v in row.items())})
     result["same_rows"] = not differing and before.keys() == after.keys()
     result["differing_cells"] = differing
+    if args.note:
+        result["note"] = args.note
     result["speedup"] = round(result["runs"]["before"]["wall_s"]
                               / result["runs"]["after"]["wall_s"], 3)
     args.out.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")

@@ -549,8 +549,21 @@ def timing_markdown(path: Path = RESULTS / "bench.json") -> str:
                   f"{after['wall_s']:.0f} s at {after['commit'][:7]} ({e['speedup']:.2f}×), "
                   + ("every results row the same but the wall times."
                      if e["same_rows"] else
-                     f"{len(e['differing_cells'])} cells' rows differ.")]
+                     f"{len(e['differing_cells'])} cells' rows differ"
+                     + _differing_variants(e["differing_cells"]) + "."
+                     + (f" {e['note']}" if e.get("note") else ""))]
     return "\n".join(lines) + "\n"
+
+
+def _differing_variants(cells) -> str:
+    """" (all of them `name`'s)" or " (`a`, `b`)": the variants of envelope_speed.py's
+    differing cells ("sweep/cell (variant)"), "" if they name none."""
+    names = sorted({c.rsplit(" (", 1)[1].rstrip(")") for c in cells if c.endswith(")")})
+    if not names:
+        return ""
+    if len(names) == 1:
+        return f" (all of them `{names[0]}`'s)"
+    return " (" + ", ".join(f"`{n}`" for n in names) + ")"
 
 
 DIRECTIONS = ("stance", "swing", "forward", "backward")
