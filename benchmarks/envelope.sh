@@ -4,11 +4,12 @@
 # and swing-side, forward and backward at phases 0.3 and 0.6, forces 40-150 N (the other
 # directions 40-300 N) in 5 N steps, for
 # every step-adjustment method and regeneration off; dcm_timing also under the paper's trigger
-# (regeneration.resolve = "trigger") beside its own every-period re-solve. Results in
+# (regeneration.resolve = "trigger") beside its own every-period re-solve; kryczka2015_sole also
+# with sagittal stepping and with a new plan allowed while the last blends in. Results in
 # $RUNS/envelope-*/ (envelope.md,
 # envelope.png, results.parquet; RUNS=results for the shipped ones); a killed sweep resumes with
 # the same command; ONLY="dcm_timing ihmc_icp" runs those variants alone (into the same results,
-# resumed: drop their old rows first, benchmarks/drop_variants.py). 7,664 cells: ~45 min on 2 cores. benchmarks/results_pages.py makes the
+# resumed: drop their old rows first, benchmarks/drop_variants.py). 8,622 cells: ~50 min on 2 cores. benchmarks/results_pages.py makes the
 # README tables from results/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -24,6 +25,7 @@ VARIANTS=(
   --variant ihmc_icp=controller.regeneration=true,regeneration.method=ihmc_icp
   --variant kryczka2015_sole=controller.regeneration=true,regeneration.method=kryczka2015_sole
   --variant kryczka2015_sole_step=controller.regeneration=true,regeneration.method=kryczka2015_sole,regeneration.sagittal_deviation=step
+  --variant kryczka2015_sole_noblend=controller.regeneration=true,regeneration.method=kryczka2015_sole,regeneration.wait_for_blend=false
 )
 if [ -n "${ONLY:-}" ]; then   # ONLY="name ...": these variants only, added to the results there
   picked=()                  # (after a change to those methods: drop their rows first)

@@ -16,7 +16,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 VARIANTS = ("off", "position_only", "kryczka2015", "kryczka2015_sole", "kryczka2015_sole_step",
-            "dcm_timing", "dcm_timing_trigger", "ihmc_icp")
+            "kryczka2015_sole_noblend", "dcm_timing", "dcm_timing_trigger", "ihmc_icp")
 
 
 def _rows(path: Path) -> list[dict]:
