@@ -73,6 +73,12 @@ def _kernel_if_compiled():
     return _load_kernel() if backend.compiled("pattern") else None
 
 
+def prepare() -> None:
+    """Loads the kernel now (building it, ~10 s, where ``pip install`` has not), so that no
+    regeneration's wall time pays for it (gaitregen.regeneration.Regenerator builds it)."""
+    _kernel_if_compiled()
+
+
 def _doubles(array) -> bool:
     return (type(array) is np.ndarray and array.dtype == np.float64
             and array.flags.c_contiguous)

@@ -286,6 +286,7 @@ class Regenerator:
         self.method = (method if method is not None else
                        build_method(MethodSetup(config, params, self.robot, optimizer,
                                                 unconstrained)))
+        pattern_kernel.prepare()   # its new patterns' kernel, compiled before the first one
 
     @property
     def late_policy(self) -> str:
