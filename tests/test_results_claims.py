@@ -89,6 +89,40 @@ def test_only_sagittal_stepping_survives_backward_pushes_off_does_not(envelope):
     assert envelope["walking"]["kryczka2015_sole_step"]["by_direction"]["backward"]["better"] >= 20
 
 
+def test_a_plan_during_the_blend_saves_swing_side_cells_and_loses_a_few_toward_the_stance_foot():
+    _says("docs/results.md", "With a new plan allowed while the last one blends in "
+          "(`kryczka2015_sole_noblend`, `regeneration.wait_for_blend = false`) "
+          "`kryczka2015_sole` survives 42 cells the default falls in, 37 of them toward the "
+          "swing side, and falls in 7 the default survives: toward the stance foot 115 N at "
+          "phase 0.4 and 130 N at 0.5 in both scenarios and 140 N at 0.7 while walking, toward "
+          "the swing side 165 N at phase 0.3 and forward 220 N at 0.6 while stepping.")
+    import pyarrow.parquet as pq
+
+    better, worse = [], []
+    for scenario in ("stepping", "walking"):
+        fell = {}
+        for kind in ("stance", "other"):
+            for row in pq.read_table(ROOT / "results" / f"envelope-{scenario}-{kind}"
+                                     / "results.parquet").to_pylist():
+                cell = (row.get("push.0.direction") or "stance", round(row["push.0.phase"], 2),
+                        row["push.0.force"])
+                fell[row["variant"], cell] = row["fell"]
+        for (variant, cell), noblend in fell.items():
+            if variant != "kryczka2015_sole_noblend":
+                continue
+            default = fell["kryczka2015_sole", cell]
+            if default and not noblend:
+                better.append((scenario, *cell))
+            elif noblend and not default:
+                worse.append((scenario, *cell))
+    assert len(better) == 42 and sum(c[1] == "swing" for c in better) == 37
+    assert sorted(worse) == sorted([
+        ("stepping", "stance", 0.4, 115), ("walking", "stance", 0.4, 115),
+        ("stepping", "stance", 0.5, 130), ("walking", "stance", 0.5, 130),
+        ("walking", "stance", 0.7, 140), ("stepping", "swing", 0.3, 165),
+        ("stepping", "forward", 0.6, 220)])
+
+
 def test_the_papers_method_falls_in_a_few_cells_off_survives(envelope):
     _says("docs/results.md", "The paper's `kryczka2015` moves the survivable force by a "
           "few newtons and falls in a few cells that off survives.")
