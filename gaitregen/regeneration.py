@@ -840,7 +840,7 @@ class Regenerator:
             self.multibody, self.preview, zmp_reference,
             np.stack([np.asarray(com_position[:2]), np.asarray(com_velocity[:2]), accel], axis=1),
             pelvis_offset, p.pelvis_height, z, ankles[0], ankles[1], self.multibody_passes)
-        if motion is not None:   # the same floats as the stages below, in two compiled calls
+        if motion is not None:   # the same floats as the stages below, in one compiled call
             com, com_vel, pelvis = motion
             pelvis.setflags(write=False)
             mb_com = mb_zmp = DeferredMultibody(self.multibody, self.preview.dt, pelvis,
