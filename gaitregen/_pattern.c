@@ -3,7 +3,7 @@
  * the kernels of _multibody.c and _preview.c one call at a time, the same operations in the same
  * order, so the same floats (tests/test_pattern_kernel.py compares them):
  *
- *   gr_pattern_feet    the ankles (ankle_trajectories_stepwise) and the support phases
+ *   gr_pattern_feet    the ankles (ankle_trajectories) and the support phases
  *                      (support_phases) from the footsteps;
  *   gr_pattern_motion  the COM from the ZMP reference (the preview control of the estimated
  *                      state), the pelvis whose multi-body COM is that COM (stage 2,
@@ -44,7 +44,7 @@ static double quintic(double u) { return pow(u, 3.0) * (10.0 - 15.0 * u + 6.0 * 
  * swing[k] (single support) [s], landing (m, 2) [m]. time (n) [s]; start_ankles (2, 3) [m]:
  * left, right at time[0]; swing_phase: the first footstep's phase at time[0] when it lifted
  * off before (a regenerated plan mid-swing); ankle_height, swing_height [m]; codes: support
- * codes double, left, right. Returns 0, or -1 where ankle_trajectories_stepwise raises (a
+ * codes double, left, right. Returns 0, or -1 where ankle_trajectories raises (a
  * swing starting after the last sample): nothing meaningful is written then. */
 EXPORT int gr_pattern_feet(int n, const double* time, int m, const int* foot, const double* start,
                            const double* touchdown, const double* swing, const double* landing,
@@ -131,7 +131,8 @@ enum {
  *   divided by the sensitivity, added to the pelvis.
  * The multi-body model as _multibody.c's (axes, constants, ik); the preview as _preview.c's
  * (steps, gains, params). report (4): sensitivity (2), 1.0 if stage 2 reached the tolerance
- * else 0.0, its largest COM error [m] (NaN if a COM was not finite). Returns MOTION_OK, or:
+ * else 0.0, and when it did not its largest COM error left [m] (NaN if a COM was not finite;
+ * NaN when it did). Returns MOTION_OK, or:
  * MOTION_NO_MEMORY, MOTION_REFERENCE (the ZMP reference is not finite), MOTION_SENSITIVITY
  * (a sensitivity not above 0.05, reported), MOTION_ERROR (a multi-body ZMP error not finite). */
 EXPORT int gr_pattern_motion(int n, double dt, const int* axes, const double* constants,
@@ -195,16 +196,18 @@ EXPORT int gr_pattern_motion(int n, double dt, const int* axes, const double* co
   int converged = gr_mb_match_com(n, axes, constants, ik, target, sensitivity, tolerance,
                                   max_iterations, pelvis, left, right, body);
   report[2] = converged ? 1.0 : 0.0;
-  double worst = 0.0;
-  for (int i = 0; i < 2 * n; i++) {
-    double e = fabs(target[i] - body[3 * (i / 2) + i % 2]);
-    if (e != e) {
-      worst = NAN;
-      break;
+  if (!converged) {   /* the largest COM error left, for the caller's warning */
+    double worst = 0.0;
+    for (int i = 0; i < 2 * n; i++) {
+      double e = fabs(target[i] - body[3 * (i / 2) + i % 2]);
+      if (e != e) {
+        worst = NAN;
+        break;
+      }
+      worst = e > worst ? e : worst;
     }
-    worst = e > worst ? e : worst;
+    report[3] = worst;
   }
-  report[3] = worst;
   /* stage 3: the multi-body ZMP's error tracked from rest, passes times */
   double rest[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
   for (int pass = 0; pass < passes; pass++) {

@@ -681,7 +681,8 @@ def _steady_lip_com(params: GaitParameters, footsteps, time: np.ndarray) -> np.n
 
 MATCH_PROBE = 0.01   # [m] stage 2's finite-difference step, assumed: well inside the leg's reach
 MATCH_TOLERANCE = 1e-6   # [m] stage 2's tolerance on the largest COM error, assumed: far below
-#                          what the robot follows (the estimator's noise is ~0.3 mm)
+#                          the COM estimate's noise with sensors.noise on (0.26 mm a tick:
+#                          gaitregen/regeneration.py, Regenerator._plan_velocity)
 MATCH_ITERATIONS = 10    # stage 2's most chord iterations (it takes 2-3), assumed
 
 

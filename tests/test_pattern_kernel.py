@@ -98,7 +98,7 @@ def _steps(*rows):
 
 
 @pytest.mark.parametrize("case", ["walk", "in_air", "overlap", "negative", "none", "late"])
-def test_feet_and_support_are_the_stepwise_ones(planner, case):
+def test_feet_and_support_are_numpys(planner, case):
     params = planner[1].parameters
     time = 1.0 + np.arange(301) * 0.01
     ankles = {"left": np.array([0.0, 0.08, params.ankle_height]),
