@@ -3,7 +3,9 @@
 free, at its lower or at its upper bound; the lowest face minimiser inside the box is the
 minimum of the convex problem). The always-feasible regeneration's inner problem
 (gaitregen/methods/kryczka2015_sole.py) solves one per candidate timing; :func:`sole_rows`
-builds that problem's rows in the same C (its numpy arithmetic operation for operation).
+builds that problem's rows in the same C (its numpy arithmetic operation for operation), and
+:func:`sole_evaluate` does all of one grid of timings in one call: rows, boxes, both box
+problems and the costs (the method's ``_evaluate_numpy``, operation for operation).
 
 :func:`box_least_squares` runs the C of ``_boxlsq.c`` (built at install time, else at first
 use; ~1 us a row for n = 3, m = 5), else :func:`box_least_squares_numpy`, the reference it
@@ -39,7 +41,9 @@ def _load_kernel():
         try:
             _kernel = cbuild.load_library("gaitregen_boxlsq", SOURCE, "-O2",
                                           {"gr_box_lsq": (i, [i, i, i, p, p, p, p, p, p]),
-                                           "gr_sole_rows": (i, [i, p, p, p, p, i, p, p, p])})
+                                           "gr_sole_rows": (i, [i, p, p, p, p, i, p, p, p]),
+                                           "gr_sole_evaluate": (i, [i, p, p, p, p, p, p, i, i,
+                                                                    p, p, p])})
         except (OSError, subprocess.SubprocessError) as error:
             log.warning("compiled box least squares unavailable (%s); using numpy", error)
             _kernel = False
@@ -158,3 +162,51 @@ def sole_rows(A, B, C, parameters: dict, sagittal: bool):
                            srows.ctypes.data) != 0:
         raise ValueError(f"gr_sole_rows: N={N} refused")
     return rows, diff, (srows if sagittal else None)
+
+
+SOLE_EVALUATE_PARAMETERS = (
+    "p_lo", "p_hi", "f1_lo", "f1_hi", "d2_lo", "d2_hi", "planned", "inside", "accel", "peak",
+    "time", "half_ds", "earliest", "lift", "min_swing", "land_need", "h_x", "length_lo",
+    "length_hi", "w3", "w4", "t_ref")
+"""gr_sole_evaluate's scalars besides :data:`SOLE_PARAMETERS`, in its order (_boxlsq.c EVAL_*)."""
+
+
+def sole_scalars(parameters: dict, bounds: dict) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`sole_evaluate`'s scalars packed in gr_sole_evaluate's order: ``parameters`` by
+    :data:`SOLE_PARAMETERS`, ``bounds`` by :data:`SOLE_EVALUATE_PARAMETERS` (those of the
+    landing limit and of the sagittal problem may be absent when not used: 0)."""
+    return (np.array([float(parameters[name]) for name in SOLE_PARAMETERS]),
+            np.array([float(bounds.get(name, 0.0)) for name in SOLE_EVALUATE_PARAMETERS]))
+
+
+def sole_evaluate(times, A, B, C, scalars: tuple[np.ndarray, np.ndarray], sagittal: bool,
+                  limit: bool):
+    """kryczka2015_sole's ``_evaluate`` of N rows of ``times`` (N, 3) in one call of the C of
+    ``_boxlsq.c`` (``gr_sole_evaluate``: the method's numpy arithmetic operation for operation,
+    the rows, boxes and box problems of :func:`sole_rows` and :func:`box_least_squares`), or
+    None without the kernel: (cost (N,), extra (6, N): p_y, f1, f2, p_x, x_SL and the limit
+    cycle's miss, lands (N,) bool or None without ``limit``). ``A``, ``B``, ``C`` (N, 3): cosh,
+    k sinh and sinh / k of the times; ``scalars``: :func:`sole_scalars`'."""
+    kernel = _load_kernel() if backend.compiled("boxlsq") else None
+    if kernel is None:
+        return None
+    times, A, B, C = (a if type(a) is np.ndarray and a.dtype == np.float64
+                      and a.flags.c_contiguous else np.ascontiguousarray(a, dtype=float)
+                      for a in (times, A, B, C))
+    N = times.shape[0]
+    if times.shape != (N, 3) or A.shape != (N, 3) or B.shape != (N, 3) or C.shape != (N, 3):
+        raise ValueError(f"sole_evaluate: times {times.shape}, A {A.shape}, B {B.shape}, "
+                         f"C {C.shape}")
+    parameters, box = scalars
+    if parameters.shape != (len(SOLE_PARAMETERS),) or box.shape != (
+            len(SOLE_EVALUATE_PARAMETERS),) or parameters.dtype != np.float64 \
+            or box.dtype != np.float64:
+        raise ValueError("sole_evaluate: scalars not made by sole_scalars")
+    cost, extra = np.empty(N), np.empty((6, N))
+    lands = np.empty(N, dtype=np.uint8)
+    if kernel.gr_sole_evaluate(N, times.ctypes.data, A.ctypes.data, B.ctypes.data,
+                               C.ctypes.data, parameters.ctypes.data, box.ctypes.data,
+                               int(sagittal), int(limit), cost.ctypes.data, extra.ctypes.data,
+                               lands.ctypes.data) != 0:
+        raise ValueError(f"gr_sole_evaluate: N={N} refused")
+    return cost, extra, (lands.view(bool) if limit else None)

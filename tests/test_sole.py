@@ -481,8 +481,8 @@ def test_sole_waits_for_a_late_touchdown(tmp_path, policy):
 def _one_batch_plan(method, state, context, grid_times, fine_times):
     """The relaxed plan's choice with the coarse and refined rows evaluated as one batch."""
     times = np.vstack([grid_times, fine_times])
-    cost, extra = method._evaluate(times, state, context)
-    cost = method._admissible(cost, method._lands(times, context))
+    cost, extra, lands = method._evaluate(times, state, context)
+    cost = method._admissible(cost, lands)
     i = int(np.argmin(cost))
     return tuple(times[i]), float(cost[i]), tuple(float(e[i]) for e in extra)
 
@@ -498,9 +498,9 @@ def test_the_compiled_residual_rows_are_the_numpy_ones_to_the_bit():
     asked = []
     evaluate = sole.Kryczka2015Sole._evaluate
 
-    def recording(self, times, state, context):
+    def recording(self, times, state, context, scalars=None):
         asked.append((times, state, context))
-        return evaluate(self, times, state, context)
+        return evaluate(self, times, state, context, scalars)
     _, snapshots = sample_run_states(min_states=0, method="kryczka2015_sole")
     sole.Kryczka2015Sole._evaluate = recording
     try:
@@ -528,6 +528,71 @@ def test_the_compiled_residual_rows_are_the_numpy_ones_to_the_bit():
                 assert (got is None) == (want is None)
                 if want is not None:
                     assert got.shape == want.shape and got.tobytes() == want.tobytes()
+
+
+@pytest.mark.slow
+def test_the_compiled_evaluation_is_the_numpy_one_to_the_bit():
+    # gr_sole_evaluate (_boxlsq.c: rows, boxes, both box problems, miss, timing, lands in one
+    # call) against _evaluate_numpy and swing_can_land on the grids of states of the pushed
+    # runs, with the landing limit on and off and each sagittal mode on each state
+    from gaitregen.bench import sample_run_states
+    from gaitregen.methods import kryczka2015_sole as sole
+
+    asked = []
+    evaluate = sole.Kryczka2015Sole._evaluate
+
+    def recording(self, times, state, context, scalars=None):
+        asked.append((self, times, state, context))
+        return evaluate(self, times, state, context, scalars)
+    _, snapshots = sample_run_states(min_states=0, method="kryczka2015_sole")
+    sole.Kryczka2015Sole._evaluate = recording
+    try:
+        for i in np.linspace(0, len(snapshots) - 1, 30).astype(int):
+            regenerator, t, pattern, position, velocity = snapshots[i]
+            regenerator.last_time = -math.inf
+            regenerator.regenerate(t, pattern, position, velocity)
+    finally:
+        sole.Kryczka2015Sole._evaluate = evaluate
+    assert len(asked) >= 30
+    compared = {"sagittal": 0, "lateral": 0, "landing limit": 0, "lands": 0}
+    for method, times, state, context in asked:
+        # the last: the running plan's landing 1 m away, out of the band of footsteps that do
+        # not cross the legs, so the landing limit's box is empty on some rows (kept there)
+        far = context.planned_landings_in_world + np.array([[0.0, 1.0], [0.0, 1.0]])
+        for limit, sagittal, mode, landings in (
+                (True, context.sagittal, context.config.sagittal_deviation, None),
+                (False, True, "raw", None), (True, True, "step", None),
+                (True, True, "sole", None), (True, False, "raw", far)):
+            config = dataclasses.replace(context.config, sagittal_deviation=mode)
+            ctx = dataclasses.replace(context, sagittal=sagittal, config=config,
+                                      planned_landings_in_world=(
+                                          context.planned_landings_in_world if landings is None
+                                          else landings))
+            saved = method.limit_landing_move
+            method.limit_landing_move = limit
+            try:
+                k, parameters, bounds, packed = method._scalars(state, ctx)
+                cost, extra, lands = method._evaluate(times, state, ctx)
+                scaled = times / k
+                A, sinh = np.cosh(scaled), np.sinh(scaled)
+                want_cost, want_extra = method._evaluate_numpy(
+                    times, A, k * sinh, sinh / k, parameters, bounds, state, ctx)
+                want_lands = method._lands(times, ctx)
+            finally:
+                method.limit_landing_move = saved
+            assert cost.tobytes() == want_cost.tobytes()
+            assert len(extra) == len(want_extra) == 6
+            for which, (got, want) in enumerate(zip(extra, want_extra)):
+                assert np.asarray(got).tobytes() == np.asarray(want, dtype=float).tobytes(), (
+                    which, np.max(np.abs(np.asarray(got) - want)), mode, sagittal, limit)
+            assert (lands is None) == (not limit)
+            if limit:
+                assert lands.tolist() == want_lands.tolist()
+                compared["landing limit"] += 1
+                compared["lands"] += int(0 < want_lands.sum() < len(want_lands))
+            compared["sagittal" if sagittal else "lateral"] += 1
+    # both problems, and rows on both sides of the landing rule, were compared
+    assert min(compared.values()) > 0, compared
 
 
 @pytest.mark.slow
@@ -601,6 +666,8 @@ def test_sole_box_problems_on_recorded_states_are_solved_to_their_minimum():
         return real(M, c, lo, hi)
     _, snapshots = sample_run_states(min_states=0, method="kryczka2015_sole")
     sole.box_least_squares = keeping
+    compiled = sole.sole_evaluate
+    sole.sole_evaluate = lambda *_: None   # the numpy path, which solves them one by one
     try:
         for i in np.linspace(0, len(snapshots) - 1, 40).astype(int):
             regenerator, t, pattern, position, velocity = snapshots[i]
@@ -608,6 +675,7 @@ def test_sole_box_problems_on_recorded_states_are_solved_to_their_minimum():
             regenerator.regenerate(t, pattern, position, velocity)
     finally:
         sole.box_least_squares = real
+        sole.sole_evaluate = compiled
     assert len(problems) >= 40
     worst_conditioned, inside_rows = 0.0, 0
     for M, c, lo, hi in problems:

@@ -15,6 +15,7 @@ import struct
 import zlib
 from collections.abc import Sequence
 
+import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
@@ -72,7 +73,9 @@ class McapWriter:
         self._metadata_indexes: list[MetadataIndex] = []
         self._chunk_indexes: list[ChunkIndex] = []
         self._chunk = bytearray()       # records of the open chunk
-        self._message_indexes: dict[int, list[tuple[int, int]]] = {}   # of the open chunk
+        # of the open chunk, per channel: its MessageIndex entries (log time, offset in the
+        # chunk) as the record's little-endian uint64 pairs
+        self._message_indexes: dict[int, bytearray] = {}
         self.chunk_messages = 0
         self._chunk_start_ns = self._chunk_end_ns = 0
         self._message_counts: dict[int, int] = {}   # per channel, in order of first message
@@ -126,8 +129,8 @@ class McapWriter:
         self._chunk_end_ns = max(self._chunk_end_ns, log_time_ns)
         index = self._message_indexes.get(channel_id)
         if index is None:
-            index = self._message_indexes[channel_id] = []
-        index.append((log_time_ns, len(chunk)))
+            index = self._message_indexes[channel_id] = bytearray()
+        index += _INDEX_ENTRY.pack(log_time_ns, len(chunk))
         chunk += MESSAGE_RECORD.pack(Opcode.MESSAGE, 22 + len(data), channel_id, sequence,
                                       log_time_ns, log_time_ns)
         chunk += data
@@ -159,8 +162,8 @@ class McapWriter:
         for channel_id, offset in entries:
             index = indexes.get(channel_id)
             if index is None:
-                index = indexes[channel_id] = []
-            index.append((log_time_ns, base + offset))
+                index = indexes[channel_id] = bytearray()
+            index += _INDEX_ENTRY.pack(log_time_ns, base + offset)
             counts[channel_id] = counts.get(channel_id, 0) + 1
         self.chunk_messages += len(entries)
         self._message_count += len(entries)
@@ -184,14 +187,20 @@ class McapWriter:
         else:
             self._start_ns, self._end_ns = earliest, latest
         frames = len(log_times)
-        starts = range(base, base + frames * size, size)
         counts, indexes = self._message_counts, self._message_indexes
-        # message index entries in the order add_records would append them (by frame)
-        for channel_id, offset in entries:
+        # message index entries in the order add_records would append them (by frame): for
+        # entry e, frame i: (log_times[i], base + i * size + offset_e), all made at once
+        pairs = np.empty((len(entries), frames, 2), dtype="<u8")
+        pairs[:, :, 0] = log_times
+        pairs[:, :, 1] = (np.arange(base, base + frames * size, size, dtype=np.uint64)[None, :]
+                          + np.array([offset for _, offset in entries], dtype=np.uint64)[:, None])
+        flat = memoryview(pairs.tobytes())
+        step = 16 * frames
+        for e, (channel_id, _) in enumerate(entries):
             index = indexes.get(channel_id)
             if index is None:
-                index = indexes[channel_id] = []
-            index.extend(zip(log_times, [start + offset for start in starts]))
+                index = indexes[channel_id] = bytearray()
+            index += flat[e * step:(e + 1) * step]
             counts[channel_id] = counts.get(channel_id, 0) + frames
         self.chunk_messages += frames * len(entries)
         self._message_count += frames * len(entries)
@@ -276,8 +285,16 @@ class McapWriter:
         stream.write(MCAP0_MAGIC)
 
 
-def _message_index_record(channel_id: int, records: list[tuple[int, int]]) -> bytes:
-    """MCAP MessageIndex record: (log time, offset in the chunk) of each message of a channel."""
-    flat = [value for record in records for value in record]
-    return struct.pack(f"<BQHI{len(flat)}Q", Opcode.MESSAGE_INDEX, 2 + 4 + 8 * len(flat),
-                       channel_id, 8 * len(flat), *flat)
+_INDEX_ENTRY = struct.Struct("<QQ")
+"""One MessageIndex entry: log time [ns], offset of the Message record in the chunk [bytes]."""
+
+_INDEX_HEAD = struct.Struct("<BQHI")
+"""An MCAP MessageIndex record up to its entries: opcode, record length, channel id, the
+entries' length [bytes]."""
+
+
+def _message_index_record(channel_id: int, entries: bytes | bytearray) -> bytes:
+    """MCAP MessageIndex record of a channel: ``entries``, its messages' (log time, offset in
+    the chunk) as little-endian uint64 pairs (:data:`_INDEX_ENTRY`)."""
+    return _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + len(entries), channel_id,
+                            len(entries)) + entries
