@@ -490,7 +490,8 @@ class StateFrame:
             stamped["sequence"] = np.asarray(first) + np.arange(k)[:, None]
             stamped["log"] = stamped["publish"] = np.asarray(log_times)[:, None]
             block[:, head_at] = stamped.view(np.uint8).reshape(k, -1)
-        records, size = block.tobytes(), block.shape[1]
+        # the frames as one buffer, sliced without copies (each slice is copied once, into the chunk)
+        records, size = memoryview(block).cast("B"), block.shape[1]
         mcap, interval = writer._writer, writer._interval_ns
         first = 0
         while first < k:
