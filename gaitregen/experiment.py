@@ -799,6 +799,16 @@ class _StateRecorder:
             append("act_dot", "act_dot", range(nu))
             self._servo_timeconst = np.array(robot.mj_model.actuator_dynprm[:, 0])
         self._extra = extra
+        # what _write_rows reads of each row, looked up once: the columns of the time, the
+        # support and whether the ZMP is valid; the joints whose spring torque is the motor's
+        # (no spring); each frame's messages present and strings, by the ZMP flag and support
+        self._columns = tuple(extra[name].start for name in ("time", "support", "zmp_valid"))
+        stiffness = self._robot.spring_stiffness
+        self._springless = ~(stiffness > 0.0) if np.any(~(stiffness > 0.0)) else None
+        tail = (True,) if self._sensors else ()
+        self._present = {flag: (True, True, True, True, flag, True, True, True) + tail
+                         for flag in (False, True)}
+        self._strings = {side: (name,) for side, name in _SUPPORT.items()}
         ticks.set_capture(sources, self.CAPTURE_ROWS)
         self._ticks = ticks
         self._trace.before_write = self.flush   # the frames waiting go first: the file's order
@@ -833,16 +843,17 @@ class _StateRecorder:
         if "ctrl" in extra:   # Robot.joint_readings' motor position of the servo model
             rows[:, slot["/joints", "motor_position"]] = (
                 rows[:, extra["ctrl"]] - self._servo_timeconst * rows[:, extra["act_dot"]])
-        link = rows[:, slot["/joints", "link_position"]]
-        motor = rows[:, slot["/joints", "motor_position"]]
-        torque = rows[:, slot["/joints", "motor_torque"]]
-        stiffness = self._robot.spring_stiffness
-        rows[:, slot["/joints", "spring_torque"]] = np.where(
-            stiffness > 0.0, stiffness * (motor - link), torque)
-        tail = (True,) if self._sensors else ()
-        present = [(True, True, True, True, zmp, True, True, True) + tail
-                   for zmp in (rows[:, extra["zmp_valid"]][:, 0] != 0.0).tolist()]
-        strings = [(_SUPPORT[side],)
-                   for side in rows[:, extra["support"]][:, 0].astype(int).tolist()]
-        self._frame.write_many(rows[:, extra["time"]][:, 0].tolist(), rows, present, strings,
+        # the spring torque k (motor - link), or the motor's torque where there is no spring
+        spring = rows[:, slot["/joints", "spring_torque"]]
+        np.subtract(rows[:, slot["/joints", "motor_position"]],
+                    rows[:, slot["/joints", "link_position"]], out=spring)
+        spring *= self._robot.spring_stiffness
+        if self._springless is not None:
+            np.copyto(spring, rows[:, slot["/joints", "motor_torque"]], where=self._springless)
+        time, support, zmp_valid = self._columns
+        present = self._present
+        strings = self._strings
+        self._frame.write_many(rows[:, time].tolist(), rows,
+                               [present[flag] for flag in (rows[:, zmp_valid] != 0.0).tolist()],
+                               [strings[side] for side in rows[:, support].astype(int).tolist()],
                                frame_encoder)
