@@ -569,11 +569,15 @@ def _differing_variants(cells) -> str:
 DIRECTIONS = ("stance", "swing", "forward", "backward")
 DIRECTION_GOALS = {"forward": 0.7, "backward": 0.5, "swing": 0.35, "stance": 0.3}   # [m/s]
 DIRECTION_VARIANTS = ("off", "kryczka2015", "kryczka2015_sole", "kryczka2015_sole_step",
-                      "kryczka2015_sole_noblend")
+                      "kryczka2015_sole_noblend", "off_kalman", "kryczka2015_sole_step_kalman")
 DIRECTION_JUDGED = {"kryczka2015_sole": "`kryczka2015_sole`",
                     "kryczka2015_sole_step": "with sagittal stepping (`sagittal_deviation = \"step\"`)",
                     "kryczka2015_sole_noblend": "with a new plan allowed while the last one "
-                                                "blends in (`wait_for_blend = false`)"}
+                                                "blends in (`wait_for_blend = false`)",
+                    "kryczka2015_sole_step_kalman": "with sagittal stepping on the Kalman "
+                                                    "estimator (`estimator.method = \"kalman\"`)"}
+DIRECTION_BASELINE = {"kryczka2015_sole_step_kalman": "off_kalman"}
+"""The variant a judged one is held to where it is not ``off`` (the same estimator)."""
 
 
 def _largest_survived(rows: list[dict]) -> str:
@@ -612,21 +616,23 @@ def directions_markdown() -> str:
             lines.append(f"| {direction} | {phase:.1f} | {DIRECTION_GOALS[direction]:.2f} | "
                          + " | ".join(cells) + " |")
     names = {"stance": "toward the stance foot", "swing": "toward the swing side"}
-    off = {(r["push.0.direction"], r["push.0.phase"], r["push.0.force"]): r["fell"]
-           for r in rows if r["variant"] == "off"}
+    fell = {(r["variant"], r["push.0.direction"], r["push.0.phase"], r["push.0.force"]):
+            r["fell"] for r in rows}
     sentences = []
     for variant, label in DIRECTION_JUDGED.items():
         if variant not in variants:
             continue
+        baseline = DIRECTION_BASELINE.get(variant, "off")
         reached = [f"{names.get(d, d)} at phase{'s' if sum(met[variant, d]) > 1 else ''} "
                    + ", ".join(f"{ph:.1f}" for ph, ok in zip(phases, met[variant, d]) if ok)
                    for d in DIRECTIONS if any(met[variant, d])]
         worse = sum(1 for r in rows if r["variant"] == variant and r["fell"]
-                    and not off[(r["push.0.direction"], r["push.0.phase"], r["push.0.force"])])
+                    and not fell[(baseline, r["push.0.direction"], r["push.0.phase"],
+                                  r["push.0.force"])])
         sentences.append(f"{label} reaches the goal " + ("; ".join(reached) if reached else
                                                          "nowhere")
                          + f", and falls in {worse or 'no'} cell{'' if worse == 1 else 's'} "
-                         "that `off` survives")
+                         f"that `{baseline}` survives")
     return (f"Made on commit {_sweep_provenance(['directions'])} by `benchmarks/directions.sh` "
             f"(`results/directions/`, {len(rows):,} cells). Each entry: the largest COM velocity "
             "change survived [m/s] and its force [N] (the impulse is a tenth of it, in N·s); "

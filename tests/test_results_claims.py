@@ -340,3 +340,43 @@ def test_a_plan_while_the_last_blends_in_catches_swing_side_pushes_and_loses_non
     _says("docs/results.md", "toward the swing side it survives 0.45–0.50 m/s at phases "
           "0.3–0.5; it falls in no cell the default survives, and elsewhere survives one push "
           "more (forward, 0.45 m/s at phase 0.5)")
+
+
+def test_the_kalman_estimate_moves_forward_pushes_both_ways():
+    # docs/results.md "Every direction": sagittal stepping on the Kalman estimator against the
+    # paper's, cell by cell and by the pushes survived without a smaller one falling
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(ROOT / "results" / "directions" / "results.parquet").to_pylist()
+    fell = {(r["variant"], r["push.0.direction"], r["push.0.phase"], r["push.0.force"]): r["fell"]
+            for r in rows}
+    delta_v = {r["push.0.force"]: r["delta_v"] for r in rows}
+    kalman, paper = "kryczka2015_sole_step_kalman", "kryczka2015_sole_step"
+    cells = [key[1:] for key in fell if key[0] == kalman]
+    better = [c for c in cells if not fell[(kalman, *c)] and fell[(paper, *c)]]
+    worse = [c for c in cells if fell[(kalman, *c)] and not fell[(paper, *c)]]
+    assert (len(better), len(worse)) == (11, 9)
+
+    def unbroken(variant, phase):
+        # [m/s] the largest forward push below which every push was survived
+        survived = 0.0
+        for force in sorted(delta_v):
+            if fell[(variant, "forward", phase, force)]:
+                break
+            survived = delta_v[force]
+        return round(survived, 2)
+    assert [unbroken(kalman, p) for p in (0.3, 0.4, 0.5, 0.6)] == [0.25, 0.2, 0.35, 0.35]
+    assert [unbroken(paper, p) for p in (0.3, 0.4, 0.5, 0.6)] == [0.35, 0.35, 0.3, 0.3]
+    for phase in (0.5, 0.6):   # the 0.65 m/s entries: one cell above pushes that fell
+        forces = sorted(delta_v)
+        survived = "".join("x" if fell[(kalman, "forward", phase, f)] else "." for f in forces)
+        assert survived.rstrip("x").endswith("x.")   # the largest survived lies above a fall
+        first_fall = survived.index("x")
+        assert survived[first_fall:].count(".") == 1
+        largest = max(delta_v[f] for f in forces if not fell[(kalman, "forward", phase, f)])
+        assert round(largest, 2) == 0.65
+    _says("docs/results.md", "sagittal stepping survives every forward push up to 0.35 m/s at "
+          "phases 0.5 and 0.6 (0.30 on the paper's estimator) but only up to 0.20–0.25 m/s at "
+          "0.3 and 0.4 (0.35); its 0.65 m/s entries are single cells above pushes that fell. "
+          "Over the four directions it survives 11 pushes the paper's estimator falls from "
+          "and falls in 9 that one survives.")
