@@ -216,9 +216,10 @@ int gr_sole_rows(int N, const double *A, const double *B, const double *C, const
     return 0;
 }
 
-/* numpy's maximum and minimum: NaN if either is NaN (fmax and fmin drop it) */
-static double np_maximum(double a, double b) { return (a >= b || a != a) ? a : b; }
-static double np_minimum(double a, double b) { return (a <= b || a != a) ? a : b; }
+/* numpy's maximum and minimum: NaN if either is NaN (fmax and fmin drop it); of two equal
+ * numbers (+0 and -0) the second, as numpy's loops give it (numpy does not promise this) */
+static double np_maximum(double a, double b) { return (a > b || a != a) ? a : b; }
+static double np_minimum(double a, double b) { return (a < b || a != a) ? a : b; }
 
 /* Kryczka2015Sole._evaluate for N rows of step times T (N, 3) (gaitregen/methods/
  * kryczka2015_sole.py, whose numpy arithmetic this mirrors operation for operation, so the same

@@ -173,10 +173,15 @@ SOLE_EVALUATE_PARAMETERS = (
 
 def sole_scalars(parameters: dict, bounds: dict) -> tuple[np.ndarray, np.ndarray]:
     """:func:`sole_evaluate`'s scalars packed in gr_sole_evaluate's order: ``parameters`` by
-    :data:`SOLE_PARAMETERS`, ``bounds`` by :data:`SOLE_EVALUATE_PARAMETERS` (those of the
-    landing limit and of the sagittal problem may be absent when not used: 0)."""
+    :data:`SOLE_PARAMETERS`, ``bounds`` by :data:`SOLE_EVALUATE_PARAMETERS`, every one of them
+    (those of the landing limit and the sagittal problem too, whatever they are when unused).
+    Raises ValueError naming a missing one."""
+    missing = [name for name in SOLE_PARAMETERS if name not in parameters] + [
+        name for name in SOLE_EVALUATE_PARAMETERS if name not in bounds]
+    if missing:
+        raise ValueError(f"sole_scalars: missing {', '.join(missing)}")
     return (np.array([float(parameters[name]) for name in SOLE_PARAMETERS]),
-            np.array([float(bounds.get(name, 0.0)) for name in SOLE_EVALUATE_PARAMETERS]))
+            np.array([float(bounds[name]) for name in SOLE_EVALUATE_PARAMETERS]))
 
 
 def sole_evaluate(times, A, B, C, scalars: tuple[np.ndarray, np.ndarray], sagittal: bool,

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import math
 import re
 import sys
 
+import numpy as np
 import pytest
 from conftest import EXPERIMENTS
 
@@ -380,3 +382,64 @@ def test_the_kalman_estimate_moves_forward_pushes_both_ways():
           "0.3 and 0.4 (0.35); its 0.65 m/s entries are single cells above pushes that fell. "
           "Over the four directions it survives 11 pushes the paper's estimator falls from "
           "and falls in 9 that one survives.")
+
+
+def _forward_push(force: float, *extra: str):
+    """The summary and (traced) trace of push_walking with a forward torso push of ``force`` [N]
+    at phase 0.6 of step 6, kryczka2015_sole with sagittal stepping (benchmarks/directions.sh's
+    cell), or the summary alone when ``extra`` asks for another estimator."""
+    import tempfile
+    from pathlib import Path
+
+    from gaitregen.experiment import run_experiment
+    from gaitregen.scenario import load_scenario
+    from gaitregen.trace.data import TraceData
+
+    scenario = load_scenario(EXPERIMENTS / "push_walking.toml", [
+        "duration=13", 'push.0.body="torso"', 'push.0.direction="forward"', "push.0.phase=0.6",
+        f"push.0.force={force}", "controller.regeneration=true",
+        'regeneration.method="kryczka2015_sole"', 'regeneration.sagittal_deviation="step"',
+        *extra])
+    if extra:
+        return run_experiment(scenario, None), None
+    with tempfile.TemporaryDirectory() as out:
+        summary = run_experiment(scenario, Path(out))
+        return summary, TraceData.load(Path(out) / "trace.mcap")
+
+
+@pytest.mark.slow
+def test_a_late_forward_push_is_planned_at_the_touchdown_on_a_misleading_estimate():
+    summary, trace = _forward_push(119.0)
+    assert summary["fell"]
+    push_end = summary["pushes"][0]["start"] + summary["pushes"][0]["duration"]
+    plans = [r for r in summary["regenerations"] if r["time"] > push_end]
+    first, second = plans[0], plans[1]
+    assert first["time"] - push_end > 0.25
+    touchdowns = [s.time for s in trace.steps]
+    assert min(abs(first["time"] - t) for t in touchdowns) <= 0.01   # at the touchdown
+    true_velocity = trace.series("/com/true", "velocity").at(first["time"])[0]
+    assert first["state"]["xd0"] >= 0.45 and abs(true_velocity) < 0.05
+    assert first["step_length"] == pytest.approx(0.18, abs=0.005)   # the longest step
+    assert second["state"]["xd0"] <= -0.5
+    # the foot the robot stood on until that touchdown (the last to land before it), heel up:
+    # pitched toe down about its y axis by more than 5 degrees 0.02 s before the plan
+    stance = [s for s in trace.steps if s.time < first["time"] - 0.05][-1].foot
+    poses = trace.poses()["LFoot" if stance == "left" else "RFoot"]
+    i = int(np.searchsorted(poses.time, first["time"] - 0.02))
+    x, y, z, w = poses.quaternion[i]   # /tf: x y z w
+    assert math.degrees(math.asin(2.0 * (w * y - z * x))) > 5.0
+    _says("docs/results.md", "the first plan comes at the touchdown, more than 0.25 s after the "
+          "push: the paper's estimator then says 0.45 m/s or more forward while the true COM has "
+          "nearly stopped, the robot having pitched over its stance foot (its heel up")
+
+
+@pytest.mark.slow
+def test_the_true_com_survives_that_forward_push_to_0_45_m_s():
+    sys.path.insert(0, str(BENCHMARKS))
+    oracle = ['estimator.method="oracle_estimator:Oracle"']
+    assert not _forward_push(119.0, *oracle)[0]["fell"]
+    assert not _forward_push(153.0, *oracle)[0]["fell"]
+    assert _forward_push(170.0, *oracle)[0]["fell"]
+    _says("docs/results.md", "With the true COM in place of the estimate "
+          "(`benchmarks/oracle_estimator.py`) that push and one of 0.45 m/s are survived and one "
+          "of 0.50 m/s is not")

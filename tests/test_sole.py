@@ -534,9 +534,14 @@ def test_the_compiled_residual_rows_are_the_numpy_ones_to_the_bit():
 def test_the_compiled_evaluation_is_the_numpy_one_to_the_bit():
     # gr_sole_evaluate (_boxlsq.c: rows, boxes, both box problems, miss, timing, lands in one
     # call) against _evaluate_numpy and swing_can_land on the grids of states of the pushed
-    # runs, with the landing limit on and off and each sagittal mode on each state
+    # runs, with the landing limit on and off and each sagittal mode on each state. The
+    # reference runs the compiled rows and box problems (gr_sole_rows, gr_box_lsq; tested
+    # against numpy in test_boxlsq.py and above): what is under test is the glue between them
+    from gaitregen import boxlsq
     from gaitregen.bench import sample_run_states
     from gaitregen.methods import kryczka2015_sole as sole
+
+    assert boxlsq._load_kernel() is not None   # else both sides would be the numpy path
 
     asked = []
     evaluate = sole.Kryczka2015Sole._evaluate
@@ -571,7 +576,7 @@ def test_the_compiled_evaluation_is_the_numpy_one_to_the_bit():
             saved = method.limit_landing_move
             method.limit_landing_move = limit
             try:
-                k, parameters, bounds, packed = method._scalars(state, ctx)
+                k, parameters, bounds, _ = method._scalars(state, ctx)
                 cost, extra, lands = method._evaluate(times, state, ctx)
                 scaled = times / k
                 A, sinh = np.cosh(scaled), np.sinh(scaled)
