@@ -487,32 +487,41 @@ def _one_batch_plan(method, state, context, grid_times, fine_times):
     return tuple(times[i]), float(cost[i]), tuple(float(e[i]) for e in extra)
 
 
-@pytest.mark.slow
-def test_the_compiled_residual_rows_are_the_numpy_ones_to_the_bit():
-    # gr_sole_rows (_boxlsq.c) against residual_rows on states of the pushed runs: sagittal
-    # and lateral rows, the limit cycle's miss, for the coarse grid of each
+def _recorded_evaluations(count: int = 30) -> list:
+    """(method, times, state, context) of every ``Kryczka2015Sole._evaluate`` call the
+    regenerations of ``count`` states of the pushed runs make (gaitregen.bench's sample)."""
     from gaitregen.bench import sample_run_states
-    from gaitregen.boxlsq import sole_rows
     from gaitregen.methods import kryczka2015_sole as sole
 
     asked = []
     evaluate = sole.Kryczka2015Sole._evaluate
 
     def recording(self, times, state, context, scalars=None):
-        asked.append((times, state, context))
+        asked.append((self, times, state, context))
         return evaluate(self, times, state, context, scalars)
     _, snapshots = sample_run_states(min_states=0, method="kryczka2015_sole")
     sole.Kryczka2015Sole._evaluate = recording
     try:
-        for i in np.linspace(0, len(snapshots) - 1, 30).astype(int):
+        for i in np.linspace(0, len(snapshots) - 1, count).astype(int):
             regenerator, t, pattern, position, velocity = snapshots[i]
             regenerator.last_time = -math.inf
             regenerator.regenerate(t, pattern, position, velocity)
     finally:
         sole.Kryczka2015Sole._evaluate = evaluate
+    return asked
+
+
+@pytest.mark.slow
+def test_the_compiled_residual_rows_are_the_numpy_ones_to_the_bit():
+    # gr_sole_rows (_boxlsq.c) against residual_rows on states of the pushed runs: sagittal
+    # and lateral rows, the limit cycle's miss, for the coarse grid of each
+    from gaitregen.boxlsq import sole_rows
+    from gaitregen.methods import kryczka2015_sole as sole
+
+    asked = _recorded_evaluations()
     assert len(asked) >= 30
     rng = np.random.default_rng(3)
-    for times, state, context in asked:
+    for _, times, state, context in asked:
         k = math.sqrt(state.com_height / GRAVITY)
         A, B, C = np.cosh(times / k), k * np.sinh(times / k), np.sinh(times / k) / k
         parameters = dict(zip(("S", "y0", "yd0", "root", "root_k", "dy3", "yd3_ref", "w0",
@@ -538,26 +547,9 @@ def test_the_compiled_evaluation_is_the_numpy_one_to_the_bit():
     # reference runs the compiled rows and box problems (gr_sole_rows, gr_box_lsq; tested
     # against numpy in test_boxlsq.py and above): what is under test is the glue between them
     from gaitregen import boxlsq
-    from gaitregen.bench import sample_run_states
-    from gaitregen.methods import kryczka2015_sole as sole
 
     assert boxlsq._load_kernel() is not None   # else both sides would be the numpy path
-
-    asked = []
-    evaluate = sole.Kryczka2015Sole._evaluate
-
-    def recording(self, times, state, context, scalars=None):
-        asked.append((self, times, state, context))
-        return evaluate(self, times, state, context, scalars)
-    _, snapshots = sample_run_states(min_states=0, method="kryczka2015_sole")
-    sole.Kryczka2015Sole._evaluate = recording
-    try:
-        for i in np.linspace(0, len(snapshots) - 1, 30).astype(int):
-            regenerator, t, pattern, position, velocity = snapshots[i]
-            regenerator.last_time = -math.inf
-            regenerator.regenerate(t, pattern, position, velocity)
-    finally:
-        sole.Kryczka2015Sole._evaluate = evaluate
+    asked = _recorded_evaluations()
     assert len(asked) >= 30
     compared = {"sagittal": 0, "lateral": 0, "landing limit": 0, "lands": 0}
     for method, times, state, context in asked:
