@@ -466,38 +466,348 @@ void gr_first_order_filter(const double* u, long n, long cols, double leak, cons
   }
 }
 
-/* The trace's state frames (trace/writer.py StateFrame.write_many; MCAP and protobuf are
- * little-endian, as this machine: checked below). k frames of ``size`` bytes into ``block``,
- * frame i being ``template`` with: the double values[i * value_stride + value_index[j]] at byte
- * byte_offset[j] (j < n; any alignment); times[i] at each time_offset[t] (t < n_times); for each
- * record r < n_records, its sequence first[r] + i (uint32) and log_times[i] twice (log and
- * publish time, uint64) at head_offset[r]; the stamp_length bytes stamps[i * stamp_length ..]
- * at each stamp_offset[s] (s < n_stamps). The caller checks every offset against size. */
 #if defined(__BYTE_ORDER__) && __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
-#error "gr_encode_frames writes little-endian numbers as they are in memory"
+#error "gr_fw_write writes little-endian numbers as they are in memory (MCAP and protobuf are)"
 #endif
-void gr_encode_frames(const unsigned char* template, long size, long k, const double* values,
-                      long value_stride, const long* value_index, const long* byte_offset,
-                      long n, const double* times, const long* time_offset, long n_times,
-                      const long* head_offset, const unsigned int* first, long n_records,
-                      const unsigned long long* log_times, const unsigned char* stamps,
-                      long stamp_length, const long* stamp_offset, long n_stamps,
-                      unsigned char* block) {
-  for (long i = 0; i < k; ++i) {
-    unsigned char* out = block + i * size;
-    const double* row = values + i * value_stride;
-    memcpy(out, template, (size_t)size);
-    for (long j = 0; j < n; ++j) memcpy(out + byte_offset[j], row + value_index[j], sizeof(double));
-    for (long t = 0; t < n_times; ++t) memcpy(out + time_offset[t], times + i, sizeof(double));
-    for (long r = 0; r < n_records; ++r) {
-      unsigned int sequence = first[r] + (unsigned int)i;
-      memcpy(out + head_offset[r], &sequence, 4);
-      memcpy(out + head_offset[r] + 4, log_times + i, 8);
-      memcpy(out + head_offset[r] + 12, log_times + i, 8);
-    }
-    for (long s = 0; s < n_stamps; ++s)
-      memcpy(out + stamp_offset[s], stamps + i * stamp_length, (size_t)stamp_length);
+
+/* ---- The state frames of captured rows, written up to the open chunk's message records ----
+ * (trace/writer.py RowWriter, for experiment.py _StateRecorder.flush.) For each row from the
+ * cursor on: its computed columns (ops), its frame shape (the ZMP flag column, the support
+ * column, the /tf stamp's length) and that shape's template (registered by the caller on
+ * GR_FW_NEED_TEMPLATE), then its message records one at a time into ``staged``, each with its
+ * MessageIndex entry (log time, offset in the chunk), closing the chunk where TraceWriter would
+ * for the same records written by StateFrame: by size before a record (a frame that does not
+ * fit whole is checked record by record) and by time after each. The call returns at a close
+ * (GR_FW_CLOSE: the caller adds what is staged, closes the chunk and calls again) and when the
+ * rows are done; its counters and cursor are outputs the caller commits once what is staged is
+ * in the chunk, so a call whose staging is dropped (an interrupt before it is added) is
+ * repeated from the same state. io[] as trace/writer.py _IO. */
+#define GR_FW_TEMPLATES 96
+#define GR_FW_RECORDS 16
+#define GR_FW_CHANNELS 32
+#define GR_FW_SUPPORTS 8
+#define GR_FW_STAMP 24
+#define GR_FW_OPS 256
+enum { GR_FW_DONE = 0, GR_FW_CLOSE = 1, GR_FW_NEED_TEMPLATE = 2, GR_FW_FULL = 3,
+       GR_FW_BAD_TIME = -1, GR_FW_BAD_SUPPORT = -2 };
+enum { IO_CHUNK_SIZE, IO_INTERVAL, IO_CHUNK_BYTES, IO_CHUNK_MESSAGES, IO_HAS_LATEST, IO_LATEST,
+       IO_HAS_ON_DISK, IO_ON_DISK, IO_FRAME, IO_RECORD, IO_EXCEED,
+       IO_OUT = 16,   /* the same eleven from IO_OUT + IO_CHUNK_BYTES on, as they are after */
+       IO_STAGED = 32, IO_STAGED_MESSAGES, IO_FIRST_NS, IO_LAST_NS, IO_ORDERED, IO_NEED_FLAG,
+       IO_NEED_SUPPORT, IO_NEED_STAMP, IO_FRAMES_DONE,
+       IO_ORDER = 48, IO_COUNT = IO_ORDER + GR_FW_CHANNELS,
+       IO_SEQUENCE = IO_COUNT + GR_FW_CHANNELS, IO_SEQUENCE_OUT = IO_SEQUENCE + GR_FW_RECORDS,
+       IO_SIZE = IO_SEQUENCE_OUT + GR_FW_RECORDS };
+
+typedef struct {
+  unsigned char* bytes;
+  long size, n_values, n_times, n_records, n_stamps, stamp_length;
+  long *value_index, *byte_offset, *time_offset, *stamp_offset;
+  long record_at[GR_FW_RECORDS + 1], channel[GR_FW_RECORDS], slot[GR_FW_RECORDS];
+} FwTemplate;
+
+typedef struct {
+  long time_col, support_col, flag_col, n_supports, n_ops;
+  int op_kind[GR_FW_OPS];
+  long op_out[GR_FW_OPS], op_a[GR_FW_OPS], op_b[GR_FW_OPS];
+  double op_w[GR_FW_OPS];
+  int template_of[2][GR_FW_SUPPORTS][GR_FW_STAMP];
+  FwTemplate templates[GR_FW_TEMPLATES];
+  int n_templates;
+  long chunk_size, capacity, index_capacity;
+  unsigned char *staged, *scratch;
+  unsigned long long* index;   /* [GR_FW_CHANNELS][index_capacity][2] */
+  unsigned long long* packed;  /* [index_capacity][2]: a call's entries, channel after channel */
+} FrameWriter;
+
+static long* fw_copy_longs(const long* from, long n) {
+  long* to = malloc((size_t)(n > 0 ? n : 1) * sizeof(long));
+  if (to && n > 0) memcpy(to, from, (size_t)n * sizeof(long));
+  return to;
+}
+
+void gr_fw_free(FrameWriter* W) {
+  if (!W) return;
+  for (int i = 0; i < W->n_templates; ++i) {
+    FwTemplate* T = &W->templates[i];
+    free(T->bytes); free(T->value_index); free(T->byte_offset); free(T->time_offset);
+    free(T->stamp_offset);
   }
+  free(W->staged); free(W->scratch); free(W->index); free(W->packed); free(W);
+}
+
+/* Room for what a chunk of ``chunk_size`` bytes and a frame of ``frame`` bytes may stage:
+ * 0, or -1 out of memory. Every message record is at least 31 bytes: that bounds the entries. */
+static int fw_reserve(FrameWriter* W, long frame) {
+  long capacity = W->chunk_size + 2 * frame + 4096;
+  if (capacity <= W->capacity) return 0;
+  unsigned char* staged = realloc(W->staged, (size_t)capacity);
+  if (!staged) return -1;
+  W->staged = staged;
+  unsigned char* scratch = realloc(W->scratch, (size_t)frame + 4096);
+  if (!scratch) return -1;
+  W->scratch = scratch;
+  long entries = capacity / 31 + 1;
+  unsigned long long* index = realloc(W->index, (size_t)GR_FW_CHANNELS * entries * 2 * 8);
+  if (!index) return -1;
+  W->index = index;
+  unsigned long long* packed = realloc(W->packed, (size_t)entries * 2 * 8);
+  if (!packed) return -1;
+  W->packed = packed;
+  W->capacity = capacity;
+  W->index_capacity = entries;
+  return 0;
+}
+
+/* A writer for rows of frames: the columns of the time [s], the support (an integer below
+ * n_supports) and the ZMP flag (non-zero: present); ops run on each row first, in order:
+ * kind 0: out = a - w b; kind 1: out = (a - b) w; kind 2: out = a. NULL if a count is out of
+ * range or out of memory. */
+FrameWriter* gr_fw_new(long chunk_size, long time_col, long support_col, long flag_col,
+                       long n_supports, long n_ops, const int* kind, const long* out,
+                       const long* a, const long* b, const double* w) {
+  if (n_supports < 1 || n_supports > GR_FW_SUPPORTS || n_ops < 0 || n_ops > GR_FW_OPS ||
+      chunk_size < 1)
+    return NULL;
+  FrameWriter* W = calloc(1, sizeof(FrameWriter));
+  if (!W) return NULL;
+  W->chunk_size = chunk_size;
+  W->time_col = time_col;
+  W->support_col = support_col;
+  W->flag_col = flag_col;
+  W->n_supports = n_supports;
+  W->n_ops = n_ops;
+  for (long i = 0; i < n_ops; ++i) {
+    W->op_kind[i] = kind[i];
+    W->op_out[i] = out[i];
+    W->op_a[i] = a[i];
+    W->op_b[i] = b[i];
+    W->op_w[i] = w[i];
+  }
+  memset(W->template_of, 0xff, sizeof(W->template_of));   /* -1: none yet */
+  if (fw_reserve(W, 0) != 0) {
+    gr_fw_free(W);
+    return NULL;
+  }
+  return W;
+}
+
+/* The template of frames of shape (flag, support, stamp_length): ``bytes`` (size) with the
+ * row's values[value_index[j]] at byte_offset[j], the time at each time_offset, n_records
+ * message records from record_at[r] (record_at[n_records] = size), of channel[r], their
+ * sequences from the caller's sequence slot[r], the /tf stamp at each stamp_offset. Returns
+ * its number, or -1 (an offset outside the frame, a count out of range, out of memory). */
+int gr_fw_template(FrameWriter* W, long flag, long support, long stamp_length,
+                   const unsigned char* bytes, long size, const long* value_index,
+                   const long* byte_offset, long n_values, const long* time_offset, long n_times,
+                   const long* record_at, const long* channel, const long* slot, long n_records,
+                   const long* stamp_offset, long n_stamps) {
+  if (W->n_templates >= GR_FW_TEMPLATES || flag < 0 || flag > 1 || support < 0 ||
+      support >= W->n_supports || stamp_length < 0 || stamp_length >= GR_FW_STAMP ||
+      n_records < 1 || n_records > GR_FW_RECORDS || size < 1)
+    return -1;
+  for (long j = 0; j < n_values; ++j)
+    if (value_index[j] < 0 || byte_offset[j] < 0 || byte_offset[j] + 8 > size) return -1;
+  for (long t = 0; t < n_times; ++t)
+    if (time_offset[t] < 0 || time_offset[t] + 8 > size) return -1;
+  for (long s = 0; s < n_stamps; ++s)
+    if (stamp_offset[s] < 0 || stamp_offset[s] + stamp_length > size) return -1;
+  if (record_at[0] != 0 || record_at[n_records] != size) return -1;
+  for (long r = 0; r < n_records; ++r)
+    if (record_at[r + 1] - record_at[r] < 31 || channel[r] < 0 || channel[r] >= GR_FW_CHANNELS ||
+        slot[r] < 0 || slot[r] >= GR_FW_RECORDS)
+      return -1;
+  if (fw_reserve(W, size) != 0) return -1;
+  FwTemplate* T = &W->templates[W->n_templates];
+  memset(T, 0, sizeof(*T));
+  T->bytes = malloc((size_t)size);
+  T->value_index = fw_copy_longs(value_index, n_values);
+  T->byte_offset = fw_copy_longs(byte_offset, n_values);
+  T->time_offset = fw_copy_longs(time_offset, n_times);
+  T->stamp_offset = fw_copy_longs(stamp_offset, n_stamps);
+  if (!T->bytes || !T->value_index || !T->byte_offset || !T->time_offset || !T->stamp_offset) {
+    free(T->bytes); free(T->value_index); free(T->byte_offset); free(T->time_offset);
+    free(T->stamp_offset);
+    return -1;
+  }
+  memcpy(T->bytes, bytes, (size_t)size);
+  T->size = size;
+  T->n_values = n_values;
+  T->n_times = n_times;
+  T->n_records = n_records;
+  T->n_stamps = n_stamps;
+  T->stamp_length = stamp_length;
+  for (long r = 0; r <= n_records; ++r) T->record_at[r] = record_at[r];
+  for (long r = 0; r < n_records; ++r) {
+    T->channel[r] = channel[r];
+    T->slot[r] = slot[r];
+  }
+  W->template_of[flag][support][stamp_length] = W->n_templates;
+  return W->n_templates++;
+}
+
+unsigned char* gr_fw_staged(FrameWriter* W) { return W->staged; }
+unsigned long long* gr_fw_packed(FrameWriter* W) { return W->packed; }
+long gr_fw_index_capacity(FrameWriter* W) { return W->index_capacity; }
+long gr_fw_capacity(FrameWriter* W) { return W->capacity; }
+long gr_fw_io_size(void) { return IO_SIZE; }
+
+static int fw_varint(unsigned long long value, unsigned char* out) {
+  int n = 0;
+  while (value > 0x7F) {
+    out[n++] = (unsigned char)((value & 0x7F) | 0x80);
+    value >>= 7;
+  }
+  out[n++] = (unsigned char)value;
+  return n;
+}
+
+/* wire.timestamp_field: a FrameTransform's timestamp field for a log time [ns] >= 0 */
+static int fw_stamp(long long ns, unsigned char* field) {
+  unsigned char body[24];
+  int n = 0;
+  long long seconds = ns / 1000000000LL, nanos = ns % 1000000000LL;
+  if (seconds) {
+    body[n++] = 0x08;
+    n += fw_varint((unsigned long long)seconds, body + n);
+  }
+  if (nanos) {
+    body[n++] = 0x10;
+    n += fw_varint((unsigned long long)nanos, body + n);
+  }
+  field[0] = 0x0a;
+  int head = 1 + fw_varint((unsigned long long)n, field + 1);
+  memcpy(field + head, body, (size_t)n);
+  return head + n;
+}
+
+int gr_fw_write(FrameWriter* W, double* rows, long k, long stride, long long* io) {
+  const long long chunk_size = io[IO_CHUNK_SIZE], interval = io[IO_INTERVAL];
+  long long chunk_bytes = io[IO_CHUNK_BYTES], chunk_messages = io[IO_CHUNK_MESSAGES];
+  long long has_latest = io[IO_HAS_LATEST], latest = io[IO_LATEST];
+  long long has_on_disk = io[IO_HAS_ON_DISK], on_disk = io[IO_ON_DISK];
+  long long frame = io[IO_FRAME], record = io[IO_RECORD], exceed = io[IO_EXCEED];
+  long long staged = 0, messages = 0, first_ns = 0, last_ns = 0, ordered = 0, done = 0;
+  long long sequence[GR_FW_RECORDS], count[GR_FW_CHANNELS];
+  memcpy(sequence, io + IO_SEQUENCE, sizeof(sequence));
+  memset(count, 0, sizeof(count));
+  int status = GR_FW_DONE;
+  while (frame < k) {
+    double* row = rows + frame * stride;
+    for (long i = 0; i < W->n_ops; ++i) {   /* the computed columns (the same if run twice) */
+      double a = row[W->op_a[i]], b = row[W->op_b[i]], w = W->op_w[i];
+      row[W->op_out[i]] = W->op_kind[i] == 0 ? a - w * b : W->op_kind[i] == 1 ? (a - b) * w : a;
+    }
+    double t = row[W->time_col];
+    if (!(isfinite(t) && t >= 0.0)) {
+      status = GR_FW_BAD_TIME;
+      break;
+    }
+    long long ns = (long long)nearbyint(t * 1e9);   /* Python's round(): half to even */
+    unsigned char stamp[GR_FW_STAMP];
+    int stamp_length = fw_stamp(ns, stamp);
+    int flag = row[W->flag_col] != 0.0;
+    double side = row[W->support_col];
+    if (!(side > -1.0 && side < (double)W->n_supports)) {
+      status = GR_FW_BAD_SUPPORT;
+      break;
+    }
+    long support = (long)side;   /* numpy's astype(int): toward zero */
+    int id = stamp_length < GR_FW_STAMP ? W->template_of[flag][support][stamp_length] : -1;
+    if (id < 0) {
+      io[IO_NEED_FLAG] = flag;
+      io[IO_NEED_SUPPORT] = support;
+      io[IO_NEED_STAMP] = stamp_length;
+      status = GR_FW_NEED_TEMPLATE;
+      break;
+    }
+    const FwTemplate* T = &W->templates[id];
+    unsigned char* frame_bytes = W->scratch;
+    memcpy(frame_bytes, T->bytes, (size_t)T->size);
+    for (long j = 0; j < T->n_values; ++j)
+      memcpy(frame_bytes + T->byte_offset[j], row + T->value_index[j], sizeof(double));
+    for (long j = 0; j < T->n_times; ++j) memcpy(frame_bytes + T->time_offset[j], &t, sizeof(double));
+    for (long j = 0; j < T->n_stamps; ++j)
+      memcpy(frame_bytes + T->stamp_offset[j], stamp, (size_t)stamp_length);
+    if (record == 0) exceed = chunk_bytes + T->size > chunk_size;
+    int closing = 0;
+    while (record < T->n_records) {
+      long at = T->record_at[record], length = T->record_at[record + 1] - at;
+      if (exceed && chunk_messages && chunk_bytes + length > chunk_size) {
+        status = GR_FW_CLOSE;   /* by size, before this record */
+        break;
+      }
+      if (staged + length > W->capacity) {
+        status = GR_FW_FULL;
+        break;
+      }
+      unsigned char* out = W->staged + staged;
+      memcpy(out, frame_bytes + at, (size_t)length);
+      unsigned int number = (unsigned int)sequence[T->slot[record]]++;
+      memcpy(out + 11, &number, 4);
+      memcpy(out + 15, &ns, 8);
+      memcpy(out + 23, &ns, 8);
+      long c = T->channel[record];
+      if (count[c] == 0) io[IO_ORDER + ordered++] = c;
+      unsigned long long* entry = W->index + ((size_t)c * W->index_capacity + count[c]) * 2;
+      entry[0] = (unsigned long long)ns;
+      entry[1] = (unsigned long long)chunk_bytes;
+      ++count[c];
+      if (!messages) {
+        first_ns = last_ns = ns;
+      } else {
+        if (ns < first_ns) first_ns = ns;
+        if (ns > last_ns) last_ns = ns;
+      }
+      ++messages;
+      ++chunk_messages;
+      chunk_bytes += length;
+      staged += length;
+      ++record;
+      if (!has_latest || ns > latest) {   /* TraceWriter._after_add */
+        latest = ns;
+        has_latest = 1;
+      }
+      if (!has_on_disk) {
+        on_disk = ns;
+        has_on_disk = 1;
+      } else if (interval >= 0 && latest - on_disk >= interval) {
+        closing = 1;   /* by time, after this record */
+        break;
+      }
+    }
+    if (record == T->n_records) {
+      record = 0;
+      ++frame;
+      ++done;
+    }
+    if (closing) status = GR_FW_CLOSE;
+    if (status != GR_FW_DONE) break;
+  }
+  io[IO_OUT + IO_CHUNK_BYTES] = chunk_bytes;
+  io[IO_OUT + IO_CHUNK_MESSAGES] = chunk_messages;
+  io[IO_OUT + IO_HAS_LATEST] = has_latest;
+  io[IO_OUT + IO_LATEST] = latest;
+  io[IO_OUT + IO_HAS_ON_DISK] = has_on_disk;
+  io[IO_OUT + IO_ON_DISK] = on_disk;
+  io[IO_OUT + IO_FRAME] = frame;
+  io[IO_OUT + IO_RECORD] = record;
+  io[IO_OUT + IO_EXCEED] = exceed;
+  io[IO_STAGED] = staged;
+  io[IO_STAGED_MESSAGES] = messages;
+  io[IO_FIRST_NS] = first_ns;
+  io[IO_LAST_NS] = last_ns;
+  io[IO_ORDERED] = ordered;
+  io[IO_FRAMES_DONE] = done;
+  unsigned long long* packed = W->packed;   /* each channel's entries, in the channels' order */
+  for (long i = 0; i < ordered; ++i) {
+    long c = io[IO_ORDER + i];
+    io[IO_COUNT + i] = count[c];
+    memcpy(packed, W->index + (size_t)c * W->index_capacity * 2, (size_t)count[c] * 16);
+    packed += count[c] * 2;
+  }
+  memcpy(io + IO_SEQUENCE_OUT, sequence, sizeof(sequence));
+  return status;
 }
 
 double* gr_out(Loop* L) { return L->out; }

@@ -15,8 +15,8 @@ next tick the Python loop must see, and hands over that tick's :class:`TickState
   (:mod:`gaitregen.contacts`). Every tick the Python loop acts on is therefore a tick it sees;
   in between, nothing it computes would change (the step detector only changes state on a
   crossing). For a traced run they gather the trace's state topics at the reference ticks they
-  run through (:meth:`CompiledTicks.set_capture`), and :func:`frame_encoder` lays those
-  frames' bytes into their templates.
+  run through (:meth:`CompiledTicks.set_capture`), which the trace's compiled row writer
+  (:class:`gaitregen.trace.writer.RowWriter`) writes as frames, a chunk per call.
 * :class:`PythonTicks` runs one Python tick per call: the reference implementation, used when
   there is no C compiler or :mod:`gaitregen.backend` asks for it (``GAITREGEN_BACKEND=python``,
   or the loop's own ``GAITREGEN_LOOP=python``).
@@ -380,6 +380,11 @@ class CompiledTicks:
         False if ``capacity`` rows are waiting (none gathered)."""
         return self._lib.gr_capture_now(self._handle) == 0
 
+    @property
+    def library(self):
+        """The compiled loop's library these ticks run on (``loop_library.load()``)."""
+        return self._lib
+
     def captured(self) -> np.ndarray:
         """The rows waiting, in tick order (a view; they stay until :meth:`clear_capture`)."""
         return self._capture[1][:self._lib.gr_capture_count(self._handle)]
@@ -494,54 +499,3 @@ class CompiledTicks:
         """The estimator's tilt-correction offset (x, y) [rad] (ComEstimator.tilt_offset)."""
         x, y = self._read_stats()[STATS["tilt_offset"]].tolist()
         return x, y
-
-
-def frame_encoder(template: np.ndarray, value_index, byte_offset, time_offset,
-                  head_offset, stamp_offset, stamp_length: int):
-    """StateFrame.write_many's ``encoder``: for one frame shape (its bytes ``template``;
-    where its doubles, times, record headers (sequence and times) and /tf stamps go; all
-    checked here, once), a function ``(values, times, first, log_times, stamps)`` -> the
-    frames' bytes (k, size): ``values`` float (k, >= max(value_index) + 1), rows possibly
-    spaced wider (a view of a wider array's first columns), ``times`` [s] (k,), ``first``
-    each record's first sequence, ``log_times`` [ns] (k,), ``stamps`` k stamps of
-    ``stamp_length`` bytes."""
-    template = np.ascontiguousarray(template, dtype=np.uint8)
-    size = template.size
-    arrays = [np.ascontiguousarray(a, dtype=np.int64).ravel()
-              for a in (value_index, byte_offset, time_offset, head_offset, stamp_offset)]
-    value_index, byte_offset, time_offset, head_offset, stamp_offset = arrays
-    for offsets, width in ((byte_offset, 8), (time_offset, 8), (head_offset, 20),
-                           (stamp_offset, stamp_length)):
-        if len(offsets) and (offsets.min() < 0 or offsets.max() + width > size):
-            raise ValueError("frame_encoder: an offset outside the frame")
-    if len(value_index) != len(byte_offset) or (len(value_index) and value_index.min() < 0):
-        raise ValueError("frame_encoder: one byte offset per value index, none negative")
-    columns = int(value_index.max()) + 1 if len(value_index) else 0
-    encode = loop_library.load().gr_encode_frames
-    records = len(head_offset)
-    fixed = [a.ctypes.data for a in (template, value_index, byte_offset, time_offset,
-                                     head_offset, stamp_offset)]   # looked up once
-    template_at, value_index_at, byte_offset_at, time_offset_at, head_at, stamp_at = fixed
-    n_values, n_times, n_stamps = len(value_index), len(time_offset), len(stamp_offset)
-
-    def run(values, times, first, log_times, stamps) -> np.ndarray:
-        k = len(values)
-        times = np.ascontiguousarray(times, dtype=float)
-        first = np.ascontiguousarray(first, dtype=np.uint32)
-        log_times = np.ascontiguousarray(log_times, dtype=np.uint64)
-        if (values.dtype != float or values.ndim != 2 or values.shape[1] < columns
-                or values.strides[1] != values.itemsize
-                or values.strides[0] % values.itemsize or times.shape != (k,)
-                or first.shape != (records,) or log_times.shape != (k,)
-                or len(stamps) != k * stamp_length):
-            raise ValueError("frame_encoder: values, times, sequences, log times and stamps "
-                             "of the frames do not fit the shape")
-        block = np.empty((k, size), dtype=np.uint8)
-        stride = values.strides[0] // values.itemsize if k > 1 else values.shape[1]
-        encode(template_at, size, k, values.ctypes.data, stride, value_index_at,
-               byte_offset_at, n_values, times.ctypes.data, time_offset_at, n_times, head_at,
-               first.ctypes.data, records, log_times.ctypes.data, stamps, stamp_length,
-               stamp_at, n_stamps, block.ctypes.data)
-        return block
-    run.arrays = (template, *arrays)   # the C side reads them: kept alive
-    return run

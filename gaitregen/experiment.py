@@ -51,7 +51,6 @@ from gaitregen.compiled import (
     EVENT_CAPTURE,
     REFERENCE_FALL,
     REFERENCE_TRIGGER,
-    frame_encoder,
     make_ticker,
 )
 from gaitregen.contacts import FallDetector, StepDetector
@@ -654,7 +653,7 @@ class _StateRecorder:
         self._robot = robot
         self._poses = frame.poses
         self._ticks = None   # the compiled ticks capturing the frames' inputs (capture)
-        self._done = 0       # of the rows they hold, those already written (flush)
+        self._rows = None    # their rows' writer (capture)
 
     def write(self, state, d, com_in_sim, ankles_in_sim, forces) -> None:
         """One reference tick: ``state`` (the pattern's world), the true COM and ankles
@@ -797,18 +796,32 @@ class _StateRecorder:
         if robot.motor_encoder_adr is None:   # the servo model's activation (joint_readings)
             append("ctrl", "ctrl", range(nu))
             append("act_dot", "act_dot", range(nu))
-            self._servo_timeconst = np.array(robot.mj_model.actuator_dynprm[:, 0])
-        self._extra = extra
-        # what _write_rows reads of each row, looked up once: the columns of the time, the
-        # support and whether the ZMP is valid; the joints whose spring torque is the motor's
-        # (no spring); each frame's messages present and strings, by the ZMP flag and support
-        self._columns = tuple(extra[name].start for name in ("time", "support", "zmp_valid"))
-        stiffness = self._robot.spring_stiffness
-        self._springless = ~(stiffness > 0.0) if np.any(~(stiffness > 0.0)) else None
+        # the frames are written from the rows by the compiled writer (trace.RowWriter): the
+        # time, the support and the ZMP flag columns give each frame's time and shape; the
+        # fields computed here, in this order: the servo model's motor position
+        # (Robot.joint_readings), then the spring torque k (motor - link), or the motor's
+        # torque where there is no spring
+        columns = {name: range(s.start, s.stop) for name, s in slot.items()}
+        motor, link = columns["/joints", "motor_position"], columns["/joints", "link_position"]
+        spring, torque = columns["/joints", "spring_torque"], columns["/joints", "motor_torque"]
+        ops = []
+        if robot.motor_encoder_adr is None:
+            timeconst = robot.mj_model.actuator_dynprm[:, 0]
+            ops += [("minus_scaled", out, a, b, float(w)) for out, a, b, w in zip(
+                motor, range(extra["ctrl"].start, extra["ctrl"].stop),
+                range(extra["act_dot"].start, extra["act_dot"].stop), timeconst)]
+        stiffness = robot.spring_stiffness
+        ops += [("scaled_difference", out, a, b, float(w))
+                for out, a, b, w in zip(spring, motor, link, stiffness)]
+        ops += [("copy", out, a, 0, 0.0)
+                for out, a, k in zip(spring, torque, stiffness) if not k > 0.0]
         tail = (True,) if self._sensors else ()
-        self._present = {flag: (True, True, True, True, flag, True, True, True) + tail
-                         for flag in (False, True)}
-        self._strings = {side: (name,) for side, name in _SUPPORT.items()}
+        self._rows = frame.row_writer(
+            ticks.library, time=extra["time"].start, support=extra["support"].start,
+            flag=extra["zmp_valid"].start,
+            present={flag: (True, True, True, True, flag, True, True, True) + tail
+                     for flag in (False, True)},
+            strings=[(_SUPPORT[side],) for side in range(len(_SUPPORT))], ops=ops)
         ticks.set_capture(sources, self.CAPTURE_ROWS)
         self._ticks = ticks
         self._trace.before_write = self.flush   # the frames waiting go first: the file's order
@@ -816,44 +829,18 @@ class _StateRecorder:
 
     def flush(self) -> None:
         """Write the frames the compiled ticks captured since the last call (:meth:`capture`),
-        in tick order: the values :meth:`write` would have put in each, built for all at once.
-        Called by the trace before any other record is written and when it closes, and when
-        the capture is full."""
+        in tick order: the values :meth:`write` would have put in each. Called by the trace
+        before any other record is written and when it closes, and when the capture is full.
+        An interrupt (KeyboardInterrupt) may stop the writing at any frame: those written are
+        counted, and the close's flush writes the rest."""
         ticks = self._ticks
         if ticks is None:
             return
         rows = ticks.captured()
-        if len(rows) > self._done:
-            # An interrupt (KeyboardInterrupt) may stop the writing at any frame: those written
-            # are counted, and the close's flush writes the rest
-            written = self._frame.frames_written
-            try:
-                self._write_rows(rows[self._done:])
-            finally:
-                self._done += self._frame.frames_written - written
-        if self._done >= len(rows):
+        writer = self._rows
+        if len(rows) > writer.written:
+            writer.write(rows)
+        if writer.written >= len(rows):
             ticks.clear_capture()
-            self._done = 0
+            writer.restart()
         ticks.set_capture_deadline(self._trace.closing_time_ns)
-
-    def _write_rows(self, rows: np.ndarray) -> None:
-        """The frames of captured ``rows`` (capture's layout; their computed fields filled in
-        place: writing them twice gives the same frames)."""
-        slot, extra = self._slot, self._extra
-        if "ctrl" in extra:   # Robot.joint_readings' motor position of the servo model
-            rows[:, slot["/joints", "motor_position"]] = (
-                rows[:, extra["ctrl"]] - self._servo_timeconst * rows[:, extra["act_dot"]])
-        # the spring torque k (motor - link), or the motor's torque where there is no spring
-        spring = rows[:, slot["/joints", "spring_torque"]]
-        np.subtract(rows[:, slot["/joints", "motor_position"]],
-                    rows[:, slot["/joints", "link_position"]], out=spring)
-        spring *= self._robot.spring_stiffness
-        if self._springless is not None:
-            np.copyto(spring, rows[:, slot["/joints", "motor_torque"]], where=self._springless)
-        time, support, zmp_valid = self._columns
-        present = self._present
-        strings = self._strings
-        self._frame.write_many(rows[:, time].tolist(), rows,
-                               [present[flag] for flag in (rows[:, zmp_valid] != 0.0).tolist()],
-                               [strings[side] for side in rows[:, support].astype(int).tolist()],
-                               frame_encoder)

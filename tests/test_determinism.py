@@ -191,14 +191,14 @@ def test_an_interrupt_while_frames_are_written_loses_none_and_repeats_none(tmp_p
     # frames of the batch not yet in the file are written when the trace closes, once each
     from gaitregen.trace.mcap_writer import McapWriter
 
-    add_frames, calls = McapWriter.add_frames, []
+    add_staged, calls = McapWriter.add_staged, []
 
     def interrupted(self, *args):
         calls.append(1)
         if len(calls) == 5:
             raise KeyboardInterrupt
-        return add_frames(self, *args)
-    monkeypatch.setattr(McapWriter, "add_frames", interrupted)
+        return add_staged(self, *args)
+    monkeypatch.setattr(McapWriter, "add_staged", interrupted)
     scenario = load_scenario(EXPERIMENTS / "com_feedback.toml", ["duration=5"])
     with pytest.raises(KeyboardInterrupt):
         run_experiment(scenario, tmp_path / "run")

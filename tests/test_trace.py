@@ -646,52 +646,97 @@ def test_state_frame_writes_the_bytes_of_one_write_per_message(tmp_path, interva
     assert len(read_trace(framed)["/zmp/measured"]) == sum(i % 7 != 3 for i in range(400))
 
 
-@pytest.mark.parametrize("encoder", ["numpy", "compiled"])
+_SIDES = ["double", "left", "right"]
+
+
+def _rows_and_reference(frame, rng, count):
+    """Rows for a RowWriter of ``frame`` (its values, then the time, support and ZMP flag
+    columns and two inputs of the ops) and the values each frame must hold (the ops done)."""
+    width = frame.values.size
+    rows = rng.normal(size=(count, width + 6))   # one column more than read: as captured rows
+    rows[:, width] = [0.01 * i + (1.0 if i > 150 else 0.0) for i in range(count)]  # stamps change length
+    rows[:, width + 1] = rng.integers(0, 3, size=count)
+    rows[:, width + 2] = [float(i % 7 != 3) for i in range(count)]
+    motor, link = frame.slot("/joints", "motor_position"), frame.slot("/joints", "link_position")
+    spring, torque = frame.slot("/joints", "spring_torque"), frame.slot("/joints", "motor_torque")
+    stiffness = rng.uniform(50.0, 500.0, size=23)
+    stiffness[[4, 9]] = 0.0                        # joints without a spring: the torque copied
+    ops = [("minus_scaled", motor.start, width + 3, width + 4, 0.025)]
+    ops += [("scaled_difference", out, a, b, float(k)) for out, a, b, k in zip(
+        range(spring.start, spring.stop), range(motor.start, motor.stop),
+        range(link.start, link.stop), stiffness)]
+    ops += [("copy", spring.start + j, torque.start + j, 0, 0.0) for j in (4, 9)]
+    reference = rows.copy()
+    reference[:, motor.start] = reference[:, width + 3] - 0.025 * reference[:, width + 4]
+    reference[:, spring] = (reference[:, motor] - reference[:, link]) * stiffness
+    reference[:, spring.start + np.array([4, 9])] = reference[:, torque.start + np.array([4, 9])]
+    layout = {"time": width, "support": width + 1, "flag": width + 2,
+              "present": {flag: [True, flag, True, True] for flag in (False, True)},
+              "strings": [(side,) for side in _SIDES], "ops": ops}
+    return rows, reference, layout
+
+
 @pytest.mark.parametrize("interval", [0.03, math.inf])   # chunks closed by time, by size
-def test_frames_written_many_at_once_are_the_frames_written_one_by_one(tmp_path, interval,
-                                                                        encoder):
-    from gaitregen.compiled import frame_encoder
+def test_rows_written_by_the_compiled_writer_are_the_frames_written_one_by_one(tmp_path,
+                                                                              interval):
+    from gaitregen import loop_library
 
     names = [f"body{i}" for i in range(23)]
-    rng = np.random.default_rng(11)
-    times = [0.01 * i + (1.0 if i > 150 else 0.0) for i in range(300)]   # stamps change length
-    present = [[True, i % 7 != 3, True, True] for i in range(300)]
-    strings = [[str(rng.choice(["double", "left", "right"]))] for _ in range(300)]
-    one_by_one, many = tmp_path / "one_by_one.mcap", tmp_path / "many.mcap"
+    one_by_one, compiled = tmp_path / "one_by_one.mcap", tmp_path / "compiled.mcap"
+    push = {"event": "start", "force": [0.0, -80.0, 0.0], "body": "pelvis"}
     with TraceWriter(one_by_one, METADATA, max_chunk_interval=interval) as trace:
         frame = trace.state_frame(_FRAME_TOPICS, names)
-        rows = rng.normal(size=(300, frame.values.size + 5))   # wider: as captured rows are
-        for i in range(300):
-            frame.values[:] = rows[i, :frame.values.size]
-            frame.write(times[i], present[i], strings[i])
-    with TraceWriter(many, METADATA, max_chunk_interval=interval) as trace:
+        rows, reference, layout = _rows_and_reference(frame, np.random.default_rng(11), 300)
+        width = frame.values.size
+        for row in reference:
+            frame.values[:] = row[:width]
+            frame.write(row[width], layout["present"][row[width + 2] != 0.0],
+                        layout["strings"][int(row[width + 1])])
+        trace.write("/push", 4.0, push)
+    with TraceWriter(compiled, METADATA, max_chunk_interval=interval) as trace:
         frame = trace.state_frame(_FRAME_TOPICS, names)
-        first = 0
-        for size in itertools.cycle([1, 7, 2, 30, 5]):   # batches across chunks and shapes
-            end = min(first + size, 300)
-            values = (rows[first:end] if encoder == "compiled"
-                      else rows[first:end, :frame.values.size].copy())
-            frame.write_many(times[first:end], values, present[first:end], strings[first:end],
-                             frame_encoder if encoder == "compiled" else None)
-            first = end
-            if first == 300:
+        writer = frame.row_writer(loop_library.load(), **layout)
+        start = end = 0
+        # a buffer gathered in batches across chunks and shapes, emptied now and then
+        for size, emptied in itertools.cycle([(1, False), (7, False), (2, True), (30, False),
+                                              (5, True)]):
+            end = min(end + size, 300)
+            writer.write(rows[start:end])
+            assert writer.written == end - start
+            if emptied:
+                writer.restart()
+                start = end
+            if end == 300:
                 break
         assert frame.frames_written == 300
-    assert many.read_bytes() == one_by_one.read_bytes()
+        trace.write("/push", 4.0, push)   # a message after them: the sequences and chunk as before
+    assert np.array_equal(rows, reference)   # the ops done in place
+    assert compiled.read_bytes() == one_by_one.read_bytes()
 
 
-def test_the_frame_encoder_refuses_offsets_outside_the_frame_and_rows_too_narrow():
-    from gaitregen.compiled import frame_encoder
+def test_the_compiled_row_writer_refuses_rows_it_cannot_write(tmp_path):
+    from gaitregen import loop_library
 
-    template = np.zeros(64, dtype=np.uint8)
-    with pytest.raises(ValueError, match="outside the frame"):
-        frame_encoder(template, [0], [60], [], [], [], 0)
-    encode = frame_encoder(template, [3], [0], [8], [16], [], 0)
-    with pytest.raises(ValueError, match="do not fit"):
-        encode(np.zeros((2, 3)), [0.0, 0.1], [0], [0, 1], b"")
-    block = encode(np.arange(8.0).reshape(2, 4), [0.5, 1.5], [7], [10, 11], b"")
-    assert block[1, :8].view(float)[0] == 7.0 and block[1, 8:16].view(float)[0] == 1.5
-    assert block[1, 16:20].view(np.uint32)[0] == 8 and block[1, 20:28].view(np.uint64)[0] == 11
+    with TraceWriter(tmp_path / "t.mcap", METADATA) as trace:
+        frame = trace.state_frame(_FRAME_TOPICS)
+        rows, _, layout = _rows_and_reference(frame, np.random.default_rng(3), 4)
+        writer = frame.row_writer(loop_library.load(), **layout)
+        with pytest.raises(ValueError, match="rows of"):
+            writer.write(rows[:, :frame.values.size])
+        bad = rows.copy()
+        bad[2, layout["support"]] = 3.0
+        with pytest.raises(ValueError, match="support column of row 2"):
+            writer.write(bad)
+        assert writer.written == 2 and frame.frames_written == 2
+        bad[2, layout["support"]], bad[2, layout["time"]] = 1.0, -0.5
+        with pytest.raises(ValueError, match="time must be finite and >= 0 s"):
+            writer.write(bad)
+        writer.write(rows)
+        assert writer.written == 4
+        with pytest.raises(ValueError, match="refused"):
+            frame.row_writer(loop_library.load(), **{**layout, "strings": [("x",)] * 9})
+    assert [t for t, _ in read_trace(tmp_path / "t.mcap")["/com/reference"]] == pytest.approx(
+        rows[:, layout["time"]].tolist())
 
 
 def test_state_frame_refuses_topics_and_fields_it_cannot_write(tmp_path):

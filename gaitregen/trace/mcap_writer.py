@@ -15,7 +15,6 @@ import struct
 import zlib
 from collections.abc import Sequence
 
-import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
@@ -168,14 +167,15 @@ class McapWriter:
         self.chunk_messages += len(entries)
         self._message_count += len(entries)
 
-    def add_frames(self, records: bytes, size: int, log_times: Sequence[int],
-                   entries: Sequence[tuple[int, int]]) -> None:
-        """Frames of message records built by the caller (``StateFrame``), ``size`` bytes each,
-        frame i at ``log_times[i]``, in order: as :meth:`add_records` of each in turn."""
-        chunk = self._chunk
-        base = len(chunk)
-        chunk += records
-        earliest, latest = min(log_times), max(log_times)
+    def add_staged(self, records, earliest: int, latest: int, messages: int,
+                   channels: Sequence[int], counts: Sequence[int], entries) -> None:
+        """Message records built and indexed by the caller (``writer.RowWriter``): ``records``
+        appended to the open chunk, ``messages`` of them logged from ``earliest`` to ``latest``
+        [ns]; ``entries`` (a memoryview of bytes) their MessageIndex entries
+        (:data:`_INDEX_ENTRY`, offsets counted from the chunk's start), ``counts[i]`` of them
+        for ``channels[i]`` after those of the channels before it, each channel once, in the
+        order of its first message. As :meth:`add_records` of each record in turn."""
+        self._chunk += records
         if self.chunk_messages:
             self._chunk_start_ns = min(self._chunk_start_ns, earliest)
             self._chunk_end_ns = max(self._chunk_end_ns, latest)
@@ -186,24 +186,19 @@ class McapWriter:
             self._end_ns = max(self._end_ns, latest)
         else:
             self._start_ns, self._end_ns = earliest, latest
-        frames = len(log_times)
-        counts, indexes = self._message_counts, self._message_indexes
-        # message index entries in the order add_records would append them (by frame): for
-        # entry e, frame i: (log_times[i], base + i * size + offset_e), all made at once
-        pairs = np.empty((len(entries), frames, 2), dtype="<u8")
-        pairs[:, :, 0] = log_times
-        pairs[:, :, 1] = (np.arange(base, base + frames * size, size, dtype=np.uint64)[None, :]
-                          + np.array([offset for _, offset in entries], dtype=np.uint64)[:, None])
-        flat = memoryview(pairs.tobytes())
-        step = 16 * frames
-        for e, (channel_id, _) in enumerate(entries):
+        totals, indexes = self._message_counts, self._message_indexes
+        at = 0
+        for channel_id, count in zip(channels, counts):
+            end = at + 16 * count
             index = indexes.get(channel_id)
             if index is None:
-                index = indexes[channel_id] = bytearray()
-            index += flat[e * step:(e + 1) * step]
-            counts[channel_id] = counts.get(channel_id, 0) + frames
-        self.chunk_messages += frames * len(entries)
-        self._message_count += frames * len(entries)
+                indexes[channel_id] = bytearray(entries[at:end])
+            else:
+                index += entries[at:end]
+            totals[channel_id] = totals.get(channel_id, 0) + count
+            at = end
+        self.chunk_messages += messages
+        self._message_count += messages
 
     def flush(self) -> None:
         """Close the open chunk (if it holds a message) and flush the stream."""

@@ -16,17 +16,18 @@
 
 The file holds no wall-clock time: the same messages give a byte-identical file. The records
 are written by ``mcap_writer.McapWriter``, the messages encoded by ``wire``; ``StateFrame``
-writes the state messages of one time in one pass.
+writes the state messages of one time in one pass, and ``RowWriter`` the frames of many rows in
+one compiled call per chunk (a traced run's captured rows).
 """
 
 from __future__ import annotations
 
 import _signal
-import contextlib
+import ctypes
 import math
 import os
 import signal
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Self
 
@@ -346,7 +347,6 @@ class StateFrame:
             size += 7 * len(self._body_names)
         self.values = np.zeros(size)
         self._layouts: dict[tuple, tuple] = {}
-        self._run_plans: dict[tuple, tuple] = {}   # per shape: write_many's header offsets
         self.frames_written = 0   # frames whose messages are all in the file's chunks
 
     def slot(self, topic: str, field: str) -> slice:
@@ -357,6 +357,11 @@ class StateFrame:
     def poses(self) -> np.ndarray:
         """``values``' /tf part, (bodies, 7): x y z, then the quaternion as x y z w."""
         return self.values[self._tf_start:].reshape(len(self._body_names), 7)
+
+    def row_writer(self, library, **layout) -> RowWriter:
+        """A :class:`RowWriter` of this frame's frames from rows (``layout``: its keywords),
+        written by ``library`` (the compiled loop's, ``loop_library.load()``)."""
+        return RowWriter(self, library, **layout)
 
     def _layout(self, key: tuple) -> tuple:
         present, strings, stamp_length = key
@@ -431,116 +436,6 @@ class StateFrame:
         self._add_frame(data.tobytes(), log_time_ns, entries)
         self.frames_written += 1
 
-    def write_many(self, times: Sequence[float], values: np.ndarray,
-                   present: Sequence[Sequence[bool]], strings: Sequence[Sequence[str]],
-                   encoder=None) -> None:
-        """:meth:`write` of each frame in turn (the same bytes): at ``times`` [s], the numbers
-        from the rows of ``values`` (frames x at least the size of :attr:`values`, floats;
-        numpy's path overwrites its time slots), ``present`` and ``strings`` one per frame. The
-        frames of one shape in a row are made at once: by ``encoder`` if given
-        (compiled.CompiledTicks.frame_encoder: called once per shape with the frame's template
-        and offsets, it gives the function that fills the frames), else by numpy."""
-        writer = self._writer
-        times = [float(t) for t in times]
-        if times and not (math.isfinite(sum(times)) and min(times) >= 0.0):
-            for t in times:   # the first bad one, as write() names it
-                writer._check_time("state frame", t)
-        if writer._closed:
-            raise ValueError("trace is closed; cannot write state frame")
-        log_times = [round(t * 1e9) for t in times]   # TraceWriter._check_time's
-        stamps = [timestamp_field(ns) for ns in log_times]
-        keys = [(p if type(p) is tuple else tuple(p), s if type(s) is tuple else tuple(s),
-                 len(stamp)) for p, s, stamp in zip(present, strings, stamps)]
-        first, count = 0, len(keys)
-        while first < count:
-            end = first + 1
-            while end < count and keys[end] == keys[first]:
-                end += 1
-            self._write_run(keys[first], times[first:end], log_times[first:end],
-                            stamps[first:end], values[first:end], encoder)
-            first = end
-
-    def _write_run(self, key, times, log_times, stamps, values, encoder) -> None:
-        """Frames of one shape ``key``, in order (:meth:`write_many`)."""
-        writer = self._writer
-        data, value_index, byte_index, headers, tf = self._layouts.get(key) or self._layout(key)
-        plan = self._run_plans.get(key)
-        if plan is None:
-            plan = self._run_plans[key] = self._run_plan(key, encoder)
-        head_at, starts, entries, encode = plan
-        k = len(times)
-        channels = [channel for channel, _, _ in headers]
-        first = [channel.sequence for channel in channels]
-        for channel in channels:
-            channel.sequence += k
-        if tf is not None:
-            first.append(writer._tf_sequence)
-            writer._tf_sequence += k
-        if encode is not None:
-            block = encode(values, times, first, log_times, b"".join(stamps))
-        else:
-            block = np.empty((k, data.size), dtype=np.uint8)
-            block[:] = data
-            values[:, starts] = np.asarray(times)[:, None]
-            block[:, byte_index] = np.ascontiguousarray(values[:, value_index]).view(np.uint8)
-            if tf is not None:
-                block[:, tf[1]] = np.frombuffer(b"".join(stamps),
-                                                dtype=np.uint8).reshape(k, 1, -1)
-            stamped = np.empty((k, len(first)), dtype=_SEQUENCE_AND_TIMES_DTYPE)
-            stamped["sequence"] = np.asarray(first) + np.arange(k)[:, None]
-            stamped["log"] = stamped["publish"] = np.asarray(log_times)[:, None]
-            block[:, head_at] = stamped.view(np.uint8).reshape(k, -1)
-        # the frames as one buffer, sliced without copies (each slice is copied once, into the chunk)
-        records, size = memoryview(block).cast("B"), block.shape[1]
-        mcap, interval = writer._writer, writer._interval_ns
-        first = 0
-        while first < k:
-            # the frames from ``first`` on that close no chunk, as _add_frame would add them
-            end, chunk_bytes = first, mcap.chunk_bytes
-            latest, on_disk = writer._latest_ns, writer._on_disk_ns
-            while end < k and chunk_bytes + size <= CHUNK_SIZE:
-                log_time_ns = log_times[end]
-                if latest is None or log_time_ns > latest:
-                    latest_after = log_time_ns
-                else:
-                    latest_after = latest
-                if on_disk is None:
-                    on_disk = log_time_ns
-                elif latest_after - on_disk >= interval:
-                    break
-                latest, chunk_bytes, end = latest_after, chunk_bytes + size, end + 1
-            if end > first:
-                mcap.add_frames(records[first * size:end * size], size, log_times[first:end],
-                                entries)
-                writer._latest_ns, writer._on_disk_ns = latest, on_disk
-                self.frames_written += end - first
-            if end < k:   # this one closes a chunk (or passes CHUNK_SIZE)
-                self._add_frame(records[end * size:(end + 1) * size], log_times[end], entries)
-                self.frames_written += 1
-                end += 1
-            first = end
-
-    def _run_plan(self, key, encoder) -> tuple:
-        """For frames of shape ``key``: where each record's sequence and times go (bytes),
-        the time slots, the records' (channel id, offset), and ``encoder``'s function for it
-        (write_many), or None."""
-        writer = self._writer
-        data, value_index, byte_index, headers, tf = self._layouts[key]
-        records = [record for _, record, _ in headers] + ([tf[0]] if tf is not None else [])
-        head_at = (np.asarray(records)[:, None] + 11 + np.arange(SEQUENCE_AND_TIMES.size)).ravel()
-        starts = [start for _, _, start in headers]
-        entries = ([(channel.id, record) for channel, record, _ in headers]
-                   + ([(writer._tf_channel, tf[0])] if tf is not None else []))
-        encode = None
-        if encoder is not None:
-            offsets = byte_index.reshape(-1, 8)[:, 0]
-            is_time = np.isin(value_index, starts)
-            stamp_at = tf[1] if tf is not None else np.zeros((0, 0), dtype=np.int64)
-            encode = encoder(data, value_index[~is_time], offsets[~is_time], offsets[is_time],
-                             np.asarray(records) + 11, stamp_at[:, 0] if stamp_at.size else
-                             stamp_at.ravel(), key[2] if tf is not None else 0)
-        return head_at, starts, entries, encode
-
     def _add_frame(self, records: bytes, log_time_ns: int, entries) -> None:
         """One frame's message records (``entries``: channel id, offset in ``records``) to the
         open chunk, closing chunks where the messages written one by one would."""
@@ -563,31 +458,35 @@ class StateFrame:
             writer._after_add(log_time_ns)
 
 
-# SEQUENCE_AND_TIMES as a numpy record (write_many: the headers of many records at once)
-_SEQUENCE_AND_TIMES_DTYPE = np.dtype([("sequence", "<u4"), ("log", "<u8"), ("publish", "<u8")])
-
-
-@contextlib.contextmanager
-def signals_held() -> Iterator[None]:
+class signals_held:   # used as a function: ``with signals_held():``
     """Hold SIGINT and SIGTERM back (delivered on exit) so a record is never half written.
 
     A signal that came just before (its Python handler not yet run) is raised before the block
-    starts, not inside it."""
-    if not hasattr(signal, "pthread_sigmask"):  # Windows: nothing to hold back with
-        yield
-        return
-    # _signal's function: signal.pthread_sigmask turns the returned mask into a set of enums,
-    # ~100 us a call, here twice per chunk
-    previous = None
-    try:
-        previous = _signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
-        _run_pending_handlers()
-        yield
-    finally:
-        if previous is not None:
-            _signal.pthread_sigmask(signal.SIG_SETMASK, previous)
-        else:   # raised as the mask was set: the handler of a signal that came before it
-            _signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD_SIGNALS)
+    starts, not inside it. A class, not a generator: it is entered a few times per chunk."""
+
+    __slots__ = ("_previous",)
+
+    def __enter__(self) -> None:
+        self._previous = None
+        if not hasattr(_signal, "pthread_sigmask"):  # Windows: nothing to hold back with
+            return
+        # _signal's function: signal.pthread_sigmask turns the returned mask into a set of
+        # enums, ~100 us a call
+        previous = None
+        try:
+            previous = _signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
+            _run_pending_handlers()
+        except BaseException:
+            if previous is not None:
+                _signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+            else:   # raised as the mask was set: the handler of a signal that came before it
+                _signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD_SIGNALS)
+            raise
+        self._previous = previous
+
+    def __exit__(self, *exc_info: object) -> None:
+        if self._previous is not None:
+            _signal.pthread_sigmask(signal.SIG_SETMASK, self._previous)
 
 
 def _run_pending_handlers() -> None:
@@ -596,3 +495,198 @@ def _run_pending_handlers() -> None:
 
 _HELD_SIGNALS = (int(signal.SIGINT), int(signal.SIGTERM))
 
+
+
+# RowWriter's io[] (the compiled gr_fw_write's; _loop.c): what it reads, then the same eleven
+# as they are after the call at _IO_OUT + each, then what it staged
+(_IO_CHUNK_SIZE, _IO_INTERVAL, _IO_CHUNK_BYTES, _IO_CHUNK_MESSAGES, _IO_HAS_LATEST, _IO_LATEST,
+ _IO_HAS_ON_DISK, _IO_ON_DISK, _IO_FRAME, _IO_RECORD, _IO_EXCEED) = range(11)
+_IO_OUT = 16
+(_IO_STAGED, _IO_STAGED_MESSAGES, _IO_FIRST_NS, _IO_LAST_NS, _IO_ORDERED, _IO_NEED_FLAG,
+ _IO_NEED_SUPPORT, _IO_NEED_STAMP, _IO_FRAMES_DONE) = range(32, 41)
+_IO_ORDER = 48
+_FW_CHANNELS, _FW_RECORDS = 32, 16
+_IO_COUNT = _IO_ORDER + _FW_CHANNELS
+_IO_SEQUENCE = _IO_COUNT + _FW_CHANNELS
+_IO_SEQUENCE_OUT = _IO_SEQUENCE + _FW_RECORDS
+_IO_SIZE = _IO_SEQUENCE_OUT + _FW_RECORDS
+_FW_DONE, _FW_CLOSE, _FW_NEED_TEMPLATE, _FW_FULL, _FW_BAD_TIME, _FW_BAD_SUPPORT = 0, 1, 2, 3, -1, -2
+_FW_OPS = {"minus_scaled": 0, "scaled_difference": 1, "copy": 2}
+
+
+class RowWriter:
+    """A :class:`StateFrame`'s frames from rows of numbers, written by the compiled library
+    (``_loop.c``'s ``gr_fw_write``) as far as the open chunk's records and indexes: the same
+    bytes as :meth:`StateFrame.write` of each row in turn, with one call into C per chunk
+    instead of the Python of each frame's records, index entries and chunk bounds.
+
+    A row is laid out as :attr:`StateFrame.values`, with more columns after it: its time [s]
+    at column ``time``, the frame's shape given by the column ``flag`` (the messages present:
+    ``present[flag != 0]``) and the column ``support`` (the strings: ``strings[int(support)]``).
+    ``ops`` (kind, out, a, b, w) compute columns of each row in place before it is written:
+    ``"minus_scaled"`` out = a - w b, ``"scaled_difference"`` out = (a - b) w, ``"copy"`` out =
+    a (running them twice gives the same row).
+
+    :meth:`write` takes the rows gathered so far, always from the first (a capture buffer):
+    it writes those from :attr:`written` on. :meth:`restart` when the buffer is emptied. What
+    one call into C staged is added to the chunk and its counters committed with SIGINT and
+    SIGTERM held, or not at all: an interrupt repeats that call's frames, and never loses or
+    doubles one.
+    """
+
+    def __init__(self, frame: StateFrame, library, *, time: int, support: int, flag: int,
+                 present: Mapping[bool, Sequence[bool]], strings: Sequence[Sequence[str]],
+                 ops: Sequence[tuple[str, int, int, int, float]] = ()):
+        self._frame = frame
+        self._trace = writer = frame._writer
+        self._lib = library
+        self._present = {bool(k): tuple(v) for k, v in present.items()}
+        self._time = time
+        self._strings = [tuple(s) for s in strings]
+        self._channels = [channel for channel, _, _ in frame._messages]
+        self._slot = {channel.id: slot for slot, channel in enumerate(self._channels)}
+        self._tf_slot = len(self._channels)
+        if self._tf_slot + 1 > _FW_RECORDS:
+            raise ValueError("state frame: too many messages for the compiled writer")
+        kinds = np.array([_FW_OPS[kind] for kind, *_ in ops], dtype=np.intc)
+        columns = np.array([(out, a, b) for _, out, a, b, _ in ops],
+                           dtype=np.int_).reshape(-1, 3)
+        weights = np.array([w for *_, w in ops], dtype=float)
+        self._columns = 1 + max([frame.values.size - 1, time, support, flag,
+                                 *columns.ravel().tolist()])
+        out, a, b = (np.ascontiguousarray(columns[:, i]) for i in range(3))
+        self._handle = library.gr_fw_new(CHUNK_SIZE, time, support, flag, len(self._strings),
+                                          len(ops), kinds.ctypes.data, out.ctypes.data,
+                                          a.ctypes.data, b.ctypes.data, weights.ctypes.data)
+        if not self._handle:
+            raise ValueError("state frame: the compiled writer refused the columns or ops")
+        self._free = library.gr_fw_free
+        self._call = library.gr_fw_write
+        self._io = io = np.zeros(_IO_SIZE, dtype=np.int64)
+        if library.gr_fw_io_size() != _IO_SIZE:
+            raise OSError("_loop.c's frame writer has another io[] layout than trace/writer.py")
+        io[_IO_CHUNK_SIZE] = CHUNK_SIZE
+        io[_IO_INTERVAL] = -1 if math.isinf(writer._interval_ns) else writer._interval_ns
+        self._io_at = io.ctypes.data
+        self._views()
+
+    def _views(self) -> None:
+        """Views of the C writer's staged records and index entries (moved by a template)."""
+        lib, handle = self._lib, self._handle
+        entries = (ctypes.c_uint8 * (16 * lib.gr_fw_index_capacity(handle))).from_address(
+            lib.gr_fw_packed(handle))
+        self._entries = memoryview(entries).cast("B")
+        staged = (ctypes.c_uint8 * lib.gr_fw_capacity(handle)).from_address(
+            lib.gr_fw_staged(handle))
+        self._staged = memoryview(staged).cast("B")
+
+    def __del__(self) -> None:
+        handle, self._handle = getattr(self, "_handle", None), None
+        if handle:
+            self._free(handle)
+
+    @property
+    def written(self) -> int:
+        """Rows of the buffer whose frames are all in the file's chunks."""
+        return int(self._io[_IO_FRAME])
+
+    def restart(self) -> None:
+        """The buffer was emptied: the next row given is its first."""
+        self._io[_IO_FRAME:_IO_EXCEED + 1] = 0
+
+    def write(self, rows: np.ndarray) -> None:
+        """Write the frames of ``rows`` (float, frames x at least the row width, rows possibly
+        spaced wider) from :attr:`written` on; their computed columns filled in place."""
+        trace, frame, io = self._trace, self._frame, self._io
+        if trace._closed:
+            raise ValueError("trace is closed; cannot write state frame")
+        if (rows.dtype != float or rows.ndim != 2 or rows.shape[1] < self._columns
+                or rows.strides[1] != 8 or rows.strides[0] % 8):
+            raise ValueError(f"state frame: rows of {self._columns} floats expected")
+        k = len(rows)
+        stride = rows.strides[0] // 8 if k > 1 else rows.shape[1]
+        channels = self._channels
+        sequences = [channel.sequence for channel in channels]
+        sequences.append(trace._tf_sequence)
+        count = len(sequences)
+        io[_IO_SEQUENCE:_IO_SEQUENCE + count] = sequences
+        mcap = trace._writer
+        try:
+            while True:
+                latest, on_disk = trace._latest_ns, trace._on_disk_ns
+                io[_IO_CHUNK_BYTES:_IO_ON_DISK + 1] = (
+                    mcap.chunk_bytes, mcap.chunk_messages, latest is not None, latest or 0,
+                    on_disk is not None, on_disk or 0)
+                status = self._call(self._handle, rows.ctypes.data, k, stride, self._io_at)
+                # what was staged added to the chunk and the call's counters committed, or
+                # neither (an interrupt before: the call is repeated from the same state)
+                with signals_held():
+                    staged = io[_IO_STAGED:_IO_ORDERED + 1].tolist()
+                    if staged[0]:
+                        self._add(*staged)
+                    (_, _, has_latest, latest, has_on_disk, on_disk, _, _, _) = \
+                        io[_IO_OUT + _IO_CHUNK_BYTES:_IO_OUT + _IO_EXCEED + 1].tolist()
+                    trace._latest_ns = latest if has_latest else None
+                    trace._on_disk_ns = on_disk if has_on_disk else None
+                    io[_IO_FRAME:_IO_EXCEED + 1] = io[_IO_OUT + _IO_FRAME:_IO_OUT + _IO_EXCEED + 1]
+                    io[_IO_SEQUENCE:_IO_SEQUENCE + count] = \
+                        io[_IO_SEQUENCE_OUT:_IO_SEQUENCE_OUT + count]
+                    frame.frames_written += int(io[_IO_FRAMES_DONE])
+                if status == _FW_DONE:
+                    return
+                if status == _FW_CLOSE:
+                    trace._write_out_chunk()
+                elif status == _FW_NEED_TEMPLATE:
+                    self._template(*io[_IO_NEED_FLAG:_IO_NEED_STAMP + 1].tolist())
+                elif status == _FW_BAD_TIME:   # write()'s error for it
+                    trace._check_time("state frame", float(rows[self.written, self._time]))
+                    raise ValueError("state frame: time must be finite and >= 0 s")
+                elif status == _FW_BAD_SUPPORT:
+                    raise ValueError(f"state frame: support column of row {self.written} is "
+                                     f"not one of 0..{len(self._strings) - 1}")
+                # _FW_FULL: the staging was added; the call goes on
+        finally:
+            sequences = io[_IO_SEQUENCE:_IO_SEQUENCE + count].tolist()
+            for channel, sequence in zip(channels, sequences):
+                channel.sequence = sequence
+            trace._tf_sequence = sequences[-1]
+
+    def _add(self, length, messages, earliest, latest, ordered) -> None:
+        """What the last call staged, into the open chunk (``McapWriter.add_staged``)."""
+        io = self._io
+        self._trace._writer.add_staged(
+            self._staged[:length], earliest, latest, messages,
+            io[_IO_ORDER:_IO_ORDER + ordered].tolist(), io[_IO_COUNT:_IO_COUNT + ordered].tolist(),
+            self._entries)
+
+    def _template(self, flag: int, support: int, stamp_length: int) -> None:
+        """Register the frames of shape (flag, support, stamp length) with the C writer."""
+        frame, trace = self._frame, self._trace
+        key = (self._present[bool(flag)], self._strings[support], stamp_length)
+        data, value_index, byte_index, headers, tf = frame._layouts.get(key) or frame._layout(key)
+        starts = [start for _, _, start in headers]
+        offsets = byte_index.reshape(-1, 8)[:, 0]
+        is_time = np.isin(value_index, starts)
+        record_at = [record for _, record, _ in headers]
+        channel_ids = [channel.id for channel, _, _ in headers]
+        slots = [self._slot[channel.id] for channel, _, _ in headers]
+        stamps = np.zeros(0, dtype=np.int_)
+        if tf is not None:
+            record_at.append(tf[0])
+            channel_ids.append(trace._tf_channel)
+            slots.append(self._tf_slot)
+            stamps = tf[1][:, 0]
+        record_at.append(data.size)
+        arrays = [np.ascontiguousarray(a, dtype=np.int_) for a in (
+            value_index[~is_time], offsets[~is_time], offsets[is_time], record_at, channel_ids,
+            slots, stamps)]
+        values, at, times, records, ids, slot, stamp = arrays
+        template = np.ascontiguousarray(data, dtype=np.uint8)
+        number = self._lib.gr_fw_template(
+            self._handle, flag, support, stamp_length,
+            template.ctypes.data, template.size, values.ctypes.data, at.ctypes.data, len(values),
+            times.ctypes.data, len(times), records.ctypes.data, ids.ctypes.data,
+            slot.ctypes.data, len(ids), stamp.ctypes.data, len(stamp))
+        if number < 0:
+            raise ValueError(f"state frame: the compiled writer refused the shape {key}")
+        self._views()
