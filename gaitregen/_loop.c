@@ -514,7 +514,7 @@ typedef struct {
   int template_of[2][GR_FW_SUPPORTS][GR_FW_STAMP];
   FwTemplate templates[GR_FW_TEMPLATES];
   int n_templates;
-  long chunk_size, capacity, index_capacity;
+  long chunk_size, capacity, index_capacity, scratch_capacity;
   unsigned char *staged, *scratch;
   unsigned long long* index;   /* [GR_FW_CHANNELS][index_capacity][2] */
   unsigned long long* packed;  /* [index_capacity][2]: a call's entries, channel after channel */
@@ -539,14 +539,17 @@ void gr_fw_free(FrameWriter* W) {
 /* Room for what a chunk of ``chunk_size`` bytes and a frame of ``frame`` bytes may stage:
  * 0, or -1 out of memory. Every message record is at least 31 bytes: that bounds the entries. */
 static int fw_reserve(FrameWriter* W, long frame) {
-  long capacity = W->chunk_size + 2 * frame + 4096;
-  if (capacity <= W->capacity) return 0;
+  long capacity = W->chunk_size + 2 * frame + 4096, scratch_capacity = frame + 4096;
+  if (capacity < W->capacity) capacity = W->capacity;   /* they only grow */
+  if (scratch_capacity < W->scratch_capacity) scratch_capacity = W->scratch_capacity;
+  if (capacity == W->capacity && scratch_capacity == W->scratch_capacity) return 0;
   unsigned char* staged = realloc(W->staged, (size_t)capacity);
   if (!staged) return -1;
   W->staged = staged;
-  unsigned char* scratch = realloc(W->scratch, (size_t)frame + 4096);
+  unsigned char* scratch = realloc(W->scratch, (size_t)scratch_capacity);
   if (!scratch) return -1;
   W->scratch = scratch;
+  W->scratch_capacity = scratch_capacity;
   long entries = capacity / 31 + 1;
   unsigned long long* index = realloc(W->index, (size_t)GR_FW_CHANNELS * entries * 2 * 8);
   if (!index) return -1;
@@ -585,7 +588,7 @@ FrameWriter* gr_fw_new(long chunk_size, long time_col, long support_col, long fl
     W->op_w[i] = w[i];
   }
   memset(W->template_of, 0xff, sizeof(W->template_of));   /* -1: none yet */
-  if (fw_reserve(W, 0) != 0) {
+  if (fw_reserve(W, 16384) != 0) {   /* frames up to 16 KiB without moving the buffers */
     gr_fw_free(W);
     return NULL;
   }

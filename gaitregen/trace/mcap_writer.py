@@ -216,16 +216,15 @@ class McapWriter:
                                 zlib.crc32(records), 4, b"zstd", len(compressed))
         stream = self._stream
         chunk_start = stream.tell()
-        stream.write(head)
-        stream.write(compressed)
         chunk_length = len(head) + len(compressed)
         index_start = chunk_start + chunk_length
-        offsets, parts, position = {}, [], index_start
+        # the chunk and its message indexes in one write
+        offsets, parts, position = {}, [head, compressed], index_start
         for channel_id, entries in self._message_indexes.items():
             offsets[channel_id] = position
-            part = _message_index_record(channel_id, entries)
-            parts.append(part)
-            position += len(part)
+            parts += (_INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + len(entries), channel_id,
+                                       len(entries)), entries)
+            position += _INDEX_HEAD.size + len(entries)
         stream.write(b"".join(parts))
         self._chunk_indexes.append(ChunkIndex(
             message_start_time=self._chunk_start_ns, message_end_time=self._chunk_end_ns,
@@ -286,10 +285,3 @@ _INDEX_ENTRY = struct.Struct("<QQ")
 _INDEX_HEAD = struct.Struct("<BQHI")
 """An MCAP MessageIndex record up to its entries: opcode, record length, channel id, the
 entries' length [bytes]."""
-
-
-def _message_index_record(channel_id: int, entries: bytes | bytearray) -> bytes:
-    """MCAP MessageIndex record of a channel: ``entries``, its messages' (log time, offset in
-    the chunk) as little-endian uint64 pairs (:data:`_INDEX_ENTRY`)."""
-    return _INDEX_HEAD.pack(Opcode.MESSAGE_INDEX, 2 + 4 + len(entries), channel_id,
-                            len(entries)) + entries

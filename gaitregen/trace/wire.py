@@ -16,7 +16,6 @@ from __future__ import annotations
 import functools
 import json
 import math
-import re
 import struct
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
@@ -80,13 +79,11 @@ class FrameTransformsEncoder:
         arguments = list(arguments)
         arguments[1::self._FIELDS_PER_BODY] = [b"\0" * timestamp_length] * self._count
         data = np.frombuffer(packer.pack(*arguments), dtype=np.uint8).copy()
-        fmt = packer.format if isinstance(packer.format, str) else packer.format.decode()
-        codes = re.findall(r"(\d*)([sd])", fmt[1:])
-        offsets, position = [], 0
-        for repeat, code in codes:
-            offsets.append(position)
-            position += int(repeat or 1) if code == "s" else 8
-        offsets = np.asarray(offsets).reshape(self._count, self._FIELDS_PER_BODY)
+        # each field's offset: the sizes of the fields before it (bytes as long as they are,
+        # doubles 8), as the layout's format packs them
+        sizes = np.fromiter((len(a) if type(a) is bytes else 8 for a in arguments), dtype=np.int64,
+                            count=len(arguments))
+        offsets = (np.cumsum(sizes) - sizes).reshape(self._count, self._FIELDS_PER_BODY)
         stamps = offsets[:, 1:2] + np.arange(timestamp_length)   # (bodies, length)
         doubles = (offsets[:, [3, 5, 7, 9, 11, 13, 15], None] + np.arange(8)).ravel()
         template = self._templates[timestamp_length] = (data, stamps, doubles)

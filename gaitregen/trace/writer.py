@@ -347,6 +347,7 @@ class StateFrame:
             size += 7 * len(self._body_names)
         self.values = np.zeros(size)
         self._layouts: dict[tuple, tuple] = {}
+        self._bodies: dict[tuple, tuple] = {}   # per message and its strings (_layout)
         self.frames_written = 0   # frames whose messages are all in the file's chunks
 
     def slot(self, topic: str, field: str) -> slice:
@@ -367,20 +368,25 @@ class StateFrame:
         present, strings, stamp_length = key
         data, value_index, byte_index, headers = bytearray(), [], [], []
         text = iter(strings)
-        for (channel, fields, start), here in zip(self._messages, present):
+        for number, ((channel, fields, start), here) in enumerate(zip(self._messages, present)):
             if not here:
                 continue
-            lengths = {name: (next(text) if length is str else length)
-                       for name, length in fields.items()}
-            body, offsets = channel.fast.layout(lengths)
+            texts = tuple(next(text) for length in fields.values() if length is str)
+            message = self._bodies.get((number, texts))
+            if message is None:   # the message's bytes and doubles, the same in every shape
+                given = iter(texts)
+                body, offsets = channel.fast.layout(
+                    {name: (next(given) if length is str else length)
+                     for name, length in fields.items()})
+                doubles = [start]                                 # t
+                for name, _, _ in channel.fast.fields:
+                    if fields[name] is not str:
+                        doubles += range(self._slots[(channel.topic, name)].start,
+                                         self._slots[(channel.topic, name)].stop)
+                message = self._bodies[(number, texts)] = (body, offsets, doubles)
+            body, offsets, doubles = message
             record = len(data)
             data += MESSAGE_RECORD.pack(Opcode.MESSAGE, 22 + len(body), channel.id, 0, 0, 0)
-            doubles = [start]                                 # t
-            for name, _, _ in channel.fast.fields:
-                length = fields[name]
-                if length is not str:
-                    doubles += range(self._slots[(channel.topic, name)].start,
-                                     self._slots[(channel.topic, name)].stop)
             value_index += doubles
             byte_index += [record + MESSAGE_RECORD_OVERHEAD + o for o in offsets]
             headers.append((channel, record, start))
@@ -666,7 +672,9 @@ class RowWriter:
         data, value_index, byte_index, headers, tf = frame._layouts.get(key) or frame._layout(key)
         starts = [start for _, _, start in headers]
         offsets = byte_index.reshape(-1, 8)[:, 0]
-        is_time = np.isin(value_index, starts)
+        is_start = np.zeros(frame.values.size, dtype=bool)
+        is_start[starts] = True
+        is_time = is_start[value_index]   # the doubles that are a message's t
         record_at = [record for _, record, _ in headers]
         channel_ids = [channel.id for channel, _, _ in headers]
         slots = [self._slot[channel.id] for channel, _, _ in headers]
