@@ -489,7 +489,7 @@ void gr_first_order_filter(const double* u, long n, long cols, double leak, cons
 #define GR_FW_STAMP 24
 #define GR_FW_OPS 256
 enum { GR_FW_DONE = 0, GR_FW_CLOSE = 1, GR_FW_NEED_TEMPLATE = 2, GR_FW_FULL = 3,
-       GR_FW_BAD_TIME = -1, GR_FW_BAD_SUPPORT = -2 };
+       GR_FW_CLOSE_THEN = 4, GR_FW_BAD_TIME = -1, GR_FW_BAD_SUPPORT = -2 };
 enum { IO_CHUNK_SIZE, IO_INTERVAL, IO_CHUNK_BYTES, IO_CHUNK_MESSAGES, IO_HAS_LATEST, IO_LATEST,
        IO_HAS_ON_DISK, IO_ON_DISK, IO_FRAME, IO_RECORD, IO_EXCEED,
        IO_OUT = 16,   /* the same eleven from IO_OUT + IO_CHUNK_BYTES on, as they are after */
@@ -497,7 +497,10 @@ enum { IO_CHUNK_SIZE, IO_INTERVAL, IO_CHUNK_BYTES, IO_CHUNK_MESSAGES, IO_HAS_LAT
        IO_NEED_SUPPORT, IO_NEED_STAMP, IO_FRAMES_DONE,
        IO_ORDER = 48, IO_COUNT = IO_ORDER + GR_FW_CHANNELS,
        IO_SEQUENCE = IO_COUNT + GR_FW_CHANNELS, IO_SEQUENCE_OUT = IO_SEQUENCE + GR_FW_RECORDS,
-       IO_SIZE = IO_SEQUENCE_OUT + GR_FW_RECORDS };
+       /* GR_FW_CLOSE_THEN: what was staged after the close (the rest of the frame it came in) */
+       IO_THEN = IO_SEQUENCE_OUT + GR_FW_RECORDS,   /* staged, messages, first, last, ordered */
+       IO_CLOSE_LATEST = IO_THEN + 5, IO_THEN_ORDER = IO_THEN + 8,
+       IO_THEN_COUNT = IO_THEN_ORDER + GR_FW_CHANNELS, IO_SIZE = IO_THEN_COUNT + GR_FW_CHANNELS };
 
 typedef struct {
   unsigned char* bytes;
@@ -690,8 +693,13 @@ int gr_fw_write(FrameWriter* W, double* rows, long k, long stride, long long* io
   long long has_latest = io[IO_HAS_LATEST], latest = io[IO_LATEST];
   long long has_on_disk = io[IO_HAS_ON_DISK], on_disk = io[IO_ON_DISK];
   long long frame = io[IO_FRAME], record = io[IO_RECORD], exceed = io[IO_EXCEED];
-  long long staged = 0, messages = 0, first_ns = 0, last_ns = 0, ordered = 0, done = 0;
-  long long sequence[GR_FW_RECORDS], count[GR_FW_CHANNELS];
+  long long done = 0, close_latest = 0, staged = 0;
+  /* what is staged, before a close (0) and after it (1, GR_FW_CLOSE_THEN) */
+  long long start[2] = {0, 0}, messages[2] = {0, 0}, first_ns[2] = {0, 0}, last_ns[2] = {0, 0};
+  long long ordered[2] = {0, 0};
+  long long* order[2] = {io + IO_ORDER, io + IO_THEN_ORDER};
+  long long sequence[GR_FW_RECORDS], count[2][GR_FW_CHANNELS];
+  int part = 0;
   memcpy(sequence, io + IO_SEQUENCE, sizeof(sequence));
   memset(count, 0, sizeof(count));
   int status = GR_FW_DONE;
@@ -751,18 +759,19 @@ int gr_fw_write(FrameWriter* W, double* rows, long k, long stride, long long* io
       memcpy(out + 15, &ns, 8);
       memcpy(out + 23, &ns, 8);
       long c = T->channel[record];
-      if (count[c] == 0) io[IO_ORDER + ordered++] = c;
-      unsigned long long* entry = W->index + ((size_t)c * W->index_capacity + count[c]) * 2;
+      if (count[part][c] == 0) order[part][ordered[part]++] = c;
+      unsigned long long* entry =
+          W->index + ((size_t)c * W->index_capacity + count[0][c] + count[1][c]) * 2;
       entry[0] = (unsigned long long)ns;
       entry[1] = (unsigned long long)chunk_bytes;
-      ++count[c];
-      if (!messages) {
-        first_ns = last_ns = ns;
+      ++count[part][c];
+      if (!messages[part]) {
+        first_ns[part] = last_ns[part] = ns;
       } else {
-        if (ns < first_ns) first_ns = ns;
-        if (ns > last_ns) last_ns = ns;
+        if (ns < first_ns[part]) first_ns[part] = ns;
+        if (ns > last_ns[part]) last_ns[part] = ns;
       }
-      ++messages;
+      ++messages[part];
       ++chunk_messages;
       chunk_bytes += length;
       staged += length;
@@ -775,7 +784,19 @@ int gr_fw_write(FrameWriter* W, double* rows, long k, long stride, long long* io
         on_disk = ns;
         has_on_disk = 1;
       } else if (interval >= 0 && latest - on_disk >= interval) {
-        closing = 1;   /* by time, after this record */
+        /* by time, after this record. The rest of the frame goes into the next chunk, staged
+         * here as the close leaves it (empty, on disk up to the latest time) when it cannot
+         * close that chunk in turn: it fits in it whole and comes at that latest time. */
+        long rest = T->record_at[T->n_records] - T->record_at[record];
+        if (part == 0 && interval > 0 && rest <= chunk_size && staged + rest <= W->capacity) {
+          part = 1;
+          start[1] = staged;
+          close_latest = latest;
+          chunk_bytes = chunk_messages = 0;
+          on_disk = latest;
+          continue;
+        }
+        closing = 1;
         break;
       }
     }
@@ -785,6 +806,7 @@ int gr_fw_write(FrameWriter* W, double* rows, long k, long stride, long long* io
       ++done;
     }
     if (closing) status = GR_FW_CLOSE;
+    if (part == 1 && status == GR_FW_DONE) status = GR_FW_CLOSE_THEN;
     if (status != GR_FW_DONE) break;
   }
   io[IO_OUT + IO_CHUNK_BYTES] = chunk_bytes;
@@ -796,19 +818,31 @@ int gr_fw_write(FrameWriter* W, double* rows, long k, long stride, long long* io
   io[IO_OUT + IO_FRAME] = frame;
   io[IO_OUT + IO_RECORD] = record;
   io[IO_OUT + IO_EXCEED] = exceed;
-  io[IO_STAGED] = staged;
-  io[IO_STAGED_MESSAGES] = messages;
-  io[IO_FIRST_NS] = first_ns;
-  io[IO_LAST_NS] = last_ns;
-  io[IO_ORDERED] = ordered;
+  io[IO_STAGED] = part == 1 ? start[1] : staged;
+  io[IO_STAGED_MESSAGES] = messages[0];
+  io[IO_FIRST_NS] = first_ns[0];
+  io[IO_LAST_NS] = last_ns[0];
+  io[IO_ORDERED] = ordered[0];
   io[IO_FRAMES_DONE] = done;
-  unsigned long long* packed = W->packed;   /* each channel's entries, in the channels' order */
-  for (long i = 0; i < ordered; ++i) {
-    long c = io[IO_ORDER + i];
-    io[IO_COUNT + i] = count[c];
-    memcpy(packed, W->index + (size_t)c * W->index_capacity * 2, (size_t)count[c] * 16);
-    packed += count[c] * 2;
-  }
+  io[IO_THEN] = part == 1 ? staged - start[1] : 0;
+  io[IO_THEN + 1] = messages[1];
+  io[IO_THEN + 2] = first_ns[1];
+  io[IO_THEN + 3] = last_ns[1];
+  io[IO_THEN + 4] = ordered[1];
+  io[IO_CLOSE_LATEST] = close_latest;
+  /* each part's entries, channel after channel in its order; the part after the close after
+   * those of the part before it */
+  unsigned long long* packed = W->packed;
+  long long* counts[2] = {io + IO_COUNT, io + IO_THEN_COUNT};
+  for (int p = 0; p < 2; ++p)
+    for (long i = 0; i < ordered[p]; ++i) {
+      long c = order[p][i];
+      counts[p][i] = count[p][c];
+      memcpy(packed,
+             W->index + ((size_t)c * W->index_capacity + (p == 1 ? count[0][c] : 0)) * 2,
+             (size_t)count[p][c] * 16);
+      packed += count[p][c] * 2;
+    }
   memcpy(io + IO_SEQUENCE_OUT, sequence, sizeof(sequence));
   return status;
 }

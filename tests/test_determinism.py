@@ -185,20 +185,22 @@ def test_captured_frames_are_the_frames_written_tick_by_tick(tmp_path, monkeypat
     assert len(frames) == round(captured["sim_time"] / 0.01)
 
 
+@pytest.mark.parametrize("at", range(1, 13))
 def test_an_interrupt_while_frames_are_written_loses_none_and_repeats_none(tmp_path,
-                                                                           monkeypatch):
-    # KeyboardInterrupt inside the batch writing (here: the 5th batch's chunk append): the
-    # frames of the batch not yet in the file are written when the trace closes, once each
-    from gaitregen.trace.mcap_writer import McapWriter
+                                                                           monkeypatch, at):
+    # SIGINT while the batches are written: its KeyboardInterrupt comes where the writer
+    # holds the signals back (here: the at-th time, before a compiled call's staging is added
+    # or a chunk closed); the frames of the batch not yet in the file are written when the
+    # trace closes, once each
+    import gaitregen.trace.writer as writer
 
-    add_staged, calls = McapWriter.add_staged, []
+    calls = []
 
-    def interrupted(self, *args):
+    def interrupted():
         calls.append(1)
-        if len(calls) == 5:
+        if len(calls) == at:
             raise KeyboardInterrupt
-        return add_staged(self, *args)
-    monkeypatch.setattr(McapWriter, "add_staged", interrupted)
+    monkeypatch.setattr(writer, "_run_pending_handlers", interrupted)
     scenario = load_scenario(EXPERIMENTS / "com_feedback.toml", ["duration=5"])
     with pytest.raises(KeyboardInterrupt):
         run_experiment(scenario, tmp_path / "run")
@@ -206,4 +208,4 @@ def test_an_interrupt_while_frames_are_written_loses_none_and_repeats_none(tmp_p
     frames = [t for t, _ in read_trace(tmp_path / "run" / "trace.mcap")["/com/true"]]
     assert frames == pytest.approx([0.01 * i for i in range(len(frames))])
     assert summary["sim_time"] - 0.012 <= frames[-1] <= summary["sim_time"]
-    assert len(calls) > 5   # the close wrote the rest
+    assert len(calls) > at   # the close wrote the rest

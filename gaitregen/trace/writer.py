@@ -283,8 +283,12 @@ class TraceWriter:
     def _write_out_chunk(self) -> None:
         """Close the open chunk and hand it (and everything before it) to the OS."""
         with signals_held():
-            self._writer.flush()
-            self._on_disk_ns = self._latest_ns
+            self._close_chunk()
+
+    def _close_chunk(self) -> None:
+        """:meth:`_write_out_chunk` for a caller already holding the signals back."""
+        self._writer.flush()
+        self._on_disk_ns = self._latest_ns
 
     def close(self) -> None:
         """Finish the file (summary and indexes) and close it. Safe to call more than once."""
@@ -515,8 +519,13 @@ _FW_CHANNELS, _FW_RECORDS = 32, 16
 _IO_COUNT = _IO_ORDER + _FW_CHANNELS
 _IO_SEQUENCE = _IO_COUNT + _FW_CHANNELS
 _IO_SEQUENCE_OUT = _IO_SEQUENCE + _FW_RECORDS
-_IO_SIZE = _IO_SEQUENCE_OUT + _FW_RECORDS
-_FW_DONE, _FW_CLOSE, _FW_NEED_TEMPLATE, _FW_FULL, _FW_BAD_TIME, _FW_BAD_SUPPORT = 0, 1, 2, 3, -1, -2
+_IO_THEN = _IO_SEQUENCE_OUT + _FW_RECORDS   # after a close: staged, messages, first, last, ordered
+_IO_CLOSE_LATEST = _IO_THEN + 5
+_IO_THEN_ORDER = _IO_THEN + 8
+_IO_THEN_COUNT = _IO_THEN_ORDER + _FW_CHANNELS
+_IO_SIZE = _IO_THEN_COUNT + _FW_CHANNELS
+_FW_DONE, _FW_CLOSE, _FW_NEED_TEMPLATE, _FW_FULL, _FW_CLOSE_THEN = 0, 1, 2, 3, 4
+_FW_BAD_TIME, _FW_BAD_SUPPORT = -1, -2
 _FW_OPS = {"minus_scaled": 0, "scaled_difference": 1, "copy": 2}
 
 
@@ -630,6 +639,14 @@ class RowWriter:
                     staged = io[_IO_STAGED:_IO_ORDERED + 1].tolist()
                     if staged[0]:
                         self._add(*staged)
+                    if status == _FW_CLOSE_THEN:   # the close, then the rest of its frame
+                        trace._latest_ns = int(io[_IO_CLOSE_LATEST])
+                        trace._close_chunk()
+                        then = io[_IO_THEN:_IO_THEN + 5].tolist()
+                        if then[0]:
+                            self._add(*then, at=staged[0], order=_IO_THEN_ORDER,
+                                      counts=_IO_THEN_COUNT,
+                                      entries=16 * int(io[_IO_COUNT:_IO_COUNT + staged[4]].sum()))
                     (_, _, has_latest, latest, has_on_disk, on_disk, _, _, _) = \
                         io[_IO_OUT + _IO_CHUNK_BYTES:_IO_OUT + _IO_EXCEED + 1].tolist()
                     trace._latest_ns = latest if has_latest else None
@@ -640,6 +657,8 @@ class RowWriter:
                     frame.frames_written += int(io[_IO_FRAMES_DONE])
                 if status == _FW_DONE:
                     return
+                if status == _FW_CLOSE_THEN:
+                    continue
                 if status == _FW_CLOSE:
                     trace._write_out_chunk()
                 elif status == _FW_NEED_TEMPLATE:
@@ -657,13 +676,16 @@ class RowWriter:
                 channel.sequence = sequence
             trace._tf_sequence = sequences[-1]
 
-    def _add(self, length, messages, earliest, latest, ordered) -> None:
-        """What the last call staged, into the open chunk (``McapWriter.add_staged``)."""
+    def _add(self, length, messages, earliest, latest, ordered, *, at=0, order=_IO_ORDER,
+             counts=_IO_COUNT, entries=0) -> None:
+        """What the last call staged (from byte ``at``; its channels at io[order], their
+        entries' counts at io[counts], the entries from byte ``entries``), into the open chunk
+        (``McapWriter.add_staged``)."""
         io = self._io
         self._trace._writer.add_staged(
-            self._staged[:length], earliest, latest, messages,
-            io[_IO_ORDER:_IO_ORDER + ordered].tolist(), io[_IO_COUNT:_IO_COUNT + ordered].tolist(),
-            self._entries)
+            self._staged[at:at + length], earliest, latest, messages,
+            io[order:order + ordered].tolist(), io[counts:counts + ordered].tolist(),
+            self._entries[entries:])
 
     def _template(self, flag: int, support: int, stamp_length: int) -> None:
         """Register the frames of shape (flag, support, stamp length) with the C writer."""
