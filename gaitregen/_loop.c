@@ -499,7 +499,8 @@ enum { IO_CHUNK_SIZE, IO_INTERVAL, IO_CHUNK_BYTES, IO_CHUNK_MESSAGES, IO_HAS_LAT
        IO_SEQUENCE = IO_COUNT + GR_FW_CHANNELS, IO_SEQUENCE_OUT = IO_SEQUENCE + GR_FW_RECORDS,
        /* GR_FW_CLOSE_THEN: what was staged after the close (the rest of the frame it came in) */
        IO_THEN = IO_SEQUENCE_OUT + GR_FW_RECORDS,   /* staged, messages, first, last, ordered */
-       IO_CLOSE_LATEST = IO_THEN + 5, IO_THEN_ORDER = IO_THEN + 8,
+       IO_CLOSE_LATEST = IO_THEN + 5, /* IO_THEN + 6: where its entries start [bytes] */
+       IO_THEN_ORDER = IO_THEN + 8,
        IO_THEN_COUNT = IO_THEN_ORDER + GR_FW_CHANNELS, IO_SIZE = IO_THEN_COUNT + GR_FW_CHANNELS };
 
 typedef struct {
@@ -830,6 +831,9 @@ int gr_fw_write(FrameWriter* W, double* rows, long k, long stride, long long* io
   io[IO_THEN + 3] = last_ns[1];
   io[IO_THEN + 4] = ordered[1];
   io[IO_CLOSE_LATEST] = close_latest;
+  long long before = 0;   /* bytes of the entries before the close's */
+  for (long i = 0; i < ordered[0]; ++i) before += 16 * count[0][order[0][i]];
+  io[IO_THEN + 6] = before;
   /* each part's entries, channel after channel in its order; the part after the close after
    * those of the part before it */
   unsigned long long* packed = W->packed;

@@ -645,8 +645,7 @@ class RowWriter:
                         then = io[_IO_THEN:_IO_THEN + 5].tolist()
                         if then[0]:
                             self._add(*then, at=staged[0], order=_IO_THEN_ORDER,
-                                      counts=_IO_THEN_COUNT,
-                                      entries=16 * int(io[_IO_COUNT:_IO_COUNT + staged[4]].sum()))
+                                      counts=_IO_THEN_COUNT, entries=int(io[_IO_THEN + 6]))
                     (_, _, has_latest, latest, has_on_disk, on_disk, _, _, _) = \
                         io[_IO_OUT + _IO_CHUNK_BYTES:_IO_OUT + _IO_EXCEED + 1].tolist()
                     trace._latest_ns = latest if has_latest else None
@@ -655,7 +654,7 @@ class RowWriter:
                     io[_IO_SEQUENCE:_IO_SEQUENCE + count] = \
                         io[_IO_SEQUENCE_OUT:_IO_SEQUENCE_OUT + count]
                     frame.frames_written += int(io[_IO_FRAMES_DONE])
-                if status == _FW_DONE:
+                if status == _FW_DONE or (status == _FW_CLOSE_THEN and io[_IO_FRAME] == k):
                     return
                 if status == _FW_CLOSE_THEN:
                     continue
