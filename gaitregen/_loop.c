@@ -482,7 +482,7 @@ void gr_first_order_filter(const double* u, long n, long cols, double leak, cons
  * rows are done; its counters and cursor are outputs the caller commits once what is staged is
  * in the chunk, so a call whose staging is dropped (an interrupt before it is added) is
  * repeated from the same state. io[] as trace/writer.py _IO. */
-#define GR_FW_TEMPLATES 96
+#define GR_FW_TEMPLATES 256
 #define GR_FW_RECORDS 16
 #define GR_FW_CHANNELS 32
 #define GR_FW_SUPPORTS 8
@@ -574,8 +574,10 @@ FrameWriter* gr_fw_new(long chunk_size, long time_col, long support_col, long fl
                        long n_supports, long n_ops, const int* kind, const long* out,
                        const long* a, const long* b, const double* w) {
   if (n_supports < 1 || n_supports > GR_FW_SUPPORTS || n_ops < 0 || n_ops > GR_FW_OPS ||
-      chunk_size < 1)
+      chunk_size < 1 || time_col < 0 || support_col < 0 || flag_col < 0)
     return NULL;
+  for (long i = 0; i < n_ops; ++i)
+    if (out[i] < 0 || a[i] < 0 || b[i] < 0 || kind[i] < 0 || kind[i] > 2) return NULL;
   FrameWriter* W = calloc(1, sizeof(FrameWriter));
   if (!W) return NULL;
   W->chunk_size = chunk_size;
@@ -711,7 +713,7 @@ int gr_fw_write(FrameWriter* W, double* rows, long k, long stride, long long* io
       row[W->op_out[i]] = W->op_kind[i] == 0 ? a - w * b : W->op_kind[i] == 1 ? (a - b) * w : a;
     }
     double t = row[W->time_col];
-    if (!(isfinite(t) && t >= 0.0)) {
+    if (!(isfinite(t) && t >= 0.0 && t * 1e9 < 9.2e18)) {   /* a log time [ns] in int64 */
       status = GR_FW_BAD_TIME;
       break;
     }

@@ -71,6 +71,7 @@ from gaitregen.regeneration import WALL_CLOCK_FIELDS, Regenerator
 from gaitregen.scenario import Scenario, check_against_plan
 from gaitregen.simulation import ClosedLoop, SensorGuard
 from gaitregen.trace import TraceWriter
+from gaitregen.trace.writer import signals_held
 
 log = logging.getLogger("gaitregen")
 
@@ -841,6 +842,7 @@ class _StateRecorder:
         if len(rows) > writer.written:
             writer.write(rows)
         if writer.written >= len(rows):
-            ticks.clear_capture()
-            writer.restart()
+            with signals_held():   # both or neither: a later flush would skip rows
+                ticks.clear_capture()
+                writer.restart()
         ticks.set_capture_deadline(self._trace.closing_time_ns)

@@ -282,6 +282,12 @@ def test_bad_time_is_rejected(tmp_path, time_s):
             trace.write_body_poses(time_s, BODIES, *body_poses(0))
 
 
+@pytest.mark.parametrize("interval", [0.0, 1e-10, -1.0, math.nan])
+def test_a_chunk_interval_below_a_log_time_step_is_refused(tmp_path, interval):
+    with pytest.raises(ValueError, match="max_chunk_interval must be >= 1e-9 s"):
+        TraceWriter(tmp_path / "trace.mcap", {}, max_chunk_interval=interval)
+
+
 def test_body_poses_must_match_the_names(tmp_path):
     positions, quaternions = body_poses(0)
     with TraceWriter(tmp_path / "trace.mcap", {}) as trace:
@@ -677,11 +683,12 @@ def _rows_and_reference(frame, rng, count):
 
 
 @pytest.mark.parametrize("interval", [0.03, math.inf])   # chunks closed by time, by size
+@pytest.mark.parametrize("bodies", [23, 250])   # 250: frames of ~24 KB, the C buffers move
 def test_rows_written_by_the_compiled_writer_are_the_frames_written_one_by_one(tmp_path,
-                                                                              interval):
+                                                                              interval, bodies):
     from gaitregen import loop_library
 
-    names = [f"body{i}" for i in range(23)]
+    names = [f"body{i}" for i in range(bodies)]
     one_by_one, compiled = tmp_path / "one_by_one.mcap", tmp_path / "compiled.mcap"
     push = {"event": "start", "force": [0.0, -80.0, 0.0], "body": "pelvis"}
     with TraceWriter(one_by_one, METADATA, max_chunk_interval=interval) as trace:
@@ -731,10 +738,15 @@ def test_the_compiled_row_writer_refuses_rows_it_cannot_write(tmp_path):
         bad[2, layout["support"]], bad[2, layout["time"]] = 1.0, -0.5
         with pytest.raises(ValueError, match="time must be finite and >= 0 s"):
             writer.write(bad)
+        bad[2, layout["time"]] = 1e10   # past an int64 log time in ns
+        with pytest.raises(ValueError, match="below 9.2e9 s"):
+            writer.write(bad)
         writer.write(rows)
         assert writer.written == 4
         with pytest.raises(ValueError, match="refused"):
             frame.row_writer(loop_library.load(), **{**layout, "strings": [("x",)] * 9})
+        with pytest.raises(ValueError, match="refused"):
+            frame.row_writer(loop_library.load(), **{**layout, "ops": [("copy", -1, 0, 0, 0.0)]})
     assert [t for t, _ in read_trace(tmp_path / "t.mcap")["/com/reference"]] == pytest.approx(
         rows[:, layout["time"]].tolist())
 

@@ -109,8 +109,9 @@ class TraceWriter:
                 isinstance(k, str) and isinstance(v, str) for k, v in record.items()
             ):
                 raise TypeError(f"trace metadata {name!r}: names, keys and values must be str")
-        if not max_chunk_interval > 0.0:
-            raise ValueError(f"max_chunk_interval must be > 0 s, got {max_chunk_interval!r}")
+        if not max_chunk_interval >= 1e-9:
+            raise ValueError(f"max_chunk_interval must be >= 1e-9 s (a log time step), got "
+                             f"{max_chunk_interval!r}")
         self._interval_ns = (
             math.inf if math.isinf(max_chunk_interval) else round(max_chunk_interval * 1e9)
         )
@@ -626,54 +627,55 @@ class RowWriter:
         count = len(sequences)
         io[_IO_SEQUENCE:_IO_SEQUENCE + count] = sequences
         mcap = trace._writer
-        try:
-            while True:
-                latest, on_disk = trace._latest_ns, trace._on_disk_ns
-                io[_IO_CHUNK_BYTES:_IO_ON_DISK + 1] = (
-                    mcap.chunk_bytes, mcap.chunk_messages, latest is not None, latest or 0,
-                    on_disk is not None, on_disk or 0)
-                status = self._call(self._handle, rows.ctypes.data, k, stride, self._io_at)
-                # what was staged added to the chunk and the call's counters committed, or
-                # neither (an interrupt before: the call is repeated from the same state)
-                with signals_held():
-                    staged = io[_IO_STAGED:_IO_ORDERED + 1].tolist()
-                    if staged[0]:
-                        self._add(*staged)
-                    if status == _FW_CLOSE_THEN:   # the close, then the rest of its frame
-                        trace._latest_ns = int(io[_IO_CLOSE_LATEST])
-                        trace._close_chunk()
-                        then = io[_IO_THEN:_IO_THEN + 5].tolist()
-                        if then[0]:
-                            self._add(*then, at=staged[0], order=_IO_THEN_ORDER,
-                                      counts=_IO_THEN_COUNT, entries=int(io[_IO_THEN + 6]))
-                    (_, _, has_latest, latest, has_on_disk, on_disk, _, _, _) = \
-                        io[_IO_OUT + _IO_CHUNK_BYTES:_IO_OUT + _IO_EXCEED + 1].tolist()
-                    trace._latest_ns = latest if has_latest else None
-                    trace._on_disk_ns = on_disk if has_on_disk else None
-                    io[_IO_FRAME:_IO_EXCEED + 1] = io[_IO_OUT + _IO_FRAME:_IO_OUT + _IO_EXCEED + 1]
-                    io[_IO_SEQUENCE:_IO_SEQUENCE + count] = \
-                        io[_IO_SEQUENCE_OUT:_IO_SEQUENCE_OUT + count]
-                    frame.frames_written += int(io[_IO_FRAMES_DONE])
-                if status == _FW_DONE or (status == _FW_CLOSE_THEN and io[_IO_FRAME] == k):
-                    return
-                if status == _FW_CLOSE_THEN:
-                    continue
+        while True:
+            latest, on_disk = trace._latest_ns, trace._on_disk_ns
+            io[_IO_CHUNK_BYTES:_IO_ON_DISK + 1] = (
+                mcap.chunk_bytes, mcap.chunk_messages, latest is not None, latest or 0,
+                on_disk is not None, on_disk or 0)
+            status = self._call(self._handle, rows.ctypes.data, k, stride, self._io_at)
+            # what was staged added to the chunk, the chunk closed where the call said, and the
+            # call's counters committed, or none of it (an interrupt before: the call is repeated
+            # from the same state)
+            with signals_held():
+                staged = io[_IO_STAGED:_IO_ORDERED + 1].tolist()
+                if staged[0]:
+                    self._add(*staged)
+                if status == _FW_CLOSE_THEN:   # the close, then the rest of its frame
+                    trace._latest_ns = int(io[_IO_CLOSE_LATEST])
+                    trace._close_chunk()
+                    then = io[_IO_THEN:_IO_THEN + 5].tolist()
+                    if then[0]:
+                        self._add(*then, at=staged[0], order=_IO_THEN_ORDER,
+                                  counts=_IO_THEN_COUNT, entries=int(io[_IO_THEN + 6]))
+                (_, _, has_latest, latest, has_on_disk, on_disk, _, _, _) = \
+                    io[_IO_OUT + _IO_CHUNK_BYTES:_IO_OUT + _IO_EXCEED + 1].tolist()
+                trace._latest_ns = latest if has_latest else None
+                trace._on_disk_ns = on_disk if has_on_disk else None
+                io[_IO_FRAME:_IO_EXCEED + 1] = io[_IO_OUT + _IO_FRAME:_IO_OUT + _IO_EXCEED + 1]
+                sequences = io[_IO_SEQUENCE_OUT:_IO_SEQUENCE_OUT + count].tolist()
+                io[_IO_SEQUENCE:_IO_SEQUENCE + count] = sequences
+                for channel, sequence in zip(channels, sequences):
+                    channel.sequence = sequence
+                trace._tf_sequence = sequences[-1]
+                frame.frames_written += int(io[_IO_FRAMES_DONE])
                 if status == _FW_CLOSE:
-                    trace._write_out_chunk()
-                elif status == _FW_NEED_TEMPLATE:
-                    self._template(*io[_IO_NEED_FLAG:_IO_NEED_STAMP + 1].tolist())
-                elif status == _FW_BAD_TIME:   # write()'s error for it
-                    trace._check_time("state frame", float(rows[self.written, self._time]))
-                    raise ValueError("state frame: time must be finite and >= 0 s")
-                elif status == _FW_BAD_SUPPORT:
-                    raise ValueError(f"state frame: support column of row {self.written} is "
-                                     f"not one of 0..{len(self._strings) - 1}")
-                # _FW_FULL: the staging was added; the call goes on
-        finally:
-            sequences = io[_IO_SEQUENCE:_IO_SEQUENCE + count].tolist()
-            for channel, sequence in zip(channels, sequences):
-                channel.sequence = sequence
-            trace._tf_sequence = sequences[-1]
+                    trace._close_chunk()
+            if status == _FW_DONE or (status == _FW_CLOSE_THEN and io[_IO_FRAME] == k):
+                return
+            if status == _FW_NEED_TEMPLATE:
+                with signals_held():   # the C writer's buffers may move: the views follow
+                    try:
+                        self._template(*io[_IO_NEED_FLAG:_IO_NEED_STAMP + 1].tolist())
+                    finally:
+                        self._views()
+            elif status == _FW_BAD_TIME:   # write()'s error for it
+                trace._check_time("state frame", float(rows[self.written, self._time]))
+                raise ValueError("state frame: time must be finite and >= 0 s and below "
+                                 "9.2e9 s")
+            elif status == _FW_BAD_SUPPORT:
+                raise ValueError(f"state frame: support column of row {self.written} is "
+                                 f"not one of 0..{len(self._strings) - 1}")
+            # _FW_CLOSE, _FW_CLOSE_THEN with rows left, _FW_FULL: the call goes on
 
     def _add(self, length, messages, earliest, latest, ordered, *, at=0, order=_IO_ORDER,
              counts=_IO_COUNT, entries=0) -> None:
@@ -718,4 +720,3 @@ class RowWriter:
             slot.ctypes.data, len(ids), stamp.ctypes.data, len(stamp))
         if number < 0:
             raise ValueError(f"state frame: the compiled writer refused the shape {key}")
-        self._views()
