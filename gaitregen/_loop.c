@@ -478,10 +478,11 @@ void gr_first_order_filter(const double* u, long n, long cols, double leak, cons
  * MessageIndex entry (log time, offset in the chunk), closing the chunk where TraceWriter would
  * for the same records written by StateFrame: by size before a record (a frame that does not
  * fit whole is checked record by record) and by time after each. The call returns at a close
- * (GR_FW_CLOSE: the caller adds what is staged, closes the chunk and calls again) and when the
- * rows are done; its counters and cursor are outputs the caller commits once what is staged is
- * in the chunk, so a call whose staging is dropped (an interrupt before it is added) is
- * repeated from the same state. io[] as trace/writer.py _IO. */
+ * (GR_FW_CLOSE: the caller adds what is staged, closes the chunk and calls again; or, for a
+ * close by time, GR_FW_CLOSE_THEN: the rest of that frame is staged as well, for the chunk
+ * after it) and when the rows are done; its counters and cursor are outputs the caller commits
+ * once what is staged is in the chunk, so a call whose staging is dropped (an interrupt before
+ * it is added) is repeated from the same state. io[] as trace/writer.py _IO. */
 #define GR_FW_TEMPLATES 256
 #define GR_FW_RECORDS 16
 #define GR_FW_CHANNELS 32
@@ -530,13 +531,14 @@ static long* fw_copy_longs(const long* from, long n) {
   return to;
 }
 
+static void fw_template_free(FwTemplate* T) {
+  free(T->bytes); free(T->value_index); free(T->byte_offset); free(T->time_offset);
+  free(T->stamp_offset);
+}
+
 void gr_fw_free(FrameWriter* W) {
   if (!W) return;
-  for (int i = 0; i < W->n_templates; ++i) {
-    FwTemplate* T = &W->templates[i];
-    free(T->bytes); free(T->value_index); free(T->byte_offset); free(T->time_offset);
-    free(T->stamp_offset);
-  }
+  for (int i = 0; i < W->n_templates; ++i) fw_template_free(&W->templates[i]);
   free(W->staged); free(W->scratch); free(W->index); free(W->packed); free(W);
 }
 
@@ -635,8 +637,7 @@ int gr_fw_template(FrameWriter* W, long flag, long support, long stamp_length,
   T->time_offset = fw_copy_longs(time_offset, n_times);
   T->stamp_offset = fw_copy_longs(stamp_offset, n_stamps);
   if (!T->bytes || !T->value_index || !T->byte_offset || !T->time_offset || !T->stamp_offset) {
-    free(T->bytes); free(T->value_index); free(T->byte_offset); free(T->time_offset);
-    free(T->stamp_offset);
+    fw_template_free(T);
     return -1;
   }
   memcpy(T->bytes, bytes, (size_t)size);
