@@ -243,7 +243,15 @@ class Experiment:
     # ---- the loop --------------------------------------------------------------------------
     def simulate(self) -> None:
         """Runs the ticks to ``duration`` or FALL_GRACE after a fall, acting on the ticks that
-        need it: pushes, reference periods, events, progress."""
+        need it: pushes, reference periods, events, progress. On KeyboardInterrupt, wherever it
+        comes, the run ends at the ticks that ran (their frames are written on closing)."""
+        try:
+            self._simulate()
+        except KeyboardInterrupt:
+            self.sim_end = self.d.time
+            raise
+
+    def _simulate(self) -> None:
         d, ref_every = self.d, self.ref_every
         while self.next_tick < self.stop_tick:
             t = d.time
@@ -290,15 +298,11 @@ class Experiment:
         self.ticks.set_checks([self.steps.in_contact[s] for s in SIDES], not self.summary["fell"],
                               self.nan_since is not None)
         count, ran = last - k + 1, 0
-        try:
-            while True:
-                ran += self.ticks.advance(count - ran, self.pushes.next_time)
-                if getattr(self.ticks, "events", 0) != EVENT_CAPTURE:   # (Python ticks: none)
-                    break
-                self.recorder.flush()   # that tick wants nothing else: on to the next
-        except KeyboardInterrupt:   # the ticks it ran are simulated (and their frames written)
-            self.sim_end = self.d.time
-            raise
+        while True:
+            ran += self.ticks.advance(count - ran, self.pushes.next_time)
+            if getattr(self.ticks, "events", 0) != EVENT_CAPTURE:   # (Python ticks: none)
+                break
+            self.recorder.flush()   # that tick wants nothing else: on to the next
         self.next_tick += ran
         return ran
 

@@ -282,6 +282,33 @@ def test_bad_time_is_rejected(tmp_path, time_s):
             trace.write_body_poses(time_s, BODIES, *body_poses(0))
 
 
+def test_signals_held_raises_a_sigint_when_the_block_ends_even_if_another_thread_gets_it():
+    # the process's other threads (BLAS workers, say) do not block SIGINT: the kernel may hand it
+    # to one of them, and Python then runs the handler in the main thread at its next bytecode
+    import os
+    import signal
+    import threading
+    import time
+
+    from gaitregen.trace.writer import signals_held
+
+    stop = threading.Event()
+    helper = threading.Thread(target=stop.wait)
+    helper.start()
+    inside = []
+    try:
+        with pytest.raises(KeyboardInterrupt), signals_held():
+            os.kill(os.getpid(), signal.SIGINT)
+            for i in range(1000):   # its jumps and calls: where a pending handler runs
+                inside.append(i)  # noqa: PERF402
+            time.sleep(0.05)
+            inside.append("end of the block")
+    finally:
+        stop.set()
+        helper.join()
+    assert inside[-1] == "end of the block"
+
+
 @pytest.mark.parametrize("interval", [0.0, 1e-10, -1.0, math.nan])
 def test_a_chunk_interval_below_a_log_time_step_is_refused(tmp_path, interval):
     with pytest.raises(ValueError, match="max_chunk_interval must be >= 1e-9 s"):

@@ -472,32 +472,48 @@ class StateFrame:
 class signals_held:   # used as a function: ``with signals_held():``
     """Hold SIGINT and SIGTERM back (delivered on exit) so a record is never half written.
 
+    While the block runs, their Python handlers are replaced by one that only notes the signal;
+    on exit the handlers are put back and each signal noted goes to its own handler. Blocking
+    the signals in this thread would not do: the process's other threads (BLAS workers, say)
+    receive them, and Python runs the handler in this thread at whatever bytecode comes next.
     A signal that came just before (its Python handler not yet run) is raised before the block
-    starts, not inside it. A class, not a generator: it is entered a few times per chunk."""
+    starts, not inside it. Outside the main thread (whose handlers they are) it does nothing."""
 
-    __slots__ = ("_previous",)
+    __slots__ = ("_noted", "_previous")
 
     def __enter__(self) -> None:
         self._previous = None
-        if not hasattr(_signal, "pthread_sigmask"):  # Windows: nothing to hold back with
-            return
-        # _signal's function: signal.pthread_sigmask turns the returned mask into a set of
-        # enums, ~100 us a call
-        previous = None
+        _run_pending_handlers()
+        noted = self._noted = []
+
+        def note(signum, _frame) -> None:
+            noted.append(signum)
+        previous = []
         try:
-            previous = _signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
-            _run_pending_handlers()
-        except BaseException:
-            if previous is not None:
-                _signal.pthread_sigmask(signal.SIG_SETMASK, previous)
-            else:   # raised as the mask was set: the handler of a signal that came before it
-                _signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD_SIGNALS)
+            for signum in _HELD_SIGNALS:
+                previous.append((signum, _signal.signal(signum, note)))
+        except ValueError:   # not the main thread: its signals are not ours to hold
+            for signum, handler in previous:
+                _signal.signal(signum, handler)
+            return
+        except BaseException:   # a signal's handler before ours was in place
+            for signum, handler in previous:
+                _signal.signal(signum, handler)
             raise
         self._previous = previous
 
     def __exit__(self, *exc_info: object) -> None:
-        if self._previous is not None:
-            _signal.pthread_sigmask(signal.SIG_SETMASK, self._previous)
+        previous = self._previous
+        if previous is None:
+            return
+        for signum, handler in previous:
+            _signal.signal(signum, handler)
+        for signum in self._noted:   # in the order they came
+            handler = dict(previous)[signum]
+            if callable(handler):
+                handler(signum, None)
+            elif handler == signal.SIG_DFL:   # its default action, now
+                signal.raise_signal(signum)
 
 
 def _run_pending_handlers() -> None:
